@@ -1,0 +1,156 @@
+"""The paper's Section 4: the ID+PID controller on the outpouring scenario, its Figures 3-12 and a summary.
+
+``pour paper`` runs it. By default the PID (9) is continuous, as in the paper,
+and the closed loop is integrated by the fast RK4 path at 1 ms; with
+``control_period`` the PID is sampled and held like a policy in Pour-v0.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from pour_env import sim
+from pour_env.control import PAPER_GAINS, inverse_dynamics, pid_w3
+from pour_env.params import PAPER, PourParams
+
+PAPER_REPORTED = {"h_s_final": 0.1214, "m_p_final": 2.3785}
+"""What Section 4 reports: final level [m] and final liquid mass [kg]."""
+
+
+@dataclass
+class PaperRun:
+    traj: sim.Trajectory
+    params: PourParams
+    gains: tuple
+    q_dt: float
+    control_period: float | None
+
+
+def paper_controller_row(p: PourParams = PAPER, gains=PAPER_GAINS) -> np.ndarray:
+    """The paper's commands: hold the arm at (pi/2, -pi/2) and tilt the tank to q_dt = -1.5 eta_c0."""
+    return sim.controller_row(p, -1.5 * p.eta_c0, gains)
+
+
+def run(gains=PAPER_GAINS, t_end: float = 30.0, control_period: float | None = None,
+        p: PourParams = PAPER) -> PaperRun:
+    """Simulate Section 4 (continuous PID at 1 ms RK4 steps, or sampled every ``control_period`` [s])."""
+    K = paper_controller_row(p, tuple(gains))
+    x0 = sim.initial_state(p)
+    if control_period is None:
+        traj = sim.simulate(p, x0, K, t_end, dt=1e-3, n_sub=1, pid="continuous")
+    else:
+        n_sub = max(1, int(math.ceil(control_period / 2.5e-3 - 1e-9)))
+        traj = sim.simulate(p, x0, K, t_end, dt=control_period, n_sub=n_sub, pid="sampled")
+    return PaperRun(traj, p, tuple(float(g) for g in gains), float(K[sim.K_QDT]), control_period)
+
+
+def signals(run: PaperRun) -> dict[str, np.ndarray]:
+    """Named time series of a run (SI units): angles, eta, levels, masses, w3 and u3."""
+    X, p = run.traj.X, run.params
+    K = paper_controller_row(p, run.gains)
+    P = p.as_array()
+    # sampled PID: w3[k] is the value held over the period that starts at t[k]
+    w3 = np.array([pid_w3(x[sim.QT], x[sim.DQT], x[sim.Z], K[sim.K_QDT], K[sim.K_W3OP], *run.gains) for x in X])
+    u3 = np.array([inverse_dynamics(x[0], x[1], x[2], x[4], x[5], x[6],
+                                    *_v(x, K, w), P)[2] for x, w in zip(X, w3)])
+    h = X[:, sim.HS]
+    return {
+        "t": run.traj.t, "q1": X[:, sim.Q1], "q2": X[:, sim.Q2], "q_t": X[:, sim.QT], "q_l": X[:, sim.QL],
+        "eta": X[:, sim.QL] - X[:, sim.QT], "eta_dot": X[:, sim.DQL] - X[:, sim.DQT], "h_s": h,
+        "m_p": p.m_p0 * h / p.h_s0, "l_p": np.array([p.pendulum_length(v) for v in h]),
+        "poured_mass": p.m_p0 * (1 - h / p.h_s0), "w3": w3, "u3": u3,
+    }
+
+
+def _v(x, K, w3):
+    from pour_env.control import commanded_accelerations
+
+    return commanded_accelerations(x[0], x[1], x[2], x[4], x[5], x[6], K[sim.K_QD1], K[sim.K_QD2], w3,
+                                   K[sim.K_K1], K[sim.K_K2])
+
+
+def count_interruptions(h_s: np.ndarray) -> int:
+    """How often outflow stops and later restarts, read off the sampled level h_s [m]."""
+    falling = np.diff(h_s) < 0
+    starts = np.flatnonzero(falling[1:] & ~falling[:-1])  # a period with flow after one without
+    return int(len(starts) if falling.any() else 0)
+
+
+def settling_time(t, y, target, band=0.02) -> float:
+    """First time [s] after which |y - target| stays within band * |target|."""
+    outside = np.flatnonzero(np.abs(y - target) > band * abs(target))
+    if len(outside) == 0:
+        return float(t[0])
+    if outside[-1] == len(t) - 1:
+        return math.inf
+    return float(t[outside[-1] + 1])
+
+
+def summary(run: PaperRun) -> dict:
+    """The JSON summary of ``pour paper``."""
+    s = signals(run)
+    return {
+        "h_s_final": float(s["h_s"][-1]),
+        "m_p_final": float(s["m_p"][-1]),
+        "poured_mass_final": float(s["poured_mass"][-1]),
+        "eta_max": float(s["eta"].max()),
+        "eta_dot_min": float(s["eta_dot"].min()),
+        "eta_dot_min_after_1s": float(s["eta_dot"][s["t"] >= 1.0].min()) if s["t"][-1] >= 1.0 else None,
+        "q_l_abs_max": float(np.abs(s["q_l"]).max()),
+        "arm_deviation_max": float(max(np.abs(s["q1"] - math.pi / 2).max(), np.abs(s["q2"] + math.pi / 2).max())),
+        "q_t_settling_time": settling_time(s["t"], s["q_t"], run.q_dt),
+        "outflow_interruptions": count_interruptions(s["h_s"]),
+        "q_dt": run.q_dt,
+        "gains": list(run.gains),
+        "control_period": run.control_period,
+        "t_end": float(s["t"][-1]),
+        "paper_reported": PAPER_REPORTED,
+    }
+
+
+FIGURES = [  # (paper figure, signal, label)
+    (3, "q1", "q1 [rad]"), (4, "q2", "q2 [rad]"), (5, "q_t", "q_t [rad]"), (6, "q_l", "q_l [rad]"),
+    (7, "eta", "eta [rad]"), (8, "eta_dot", "deta/dt [rad/s]"), (10, "h_s", "h_s [m]"),
+    (11, "m_p", "m_p [kg]"), (12, "l_p", "l_p [m]"),
+]
+
+
+def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
+    """One PNG per paper figure (fig03_q1.png ... fig12_l_p.png) and an overview grid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pour_env.files import save_figure
+
+    s = signals(run)
+    paths = []
+    for num, key, label in FIGURES:
+        fig, ax = plt.subplots(figsize=(5, 3.2), layout="constrained")
+        ax.plot(s["t"], s[key], lw=1.2)
+        if key == "eta_dot":
+            ax.axhline(0.0, color="k", lw=0.6)
+        if key == "q_t":
+            ax.axhline(run.q_dt, color="C3", lw=0.8, ls="--", label="q_dt")
+            ax.legend()
+        ax.set(xlabel="t [s]", ylabel=label, title=f"Fig. {num}: {key}")
+        ax.grid(alpha=0.3)
+        paths.append(save_figure(fig, out / f"fig{num:02d}_{key}.png", dpi=110))
+        plt.close(fig)
+    keys = [k for _, k, _ in FIGURES] + ["w3", "u3", "poured_mass"]
+    fig, axes = plt.subplots(4, 3, figsize=(12, 10), layout="constrained", sharex=True)
+    for ax, key in zip(axes.flat, keys):
+        ax.plot(s["t"], s[key], lw=1.0)
+        ax.set_title(key)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"Section 4 scenario, gains {run.gains}")
+    paths.append(save_figure(fig, out / "paper_overview.png", dpi=90))
+    plt.close(fig)
+    return paths

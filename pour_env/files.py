@@ -1,0 +1,42 @@
+"""Atomic output: every file is written beside its target and renamed over it, so a crash
+never leaves a half-written file in place of a good one."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+from typing import Any, Callable
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], Any]) -> pathlib.Path:
+    """Call ``write(tmp_path)``, then rename tmp_path over ``path`` (same folder, same file system)."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def write_text(path, text: str) -> pathlib.Path:
+    def w(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+    return atomic_write(path, w)
+
+
+def write_json(path, data: Any) -> pathlib.Path:
+    return write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def save_figure(fig, path, **kwargs) -> pathlib.Path:
+    """matplotlib ``fig.savefig`` through :func:`atomic_write` (format from the target's suffix)."""
+    fmt = pathlib.Path(path).suffix.lstrip(".") or "png"
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, **kwargs))

@@ -1,0 +1,157 @@
+"""Plant parameters of the pouring system: the paper's Table 1 in SI units.
+
+Symbols follow the paper (Tzamtzi, Koumboulis & Skarpetis, Table 1):
+h_s is the equivalent liquid level [m], eta = q_l - q_t the angle between the
+liquid surface and the tank bottom [rad], m_p and l_p the sloshing pendulum's
+mass [kg] and length [m].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+
+def _f(default: float, doc: str, lo: float = 0.0, lo_open: bool = True) -> float:
+    return field(default=default, metadata={"doc": doc, "lo": lo, "lo_open": lo_open})
+
+
+@dataclass(frozen=True)
+class PourParams:
+    """Every value of the paper's Table 1, in SI units.
+
+    The arm is the planar 2-link manipulator of Yao et al. (the paper's ref. [10]);
+    the tank hangs from the end effector at its centre of rotation (CR). Along the
+    tank's axis, from the CR towards the bottom: the pendulum pivot (the free
+    surface at the initial level) at ``l_t``, the tank's centre of mass a further
+    ``l_ct`` below it (see docs/MODEL.md for the conventions).
+    """
+
+    m1: float = _f(10.0, "mass of link 1 [kg]")
+    m2: float = _f(10.0, "mass of link 2 [kg]")
+    l1: float = _f(1.0, "length of link 1 [m]")
+    l2: float = _f(1.0, "length of link 2 [m]")
+    I1: float = _f(2.0, "moment of inertia of link 1 about its centre of mass [kg m^2]")
+    I2: float = _f(2.0, "moment of inertia of link 2 about its centre of mass [kg m^2]")
+    lc1: float = _f(0.5, "distance of link 1's centre of mass from joint 1 [m]")
+    lc2: float = _f(0.5, "distance of link 2's centre of mass from joint 2 [m]")
+    m_t: float = _f(1.68, "tank mass [kg]")
+    l_t: float = _f(0.033, "distance from the tank's centre of rotation to the free surface (pendulum pivot) [m]")
+    l_ct: float = _f(0.113, "distance from the free surface to the tank's centre of mass [m]")
+    I_t: float = _f(7.193e-3, "tank's moment of inertia about its centre of mass [kg m^2]")
+    R: float = _f(0.14, "distance between the tank's walls [m]")
+    h_t: float = _f(0.17, "height of the tank [m]")
+    h_s0: float = _f(0.14, "initial liquid level [m]")
+    m_p0: float = _f(2.744, "initial liquid (pendulum) mass [kg]")
+    l_p0: float = _f(0.0442, "initial pendulum length as printed in Table 1 [m]; the model uses l_p(h_s0) of eq. (3), 0.0447 m")
+    c: float = _f(1.88, "liquid's equivalent viscosity coefficient [N s/m]", lo_open=False)
+    g: float = _f(9.81, "gravitational acceleration [m/s^2]")
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                raise TypeError(f"PourParams.{f.name} must be a real number, got {value!r}")
+            value = float(value)
+            object.__setattr__(self, f.name, value)
+            lo, lo_open = f.metadata["lo"], f.metadata["lo_open"]
+            if not math.isfinite(value) or value < lo or (lo_open and value == lo):
+                bound = f"> {lo}" if lo_open else f">= {lo}"
+                raise ValueError(f"PourParams.{f.name} = {value!r}: must be finite and {bound} ({f.metadata['doc']})")
+        if not self.h_s0 < self.h_t:
+            raise ValueError(f"PourParams.h_s0 = {self.h_s0!r}: must satisfy 0 < h_s0 < h_t = {self.h_t} [m]")
+        if not self.lc1 <= self.l1:
+            raise ValueError(f"PourParams.lc1 = {self.lc1!r}: must satisfy 0 < lc1 <= l1 = {self.l1} [m]")
+        if not self.lc2 <= self.l2:
+            raise ValueError(f"PourParams.lc2 = {self.lc2!r}: must satisfy 0 < lc2 <= l2 = {self.l2} [m]")
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    def replace(self, **changes: float) -> "PourParams":
+        """A copy with some fields changed; unknown names raise TypeError."""
+        unknown = sorted(set(changes) - set(self.field_names()))
+        if unknown:
+            raise TypeError(f"unknown PourParams field(s) {unknown}; allowed: {list(self.field_names())}")
+        return dataclasses.replace(self, **changes)
+
+    def as_array(self) -> np.ndarray:
+        """The fields in declaration order as float64 (the compiled kernels' layout)."""
+        return np.array([getattr(self, n) for n in self.field_names()], dtype=np.float64)
+
+    # Derived quantities (the equations live once, below, compiled for the kernels)
+    @property
+    def eta_c0(self) -> float:
+        """Critical angle at the initial level, eq. (4) [rad]."""
+        return float(critical_angle(self.h_s0, self.R, self.h_t))
+
+    def liquid_mass(self, h_s: float) -> float:
+        """Eq. (1): pendulum (liquid) mass at level h_s [m], in [kg]."""
+        return self.m_p0 * h_s / self.h_s0
+
+    def slosh_frequency(self, h_s: float) -> float:
+        """Eq. (2): first sloshing mode's natural frequency at level h_s [m], in [Hz]."""
+        return float(slosh_frequency(h_s, self.R, self.g))
+
+    def pendulum_length(self, h_s: float) -> float:
+        """Eq. (3): equivalent pendulum length at level h_s [m], in [m]."""
+        return float(pendulum_length(h_s, self.R)[0])
+
+    def rim_level(self, eta: float) -> float:
+        """Eq. (5): level [m] at which the surface tilted by eta [rad] touches the rim."""
+        return float(rim_level(eta, self.R, self.h_t)[0])
+
+    def critical_angle(self, h_s: float) -> float:
+        """Eq. (4): eta [rad] at which the surface at level h_s [m] reaches the rim."""
+        return float(critical_angle(h_s, self.R, self.h_t))
+
+
+# Elementary equations (1)-(5), compiled so that the kernels call the same code.
+
+
+@njit(cache=True)
+def slosh_frequency(h_s: float, R: float, g: float) -> float:
+    """Eq. (2): f_s = (1/2pi) sqrt(g pi / R tanh(pi h_s / R)) [Hz]."""
+    return math.sqrt(g * math.pi / R * math.tanh(math.pi * h_s / R)) / (2.0 * math.pi)
+
+
+@njit(cache=True)
+def pendulum_length(h_s: float, R: float) -> tuple[float, float, float]:
+    """Eq. (3) l_p = g / (2 pi f_s)^2 = (R/pi) coth(pi h_s / R) [m], and dl_p/dh_s, d2l_p/dh_s2."""
+    x = math.pi * h_s / R
+    coth = 1.0 / math.tanh(x)
+    csch2 = coth * coth - 1.0
+    return R / math.pi * coth, -csch2, 2.0 * math.pi / R * csch2 * coth
+
+
+@njit(cache=True)
+def rim_level(eta: float, R: float, h_t: float) -> tuple[float, float, float]:
+    """Level h [m] at which a surface tilted by eta [rad] touches the rim, dh/deta, d2h/deta2.
+
+    Eq. (5), h_t - (R/2) tan(eta), while the surface meets the far wall
+    (tan(eta) <= h_t / R); past that it meets the bottom and the liquid is a
+    triangle, h = h_t^2 / (2 R tan(eta)). The two branches join with equal slope.
+    """
+    t = math.tan(eta)
+    sec2 = 1.0 + t * t
+    if t * R <= h_t:
+        return h_t - 0.5 * R * t, -0.5 * R * sec2, -R * sec2 * t
+    k = h_t * h_t / (2.0 * R)
+    return k / t, -k * sec2 / (t * t), 2.0 * k * sec2 / (t * t * t)
+
+
+@njit(cache=True)
+def critical_angle(h_s: float, R: float, h_t: float) -> float:
+    """Eq. (4): the eta [rad] at which the surface at level h_s [m] reaches the rim (inverse of rim_level)."""
+    if 2.0 * h_s >= h_t:
+        return math.atan(2.0 * (h_t - h_s) / R)
+    return math.atan(h_t * h_t / (2.0 * R * h_s))
+
+
+PAPER = PourParams()
+"""The paper's Table 1."""
