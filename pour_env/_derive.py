@@ -126,8 +126,9 @@ def _function(name: str, args: str, outputs: list, P: dict, doc: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def generate() -> str:
-    d = derive()
+def generate(d: dict | None = None) -> str:
+    """The source of ``_generated.py`` (from :func:`derive`'s result ``d`` if given)."""
+    d = derive() if d is None else d
     M, n, b, C = d["M"], d["n"], d["b"], d["C"]
     state = "q1, q2, qt, ql, dq1, dq2, dqt, dql"
     upper = [M[i, j] for i in range(4) for j in range(i, 4)]

@@ -52,7 +52,7 @@ def operating_point(p: PourParams = PAPER) -> np.ndarray:
 def closed_loop_field(x9: np.ndarray, q_dt: float, gains, p: PourParams, p_ctrl: PourParams | None = None):
     """dx/dt of the 9-state closed loop with the continuous PID, level frozen at h_s0."""
     K = sim.controller_row(p_ctrl or p, q_dt, gains)
-    r = sim.closed_loop_rhs(*x9[:8], x9[8], p.h_s0, 0.0, True, False, K, p.as_array(), (p_ctrl or p).as_array())
+    r = sim.closed_loop_rhs(*x9[:8], x9[8], p.h_s0, 0.0, sim.CONTINUOUS_PID, False, K, p.as_array(), (p_ctrl or p).as_array())
     return np.array(r[:9])
 
 

@@ -33,28 +33,34 @@ N_STATE = 11
 Q1, Q2, QT, QL, DQ1, DQ2, DQT, DQL, HS, Z, EFFORT = range(N_STATE)
 N_CTRL = 9
 K_K1, K_K2, K_QD1, K_QD2, K_QDT, K_W3OP, K_F1, K_F2, K_F3 = range(N_CTRL)
+HOLD_W3, CONTINUOUS_PID, OPEN_LOOP = 0, 1, 2
+"""The ``control`` modes of the kernels."""
 
 
 @njit(cache=True)
-def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, pid_continuous, pouring, K, P, Pc):
-    """Time derivatives of (q, dq, z, effort) under (8) with w3 held or from the continuous PID (9).
+def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, control, pouring, K, P, Pc):
+    """Time derivatives of (q, dq, z, effort) under ``control``: (8) with w3 held (HOLD_W3), (8) with
+    the continuous PID (9) (CONTINUOUS_PID), or no input at all (OPEN_LOOP).
 
     Returns the 8 state rates, dz/dt, u3^2 and the level rate dh_s/dt [m/s].
     """
-    if pid_continuous:
-        w3 = pid_w3(qt, dqt, z, K[K_QDT], K[K_W3OP], K[K_F1], K[K_F2], K[K_F3])
-        dz = K[K_QDT] - qt
+    dz = 0.0
+    if control == OPEN_LOOP:
+        u1 = u2 = u3 = 0.0
     else:
-        w3 = w3_hold
-        dz = 0.0
-    v1, v2, v3 = commanded_accelerations(q1, q2, qt, dq1, dq2, dqt, K[K_QD1], K[K_QD2], w3, K[K_K1], K[K_K2])
-    u1, u2, u3 = inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc)
+        if control == CONTINUOUS_PID:
+            w3 = pid_w3(qt, dqt, z, K[K_QDT], K[K_W3OP], K[K_F1], K[K_F2], K[K_F3])
+            dz = K[K_QDT] - qt
+        else:
+            w3 = w3_hold
+        v1, v2, v3 = commanded_accelerations(q1, q2, qt, dq1, dq2, dqt, K[K_QD1], K[K_QD2], w3, K[K_K1], K[K_K2])
+        u1, u2, u3 = inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc)
     a1, a2, a3, a4, dh = accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, P)
     return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
 
 
 @njit(cache=True)
-def _stage(X, i, c, k, h, h_prev, w3, pid_continuous, K, P, Pc):
+def _stage(X, i, c, k, h, h_prev, w3, control, K, P, Pc):
     """One RK stage at X[i] + c h k (k: rates of q, dq, z, effort); outflow mode from the stage's own state."""
     q1 = X[i, Q1] + c * h * k[0]
     q2 = X[i, Q2] + c * h * k[1]
@@ -68,19 +74,19 @@ def _stage(X, i, c, k, h, h_prev, w3, pid_continuous, K, P, Pc):
     rim = rim_level(ql - qt, P[I_RT], P[I_HT])[0]
     pouring = dql > dqt and rim <= h_prev  # eq. (7b): at (or past) the rim with eta rising
     h_s = min(h_prev, rim)
-    r = closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3, pid_continuous, pouring, K, P, Pc)
+    r = closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3, control, pouring, K, P, Pc)
     return r[:10]
 
 
 @njit(cache=True)
-def rk4_substep(X, i, h, w3, pid_continuous, K, P, Pc):
+def rk4_substep(X, i, h, w3, control, K, P, Pc):
     """Advance env i by one RK4 step of h [s], then apply the outflow ratchet to h_s."""
     h_prev = X[i, HS]
     zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    k1 = _stage(X, i, 0.0, zero, h, h_prev, w3, pid_continuous, K, P, Pc)
-    k2 = _stage(X, i, 0.5, k1, h, h_prev, w3, pid_continuous, K, P, Pc)
-    k3 = _stage(X, i, 0.5, k2, h, h_prev, w3, pid_continuous, K, P, Pc)
-    k4 = _stage(X, i, 1.0, k3, h, h_prev, w3, pid_continuous, K, P, Pc)
+    k1 = _stage(X, i, 0.0, zero, h, h_prev, w3, control, K, P, Pc)
+    k2 = _stage(X, i, 0.5, k1, h, h_prev, w3, control, K, P, Pc)
+    k3 = _stage(X, i, 0.5, k2, h, h_prev, w3, control, K, P, Pc)
+    k4 = _stage(X, i, 1.0, k3, h, h_prev, w3, control, K, P, Pc)
     for j in range(8):
         X[i, j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     X[i, Z] += h / 6.0 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
@@ -89,24 +95,24 @@ def rk4_substep(X, i, h, w3, pid_continuous, K, P, Pc):
 
 
 @njit(cache=True)
-def _advance_one(X, i, w3, pid_continuous, K, P, Pc, dt, n_sub):
+def _advance_one(X, i, w3, control, K, P, Pc, dt, n_sub):
     h = dt / n_sub
     for _ in range(n_sub):
-        rk4_substep(X, i, h, w3, pid_continuous, K[i], P[i], Pc[i])
+        rk4_substep(X, i, h, w3, control, K[i], P[i], Pc[i])
 
 
 @njit(cache=True)
-def advance(X, w3, pid_continuous, K, P, Pc, dt, n_sub):
+def advance(X, w3, control, K, P, Pc, dt, n_sub):
     """Advance every env (rows of X) by dt [s] in n_sub RK4 substeps, w3[i] [rad] held."""
     for i in range(X.shape[0]):
-        _advance_one(X, i, w3[i], pid_continuous, K, P, Pc, dt, n_sub)
+        _advance_one(X, i, w3[i], control, K, P, Pc, dt, n_sub)
 
 
 @njit(cache=True, parallel=True)
-def advance_parallel(X, w3, pid_continuous, K, P, Pc, dt, n_sub):
+def advance_parallel(X, w3, control, K, P, Pc, dt, n_sub):
     """:func:`advance` with the envs spread over threads."""
     for i in prange(X.shape[0]):
-        _advance_one(X, i, w3[i], pid_continuous, K, P, Pc, dt, n_sub)
+        _advance_one(X, i, w3[i], control, K, P, Pc, dt, n_sub)
 
 
 @njit(cache=True)
@@ -122,7 +128,7 @@ def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
     for i in range(X.shape[0]):
         e = K[i, K_QDT] - X[i, QT]
         w3 = min(max(sampled_pid_w3(X, i, K), w3_lo), w3_hi)
-        _advance_one(X, i, w3, False, K, P, Pc, dt, n_sub)
+        _advance_one(X, i, w3, HOLD_W3, K, P, Pc, dt, n_sub)
         X[i, Z] += dt * e
 
 
@@ -131,10 +137,12 @@ def simulate(p: PourParams, x0, K, t_end: float, dt: float = 0.01, n_sub: int = 
     """The closed loop (8)+(9) on the fast integrator, sampled every dt [s] up to t_end [s].
 
     ``pid="continuous"`` integrates the PID with the plant (the paper's setting);
-    ``pid="sampled"`` holds w3 over each control period dt, as the env does.
+    ``pid="sampled"`` holds w3 over each control period dt, as the env does;
+    ``pid="open_loop"`` applies no input (for energy checks).
     """
-    if pid not in ("continuous", "sampled"):
-        raise ValueError(f"pid = {pid!r}: must be 'continuous' or 'sampled'")
+    modes = {"continuous": CONTINUOUS_PID, "sampled": HOLD_W3, "open_loop": OPEN_LOOP}
+    if pid not in modes:
+        raise ValueError(f"pid = {pid!r}: must be one of {list(modes)}")
     n = int(round(t_end / dt))
     X = np.asarray(x0, dtype=np.float64).reshape(1, N_STATE).copy()
     Kb = np.asarray(K, dtype=np.float64).reshape(1, N_CTRL)
@@ -145,10 +153,10 @@ def simulate(p: PourParams, x0, K, t_end: float, dt: float = 0.01, n_sub: int = 
     out[0] = X[0]
     w3 = np.zeros(1)
     for k in range(n):
-        if pid == "continuous":
-            advance(X, w3, True, Kb, Pb, Pcb, dt, n_sub)
-        else:
+        if pid == "sampled":
             advance_sampled_pid(X, Kb, Pb, Pcb, dt, n_sub, -np.inf, np.inf)
+        else:
+            advance(X, w3, modes[pid], Kb, Pb, Pcb, dt, n_sub)
         flows[k + 1] = X[0, HS] < out[k, HS]
         out[k + 1] = X[0]
     return Trajectory(dt * np.arange(n + 1), out, flows, [])
@@ -192,7 +200,7 @@ class Trajectory:
     """Times [s] at which the outflow mode switched."""
 
 
-def reference_solve(p: PourParams, x0, t_end: float, K=None, w3=0.0, pid_continuous=True, p_ctrl=None,
+def reference_solve(p: PourParams, x0, t_end: float, K=None, w3=0.0, control=CONTINUOUS_PID, p_ctrl=None,
                     outflow=True, torques=None, t_eval=None, rtol=1e-11, atol=1e-12, max_step=0.01) -> Trajectory:
     """Integrate the closed loop with DOP853, locating every outflow switch as an event.
 
@@ -211,7 +219,7 @@ def reference_solve(p: PourParams, x0, t_end: float, K=None, w3=0.0, pid_continu
             u1, u2, u3 = torques(t, y)
             a = accelerations(*y[:8], y[HS], pouring, u1, u2, u3, P)
             return np.array([*y[4:8], *a[:4], a[4], 0.0, u3 * u3])
-        r = closed_loop_rhs(*y[:8], y[Z], y[HS], w3, pid_continuous, pouring, K, P, Pc)
+        r = closed_loop_rhs(*y[:8], y[Z], y[HS], w3, control, pouring, K, P, Pc)
         return np.array([*r[:8], r[10], r[8], r[9]])
 
     def rim_gap(t, y, *_):  # > 0 while the surface is below the rim (eta < eta_c(h_s))
