@@ -1,0 +1,22 @@
+"""pour-env: robotic liquid pouring with sloshing suppression, as a Gymnasium environment.
+
+``import pour_env`` registers ``Pour-v0``::
+
+    import gymnasium as gym
+    env = gym.make("Pour-v0")                       # action_mode="w3", observation="measured"
+    env = gym.make("Pour-v0", action_mode="pid_gains", randomize="default")
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from pour_env.params import PAPER, PourParams
+
+__version__ = "0.1.0"
+ENV_ID = "Pour-v0"
+MAX_EPISODE_STEPS = 1500
+"""15 s at the default 10 ms control period."""
+
+if ENV_ID not in registry:
+    register(id=ENV_ID, entry_point="pour_env.env:PourEnv", max_episode_steps=MAX_EPISODE_STEPS)
+
+__all__ = ["ENV_ID", "PAPER", "PourParams", "__version__"]

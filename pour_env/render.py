@@ -109,8 +109,6 @@ class PourRenderer:
     :meth:`close` (idempotent) a new :meth:`draw` opens a fresh window.
     """
 
-    metadata = {"render_modes": list(RENDER_MODES)}
-
     def __init__(self, params: PourParams, render_mode: str, fps: float, width: int = 600, height: int = 450):
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode = {render_mode!r}: must be one of {list(RENDER_MODES)}")
@@ -131,11 +129,13 @@ class PourRenderer:
         self.screen = None  # the window surface (human) or the off-screen frame (rgb_array)
         self.clock = None
         self._font = self._font_small = None
+        self._line = max(11, round(self.height / 28))  # small text's line height [px]
         try:
             pygame.font.init()
             self._font = pygame.font.Font(None, max(12, round(self.height / 22)))
             self._font_small = pygame.font.Font(None, max(11, round(self.height / 28)))
-        except Exception:  # no font module / no default font: draw without text
+            self._line = max(self._font_small.get_linesize(), self._font_small.get_height()) + 2
+        except (pygame.error, NotImplementedError, ImportError, OSError):  # no font module or font: no text
             self._font = self._font_small = None
 
         # Layout: main view on the left, panel on the right.
@@ -146,7 +146,7 @@ class PourRenderer:
         self.scale = 0.5 * min(self.main_w, self.height) / (1.1 * reach)  # [px/m]
         self.centre = (0.5 * self.main_w, 0.42 * self.height)  # the CR's place on screen
         # Inset arm sketch: fits the workspace disc of radius l1 + l2.
-        self.inset_size = self.panel_w - 20
+        self.inset_size = round(min(self.panel_w - 20, 0.3 * self.height))
         self.inset_origin = (self.main_w + 10, 10)
         self.inset_scale = 0.5 * self.inset_size / (1.08 * (p.l1 + p.l2))
 
@@ -180,8 +180,11 @@ class PourRenderer:
         if n < 1e-9:
             return
         ox, oy = -dy / n * width / 2, dx / n * width / 2
-        self._polygon(surf, [(p[0] + ox, p[1] + oy), (q[0] + ox, q[1] + oy),
-                             (q[0] - ox, q[1] - oy), (p[0] - ox, p[1] - oy)], colour)
+        self._polygon(
+            surf,
+            [(p[0] + ox, p[1] + oy), (q[0] + ox, q[1] + oy), (q[0] - ox, q[1] - oy), (p[0] - ox, p[1] - oy)],
+            colour,
+        )
         if caps:
             self._circle(surf, p, width / 2, colour)
             self._circle(surf, q, width / 2, colour)
@@ -196,8 +199,9 @@ class PourRenderer:
 
     # Drawing -------------------------------------------------------------------------
 
-    def draw(self, x: np.ndarray, target_mass: float, poured_mass: float, outflowing: bool,
-             time: float) -> np.ndarray | None:
+    def draw(
+        self, x: np.ndarray, target_mass: float, poured_mass: float, outflowing: bool, time: float
+    ) -> np.ndarray | None:
         """Draw state row ``x`` (sim layout); returns the frame for "rgb_array", None for "human"."""
         pg = self._pg
         x = np.asarray(x, dtype=np.float64).reshape(-1)
@@ -293,8 +297,14 @@ class PourRenderer:
             on = [v for v, s in zip(local, proj) if top - s < 1e-9]
             if len(on) >= 2 and len(local) < 5:  # a full tank has no free surface inside
                 on.sort(key=lambda v: v[0] * n[1] - v[1] * n[0])
-                self._thick_line(surf, self._to_main(world(*on[0]), cr), self._to_main(world(*on[-1]), cr),
-                                 2.5, LIQUID_SURFACE, caps=False)
+                self._thick_line(
+                    surf,
+                    self._to_main(world(*on[0]), cr),
+                    self._to_main(world(*on[-1]), cr),
+                    2.5,
+                    LIQUID_SURFACE,
+                    caps=False,
+                )
 
         wall = max(3.0, 0.004 * self.scale)
         # walls and bottom thick, the rim (where the tank hangs from the CR) a thin yoke
@@ -366,8 +376,9 @@ class PourRenderer:
         self._text(surf, "arm", (ox + 4, oy + 3), TEXT_DIM, small=True)
 
         # Gauge: poured mass against the target, full scale 1.25 x target
-        top = oy + sz + 34
-        bottom = self.height - 66
+        ls = self._line
+        top = oy + sz + 2 * ls + 4
+        bottom = self.height - 4 * ls - 6
         gx, gw = x0 + 18, 26
         gh = bottom - top
         if gh > 20:
@@ -380,20 +391,29 @@ class PourRenderer:
             ty = bottom - round(gh * target / full)
             pg.draw.line(surf, GAUGE_TARGET, (gx - 5, ty), (gx + gw + 4, ty), 2)
             pg.draw.rect(surf, PANEL_EDGE, (gx, top, gw, gh), 1)
-            self._text(surf, "poured", (x0 + 10, top - 22), TEXT_DIM, small=True)
+            self._text(surf, "poured", (x0 + 10, top - ls - 4), TEXT_DIM, small=True)
             tx = gx + gw + 9
             self._text(surf, "target", (tx, ty - 1), TEXT_DIM, small=True, anchor="bottomleft")
             self._text(surf, f"{target:.3f} kg", (tx, ty + 1), TEXT, small=True)
             self._text(surf, f"{poured:.3f} kg", (tx, bottom), TEXT, small=True, anchor="bottomleft")
-            if target > 0:
-                self._text(surf, f"{100.0 * poured / target:5.1f} %", (tx, bottom - 14), TEXT_DIM, small=True,
-                           anchor="bottomleft")
+            if target > 0 and bottom - ty > 4 * ls:
+                self._text(
+                    surf,
+                    f"{100.0 * poured / target:.1f} %",
+                    (tx, bottom - ls),
+                    TEXT_DIM,
+                    small=True,
+                    anchor="bottomleft",
+                )
 
         eta = x[QL] - x[QT]
-        rows = (("q_t", f"{math.degrees(x[QT]):.1f} deg"), ("eta", f"{math.degrees(eta):.1f} deg"),
-                ("h_s", f"{1000.0 * x[HS]:.1f} mm"))
+        rows = (
+            ("q_t", f"{math.degrees(x[QT]):.1f} deg"),
+            ("eta", f"{math.degrees(eta):.1f} deg"),
+            ("h_s", f"{1000.0 * x[HS]:.1f} mm"),
+        )
         for i, (name, value) in enumerate(rows):
-            y = self.height - 52 + 16 * i
+            y = self.height - 3 * ls - 4 + ls * i
             self._text(surf, name, (x0 + 10, y), TEXT_DIM, small=True)
             self._text(surf, value, (self.width - 10, y), TEXT, small=True, anchor="topright")
 

@@ -116,18 +116,19 @@ def advance_parallel(X, w3, control, K, P, Pc, dt, n_sub):
 
 
 @njit(cache=True)
-def sampled_pid_w3(X, i, K):
-    """The PID (9) sampled from env i's state: w3 [rad] for the coming control period."""
-    return pid_w3(X[i, QT], X[i, DQT], X[i, Z], K[i, K_QDT], K[i, K_W3OP], K[i, K_F1], K[i, K_F2], K[i, K_F3])
+def pid_sample(X, i, K, w3_lo, w3_hi):
+    """The PID (9) sampled from env i's state: (w3 clipped to [w3_lo, w3_hi] [rad], e = q_dt - q_t [rad])."""
+    Ki = K[i]
+    w3 = pid_w3(X[i, QT], X[i, DQT], X[i, Z], Ki[K_QDT], Ki[K_W3OP], Ki[K_F1], Ki[K_F2], Ki[K_F3])
+    return min(max(w3, w3_lo), w3_hi), Ki[K_QDT] - X[i, QT]
 
 
 @njit(cache=True)
 def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
-    """One control period of the sampled PID (9): w3 from the state at the sample, clipped to
-    [w3_lo, w3_hi] [rad] and held; then the forward-Euler update z += dt (q_dt - q_t)."""
+    """One control period dt [s] of the sampled PID: w3 from the state at the sample, held; then the
+    forward-Euler update of the integrator, z += dt (q_dt - q_t)."""
     for i in range(X.shape[0]):
-        e = K[i, K_QDT] - X[i, QT]
-        w3 = min(max(sampled_pid_w3(X, i, K), w3_lo), w3_hi)
+        w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         _advance_one(X, i, w3, HOLD_W3, K, P, Pc, dt, n_sub)
         X[i, Z] += dt * e
 

@@ -1,0 +1,123 @@
+"""Pouring scenarios: the plant, the controller's nominal model, the target and the initial state.
+
+A scenario is drawn by the env from ``self.np_random`` (``randomize``) or set
+explicitly (``reset(options=...)``). The keys below are the scenario's free
+quantities; a randomisation is a dict of (low, high) ranges over any of them,
+and ``"default"`` means :data:`DEFAULT_RANGES`.
+
+| key | meaning | unit | default range |
+|---|---|---|---|
+| target_mass | liquid to pour | kg | 0.15 - 0.8 |
+| h_s0 | initial level (known to the controller) | m | 0.12 - 0.15 |
+| c_scale | plant viscosity c / nominal | - | 0.5 - 2 |
+| m_t_scale | plant tank mass / nominal | - | 0.8 - 1.2 |
+| R_scale | plant tank width / nominal | - | 0.9 - 1.1 |
+| dq_t0 | initial tank rate | rad/s | -pi/8 - 0 |
+| dq_l0 | initial surface rate | rad/s | -pi/8 - pi/8 |
+
+The liquid's mass per metre of level scales with the tank width, so
+m_p0 = m_p0,nominal * (h_s0 / h_s0,nominal) * R_scale. Every scenario starts
+with the surface at the rim, q_t(0) = -eta_c0 of the plant, the arm at
+(pi/2, -pi/2) and at rest, q_l(0) = 0. The controller's model is the nominal
+plant with the scenario's (known) initial level; the viscosity, tank mass and
+width are the plant's and unknown to it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pour_env import sim
+from pour_env.control import tank_angle_for_mass
+from pour_env.params import PAPER, PourParams
+
+PAPER_TARGET_MASS = PAPER.m_p0 - PAPER.m_p0 / PAPER.h_s0 * PAPER.rim_level(1.5 * PAPER.eta_c0)
+"""The outflow of the paper's command q_dt = -1.5 eta_c0: 0.3655 kg."""
+
+PAPER_VALUES = {"target_mass": PAPER_TARGET_MASS, "h_s0": PAPER.h_s0, "c_scale": 1.0, "m_t_scale": 1.0,
+                "R_scale": 1.0, "dq_t0": -math.pi / 12, "dq_l0": -math.pi / 16}
+"""The paper's Section 4 scenario in scenario keys."""
+
+DEFAULT_RANGES = {"target_mass": (0.15, 0.8), "h_s0": (0.12, 0.15), "c_scale": (0.5, 2.0),
+                  "m_t_scale": (0.8, 1.2), "R_scale": (0.9, 1.1), "dq_t0": (-math.pi / 8, 0.0),
+                  "dq_l0": (-math.pi / 8, math.pi / 8)}
+KEYS = tuple(DEFAULT_RANGES)
+VALID = {"target_mass": (1e-3, math.inf), "h_s0": (1e-3, math.inf), "c_scale": (0.0, math.inf),
+         "m_t_scale": (1e-3, math.inf), "R_scale": (1e-3, math.inf), "dq_t0": (-5.0, 5.0), "dq_l0": (-5.0, 5.0)}
+"""Allowed values of each key (a target must also be less than the liquid in the tank)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One pouring task: the plant, the controller's model, the target [kg] and the initial state row."""
+
+    values: dict
+    plant: PourParams
+    nominal: PourParams
+    target_mass: float
+    q_dt: float
+    """The tank angle [rad] that pours the target on the nominal model at rest (eq. (5))."""
+    x0: np.ndarray
+
+
+def check_values(values: dict, where: str) -> None:
+    """Raise ValueError/TypeError naming the key if a scenario value is unknown or out of range."""
+    unknown = sorted(set(values) - set(KEYS))
+    if unknown:
+        raise ValueError(f"{where}: unknown scenario key(s) {unknown}; allowed: {list(KEYS)}")
+    for k, v in values.items():
+        lo, hi = VALID[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not lo <= v <= hi:
+            raise ValueError(f"{where}: {k} = {v!r} must be a number in [{lo}, {hi}]")
+
+
+def check_ranges(ranges: dict, where: str = "randomize") -> dict:
+    """Validate a randomisation: {key: (low, high)} with low <= high inside the allowed range."""
+    unknown = sorted(set(ranges) - set(KEYS))
+    if unknown:
+        raise ValueError(f"{where}: unknown scenario key(s) {unknown}; allowed: {list(KEYS)}")
+    out = {}
+    for k, r in ranges.items():
+        try:
+            lo, hi = (float(v) for v in r)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}[{k!r}] = {r!r}: must be a (low, high) pair") from None
+        if not lo <= hi:
+            raise ValueError(f"{where}[{k!r}] = {r!r}: low must not exceed high")
+        check_values({k: lo}, where)
+        check_values({k: hi}, where)
+        out[k] = (lo, hi)
+    return out
+
+
+def build(values: dict, base: PourParams = PAPER) -> Scenario:
+    """The scenario for the given values (missing keys take the paper's)."""
+    check_values(values, "scenario")
+    v = {**PAPER_VALUES, **values}
+    m_p0 = base.m_p0 * v["h_s0"] / base.h_s0
+    try:
+        nominal = base.replace(h_s0=v["h_s0"], m_p0=m_p0)
+        plant = nominal.replace(c=base.c * v["c_scale"], m_t=base.m_t * v["m_t_scale"], R=base.R * v["R_scale"],
+                                m_p0=m_p0 * v["R_scale"])
+    except ValueError as e:
+        raise ValueError(f"scenario {values}: {e}") from None
+    if not v["target_mass"] < 0.95 * min(nominal.m_p0, plant.m_p0):
+        raise ValueError(f"scenario: target_mass = {v['target_mass']!r} kg must be below 95% of the liquid in the "
+                         f"tank ({0.95 * min(nominal.m_p0, plant.m_p0):.4g} kg)")
+    q_dt = tank_angle_for_mass(v["target_mass"], nominal)
+    x0 = sim.initial_state(plant, dq=(0.0, 0.0, v["dq_t0"], v["dq_l0"]))
+    return Scenario(v, plant, nominal, float(v["target_mass"]), q_dt, x0)
+
+
+def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams = PAPER) -> Scenario:
+    """Draw the keys of ``ranges`` uniformly (in KEYS order, so a seed gives one scenario); ``fixed``
+    sets others."""
+    values = dict(fixed)
+    for k in KEYS:
+        if k in ranges:
+            lo, hi = ranges[k]
+            values[k] = float(rng.uniform(lo, hi))
+    return build(values, base)
