@@ -43,7 +43,7 @@ def run(gains=PAPER_GAINS, t_end: float = 30.0, control_period: float | None = N
     if control_period is None:
         traj = sim.simulate(p, x0, K, t_end, dt=1e-3, n_sub=1, pid="continuous")
     else:
-        n_sub = max(1, int(math.ceil(control_period / 2.5e-3 - 1e-9)))
+        n_sub = max(1, int(math.ceil(control_period / 0.01 - 1e-9)))  # RK4 steps of at most 10 ms, as Pour-v0
         traj = sim.simulate(p, x0, K, t_end, dt=control_period, n_sub=n_sub, pid="sampled")
     return PaperRun(traj, p, tuple(float(g) for g in gains), float(K[sim.K_QDT]), control_period)
 
@@ -154,3 +154,41 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
     paths.append(save_figure(fig, out / "paper_overview.png", dpi=90))
     plt.close(fig)
     return paths
+
+
+def add_command(sub) -> None:
+    """``pour paper``."""
+    from pour_env.cli import positive
+
+    p = sub.add_parser("paper", help="reproduce the paper's Section 4 (Figures 3-12 and a JSON summary)")
+    p.add_argument("--out", default="out/paper", help="folder for the figures (default: out/paper)")
+    p.add_argument("--json", help="path of the JSON summary (default: OUT/paper.json)")
+    p.add_argument("--t-end", type=positive("--t-end"), default=30.0, help="simulated time [s] (default 30)")
+    p.add_argument("--gains", type=float, nargs=3, metavar=("F1", "F2", "F3"), default=PAPER_GAINS,
+                   help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)")
+    p.add_argument("--control-period", type=positive("--control-period"), default=None,
+                   help="sample the PID every this many seconds, as Pour-v0 does (default: continuous PID)")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    import time
+
+    from pour_env.files import write_json
+
+    out = pathlib.Path(args.out)
+    t0 = time.perf_counter()
+    result = run(gains=args.gains, t_end=args.t_end, control_period=args.control_period)
+    wall = time.perf_counter() - t0
+    s = summary(result)
+    s["wall_time_s"] = wall
+    paths = write_figures(result, out)
+    json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
+    write_json(json_path, s)
+    for k in ("h_s_final", "m_p_final", "eta_dot_min", "q_l_abs_max", "arm_deviation_max",
+              "q_t_settling_time", "outflow_interruptions"):
+        print(f"{k:22s} {s[k]}")
+    rep = s["paper_reported"]
+    print(f"paper reports h_s_final {rep['h_s_final']} m, m_p_final {rep['m_p_final']} kg")
+    print(f"simulated {s['t_end']:.1f} s in {wall:.3f} s; wrote {len(paths)} figures to {out}, summary to {json_path}")
+    return 0

@@ -140,7 +140,7 @@ class PourEnv(gym.Env):
     | params | PourParams or dict | None | the nominal plant (dict: overrides of Table 1) |
     | randomize | None, "default" or dict | None | scenario ranges (pour_env/scenarios.py) |
     | control_period | float | 0.01 | control period [s]; the PID is stable when sampled only below ~0.025 s |
-    | n_substeps | int | 4 | RK4 substeps per control period |
+    | n_substeps | int | 1 | RK4 steps per control period (1: 10 ms steps, within 1e-5 rad of the reference solver) |
     | frame_skip | int | 1 | control periods per agent step (action repeat) |
     | episode_time | float | 15.0 | horizon of a pid_gains episode and the time scale of obs 8 [s] |
     | mass_tolerance | float | 0.005 | success band and over-pour limit [kg] |
@@ -164,7 +164,7 @@ class PourEnv(gym.Env):
 
     def __init__(self, action_mode: str = "w3", observation: str = "measured", target_mass: float | None = None,
                  params: PourParams | dict | None = None, randomize: str | dict | None = None,
-                 control_period: float = 0.01, n_substeps: int = 4, frame_skip: int = 1,
+                 control_period: float = 0.01, n_substeps: int = 1, frame_skip: int = 1,
                  episode_time: float = 15.0, mass_tolerance: float = 0.005, w_mass: float = 1.0,
                  w_slosh: float = 1.0, w_time: float = 0.5, w_success: float = 10.0, w_failure: float = 10.0,
                  q_l_ref: float = 0.05, render_mode: str | None = None):
@@ -246,10 +246,8 @@ class PourEnv(gym.Env):
         return tank_angle_for_mass(target_mass, params)
 
     def decode_observation(self, obs) -> dict[str, np.ndarray]:
-        """Physical values of (a batch of) observations, keyed by the docstring table's names."""
-        layout = OBSERVATION_LAYOUTS[self.observation_mode] if self.action_mode == "w3" else SCENARIO_OBS
-        obs = np.asarray(obs, dtype=np.float64)
-        return {name: obs[..., k] * scale for k, (name, scale, _, _) in enumerate(layout)}
+        """Physical values of (a batch of) this env's observations (see :func:`decode_observation`)."""
+        return decode_observation(obs, self.observation_mode if self.action_mode == "w3" else "scenario")
 
     # Gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -360,6 +358,18 @@ class PourEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def decode_observation(obs, observation: str = "measured") -> dict[str, np.ndarray]:
+    """Physical values of (a batch of) observations, keyed by the docstring table's names
+    (``observation`` is "measured", "load_cell", "full", or "scenario" for pid_gains mode)."""
+    layout = SCENARIO_OBS if observation == "scenario" else OBSERVATION_LAYOUTS.get(observation)
+    if layout is None:
+        raise ValueError(f"observation = {observation!r}: must be one of {[*OBSERVATION_LAYOUTS, 'scenario']}")
+    obs = np.asarray(obs, dtype=np.float64)
+    if obs.shape[-1] != len(layout):
+        raise ValueError(f"observation has {obs.shape[-1]} entries; {observation!r} has {len(layout)}")
+    return {name: obs[..., k] * scale for k, (name, scale, _, _) in enumerate(layout)}
 
 
 def _check_number(name, value, lo, hi):

@@ -88,7 +88,7 @@ def paper_runs():
     x0 = sim.initial_state(p)
     t = np.round(np.arange(3001) * 0.01, 10)
     ref = sim.reference_solve(p, x0, 30.0, K=K, t_eval=t)
-    fast = sim.simulate(p, x0, K, 30.0, dt=0.01, n_sub=4, pid="continuous")
+    fast = sim.simulate(p, x0, K, 30.0, dt=0.01, n_sub=1, pid="continuous")  # the env default: 10 ms RK4
     return ref, fast
 
 
@@ -136,13 +136,13 @@ def test_rk4_convergence_order_is_four():
 
 
 def test_fast_energy_drift_at_default_step_is_small():
-    """Fast RK4 at the default 2.5 ms substep, no input, c = 0, tank below the rim: energy drift < 1e-9."""
+    """Fast RK4 at the default 10 ms step, no input, c = 0, tank below the rim: energy drift < 1e-7."""
     p = PAPER.replace(c=0.0)
     x0 = sim.initial_state(p, q=(-math.pi / 2 + 0.1, 0.1, 0.05, 0.1), dq=(0.0, 0.0, 0.0, 0.0))  # hanging arm
-    fast = sim.simulate(p, x0, np.zeros(sim.N_CTRL), 10.0, dt=0.01, n_sub=4, pid="open_loop")
+    fast = sim.simulate(p, x0, np.zeros(sim.N_CTRL), 10.0, dt=0.01, n_sub=1, pid="open_loop")
     assert np.all(fast.X[:, sim.HS] == p.h_s0)  # no outflow happened, so energy must be conserved
     E = _energy(fast.X, p)
-    assert np.ptp(E) / abs(E[0]) < 1e-9  # measured 2e-11 (benchmarks/physics.py prints it)
+    assert np.ptp(E) / abs(E[0]) < 1e-7  # measured 2e-8 (pour bench prints it)
 
 
 def test_mass_bookkeeping_under_random_tank_commands():
