@@ -79,9 +79,31 @@ def _stage(X, i, c, k, h, h_prev, w3, control, K, P, Pc):
 
 
 @njit(cache=True)
+def _hermite_peak(y0, dy0, y1, dy1, h):
+    """Maximum over the step of the cubic Hermite interpolant through (y0, dy0), (y1, dy1), given
+    dy0 > 0 > dy1 (exactly one stationary point inside)."""
+    d = y0 - y1
+    a = 6.0 * d + 3.0 * h * (dy0 + dy1)
+    b = -6.0 * d - h * (4.0 * dy0 + 2.0 * dy1)
+    c = h * dy0
+    if abs(a) < 1e-14 * (abs(b) + abs(c)):
+        s = -c / b
+    else:  # the stable quadratic formula; take the root inside [0, 1]
+        q = -0.5 * (b + math.copysign(math.sqrt(max(b * b - 4.0 * a * c, 0.0)), b))
+        s = q / a
+        if not 0.0 <= s <= 1.0 and q != 0.0:
+            s = c / q
+    s = min(max(s, 0.0), 1.0)
+    s2, s3 = s * s, s * s * s
+    return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * dy0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * dy1
+
+
+@njit(cache=True)
 def rk4_substep(X, i, h, w3, control, K, P, Pc):
-    """Advance env i by one RK4 step of h [s], then apply the outflow ratchet to h_s."""
+    """Advance env i by one RK4 step of h [s], then apply the outflow ratchet to h_s (at the step's
+    end, or at eta's peak inside the step, located on the cubic Hermite interpolant)."""
     h_prev = X[i, HS]
+    eta0, deta0 = X[i, QL] - X[i, QT], X[i, DQL] - X[i, DQT]
     zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     k1 = _stage(X, i, 0.0, zero, h, h_prev, w3, control, K, P, Pc)
     k2 = _stage(X, i, 0.5, k1, h, h_prev, w3, control, K, P, Pc)
@@ -91,7 +113,11 @@ def rk4_substep(X, i, h, w3, control, K, P, Pc):
         X[i, j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     X[i, Z] += h / 6.0 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
     X[i, EFFORT] += h / 6.0 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
-    X[i, HS] = min(h_prev, rim_level(X[i, QL] - X[i, QT], P[I_RT], P[I_HT])[0])
+    eta1, deta1 = X[i, QL] - X[i, QT], X[i, DQL] - X[i, DQT]
+    eta_max = eta1
+    if deta0 > 0.0 and deta1 < 0.0:  # eta peaked inside the step: pour up to the peak, not the endpoint
+        eta_max = max(eta1, _hermite_peak(eta0, deta0, eta1, deta1, h))
+    X[i, HS] = min(h_prev, rim_level(eta_max, P[I_RT], P[I_HT])[0])
 
 
 @njit(cache=True)
