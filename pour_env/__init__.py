@@ -17,6 +17,7 @@ MAX_EPISODE_STEPS = 1500
 """15 s at the default 10 ms control period."""
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point="pour_env.env:PourEnv", max_episode_steps=MAX_EPISODE_STEPS)
+    register(id=ENV_ID, entry_point="pour_env.env:PourEnv", vector_entry_point="pour_env.vector:PourVectorEnv",
+             max_episode_steps=MAX_EPISODE_STEPS)
 
 __all__ = ["ENV_ID", "PAPER", "PourParams", "__version__"]

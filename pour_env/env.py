@@ -197,30 +197,32 @@ class PourEnv(gym.Env):
         self._task_row = np.zeros(task.N_TASK)
         self._task_row[[task.T_TOL, task.T_W_MASS, task.T_W_SLOSH, task.T_W_TIME, task.T_W_SUCCESS, task.T_W_FAILURE,
                         task.T_QL_REF, task.T_FLOW_TOL, task.T_RATE_TOL, task.T_QL_TOL, task.T_DT, task.T_NSUB,
-                        task.T_REPEAT]] = [mass_tolerance, w_mass, w_slosh, w_time, w_success, w_failure, q_l_ref,
-                                           1e-3, 0.02, 0.01, self.control_period, self.n_substeps, self.frame_skip]
-
+                        task.T_REPEAT, task.T_EPISODE_TIME]] = [
+            mass_tolerance, w_mass, w_slosh, w_time, w_success, w_failure, q_l_ref, 1e-3, 0.02, 0.01,
+            self.control_period, self.n_substeps, self.frame_skip, self.episode_time]
         if action_mode == "w3":
             self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+            self._obs_code = {"measured": task.OBS_MEASURED, "load_cell": task.OBS_LOAD_CELL,
+                              "full": task.OBS_FULL}[observation]
             layout = OBSERVATION_LAYOUTS[observation]
         else:
             self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+            self._obs_code = task.OBS_SCENARIO
             layout = SCENARIO_OBS
         self._obs_scale = np.array([s for _, s, _, _ in layout])
-        self._obs_low = np.array([lo for *_, lo, _ in layout], dtype=np.float32)
-        self._obs_high = np.array([hi for *_, hi in layout], dtype=np.float32)
-        self.observation_space = spaces.Box(self._obs_low, self._obs_high, dtype=np.float32)
-        self._terms = np.zeros(task.N_TERMS)
+        self._obs_low = np.array([lo for *_, lo, _ in layout])
+        self._obs_high = np.array([hi for *_, hi in layout])
+        self.observation_space = spaces.Box(self._obs_low.astype(np.float32), self._obs_high.astype(np.float32),
+                                            dtype=np.float32)
         self._renderer = None
         self.scenario: scenarios.Scenario | None = None
-        self._X = np.zeros((1, sim.N_STATE))
+        self._b = Batch(1, self)
 
     # Public maps between normalised actions and physical values -------------------
     @staticmethod
     def action_to_w3(action) -> np.ndarray:
-        """Normalised action in [-1, 1] -> w3 [rad] (affine onto W3_RANGE)."""
-        lo, hi = W3_RANGE
-        return lo + (np.asarray(action, dtype=np.float64) + 1.0) * 0.5 * (hi - lo)
+        """Normalised action in [-1, 1] -> w3 [rad] (affine onto W3_RANGE; not clipped)."""
+        return task.action_to_w3(np.asarray(action, dtype=np.float64), *W3_RANGE)
 
     @staticmethod
     def w3_to_action(w3) -> np.ndarray:
@@ -252,94 +254,53 @@ class PourEnv(gym.Env):
     # Gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        self.scenario = self.draw_scenario(self.np_random, options)
+        b = self._b
+        b.load(0, self.scenario)
+        b.observe(0)
+        if self.render_mode == "human":
+            self.render()
+        return b.obs[0].copy(), b.info(0)
+
+    def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> scenarios.Scenario:
+        """The next episode's scenario: ``options`` fixes values, ``randomize`` draws the rest from rng."""
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"options must be a dict of scenario values, got {type(options).__name__}")
         explicit = dict(options or {})
         scenarios.check_values(explicit, "reset(options)")
         ranges = {k: r for k, r in self.randomize.items() if k not in explicit}
-        self.scenario = scenarios.sample(self.np_random, ranges, {**self.fixed_values, **explicit}, self.base_params)
-        s = self.scenario
-        self._X = s.x0[None, :].copy()
-        self._P = s.plant.as_array()[None, :]
-        self._Pc = s.nominal.as_array()[None, :]
-        self._K = sim.controller_row(s.nominal, s.q_dt, (0.0, 0.0, 0.0))[None, :]
-        self._T = self._task_row.copy()[None, :]
-        self._T[0, task.T_TARGET] = s.target_mass
-        self._time = 0.0
-        self._prev_action = 0.0
-        self._status = task.RUNNING
-        self._outflowing = bool(s.x0[sim.DQL] > s.x0[sim.DQT])
-        self._terms[:] = 0.0
-        if self.render_mode == "human":
-            self.render()
-        return self._observation(), self._info()
+        return scenarios.sample(rng, ranges, {**self.fixed_values, **explicit}, self.base_params)
 
     def step(self, action):
         if self.scenario is None:
             raise RuntimeError("call reset() before step()")
-        a = _check_action(action, self.action_space.shape)
-        a = np.clip(a, -1.0, 1.0)
+        b = self._b
         if self.action_mode == "w3":
-            h_before = self._X[0, sim.HS]
-            w3 = float(self.action_to_w3(a[0]))
-            self._status = task.control_step(self._X, 0, w3, self._K, self._P, self._Pc, self._T, self._terms)
-            self._outflowing = bool(self._X[0, sim.HS] < h_before)
-            self._time += self.step_time
-            self._prev_action = float(a[0])
-            reward = float(self._terms.sum())
-            info = self._info()
+            (status, reward, poured, h_s, eta, q_l, time, flowing) = task.step_w3_single(
+                _check_w3_action(action), b.X, b.K, b.P, b.Pc, b.T, b.E, b.terms, b.obs, self._obs_code,
+                self._obs_scale, self._obs_low, self._obs_high, *W3_RANGE)
+            b.status[0], b.outflowing[0] = status, flowing
+            t = b.terms[0]
+            info = {"poured_mass": poured, "target_mass": float(b.targets[0]), "h_s": h_s, "eta": eta, "q_l": q_l,
+                    "outflowing": flowing, "time": time, "status": _STATUS[status], "is_success": status == task.SUCCESS,
+                    "out_of_domain": status == task.OUT_OF_DOMAIN,
+                    "reward_terms": {"mass": t[0], "slosh": t[1], "time": t[2], "success": t[3], "failure": t[4]}}
         else:
-            self._K[0, sim.K_F1:sim.K_F3 + 1] = self.action_to_gains(a)
-            n_steps = max(1, int(round(self.episode_time / self.step_time)))
-            summary = task.rollout_pid(self._X, self._K, self._P, self._Pc, self._T, n_steps, *W3_RANGE)
-            self._status = int(summary[task.S_STATUS])
-            self._time = float(summary[task.S_STEPS] * self.step_time)
-            self._terms[:] = summary[task.S_TERMS:task.S_TERMS + task.N_TERMS]
-            self._outflowing = False
-            reward = float(summary[task.S_RETURN])
-            info = self._info()
+            a = _check_action(action, self.action_space.shape)
+            summary = b.rollout_gains(0, self.action_to_gains(np.clip(a, -1.0, 1.0)))
+            info = b.info(0)
             info.update(task.summary_dict(summary, self.step_time))
-            info["gains"] = self._K[0, sim.K_F1:sim.K_F3 + 1].copy()
-        terminated = self._status != task.RUNNING or self.action_mode == "pid_gains"
+            info["gains"] = b.K[0, sim.K_F1:sim.K_F3 + 1].copy()
+            reward = float(summary[task.S_RETURN])
+        terminated = b.status[0] != task.RUNNING or self.action_mode == "pid_gains"
         if self.render_mode == "human":
             self.render()
-        return self._observation(), reward, bool(terminated), False, info
-
-    def _observation(self) -> np.ndarray:
-        s, x = self.scenario, self._X[0]
-        if self.action_mode == "pid_gains":
-            v = s.values
-            phys = [s.target_mass / s.plant.m_p0, s.plant.h_s0 / s.plant.h_t, v["c_scale"], v["m_t_scale"],
-                    v["R_scale"]]
-        else:
-            k = self._K[0]
-            phys = [x[sim.Q1] - k[sim.K_QD1], x[sim.Q2] - k[sim.K_QD2], x[sim.QT], x[sim.DQ1], x[sim.DQ2],
-                    x[sim.DQT], s.q_dt - x[sim.QT], s.target_mass / s.nominal.m_p0, self._time / self.episode_time,
-                    self._prev_action]
-            if self.observation_mode != "measured":
-                phys.append(self._poured() / s.plant.m_p0)
-            if self.observation_mode == "full":
-                phys += [x[sim.QL], x[sim.DQL], x[sim.HS] / s.plant.h_s0]
-        obs = np.asarray(phys) / self._obs_scale
-        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
-
-    def _poured(self) -> float:
-        return float(task.poured_mass(self._X, 0, self._P[0]))
-
-    def _info(self) -> dict[str, Any]:
-        x = self._X[0]
-        return {
-            "poured_mass": self._poured(), "target_mass": self.scenario.target_mass, "h_s": float(x[sim.HS]),
-            "eta": float(x[sim.QL] - x[sim.QT]), "q_l": float(x[sim.QL]), "outflowing": self._outflowing,
-            "time": self._time, "status": _STATUS[self._status], "is_success": self._status == task.SUCCESS,
-            "out_of_domain": self._status == task.OUT_OF_DOMAIN,
-            "reward_terms": dict(zip(task.TERM_NAMES, self._terms.tolist())),  # pid_gains: episode sums
-        }
+        return b.obs[0].copy(), reward, bool(terminated), False, info
 
     @property
     def state(self) -> np.ndarray:
         """The simulator's state row (a copy; layout in pour_env/sim.py), SI units."""
-        return self._X[0].copy()
+        return self._b.X[0].copy()
 
     def render(self):
         if self.render_mode is None:
@@ -352,12 +313,78 @@ class PourEnv(gym.Env):
 
             self._renderer = PourRenderer(self.scenario.plant, self.render_mode, self.metadata["render_fps"])
         self._renderer.params = self.scenario.plant
-        return self._renderer.draw(self._X[0], self.scenario.target_mass, self._poured(), self._outflowing, self._time)
+        b = self._b
+        return self._renderer.draw(b.X[0], self.scenario.target_mass, b.poured(0), bool(b.outflowing[0]),
+                                   float(b.E[0, task.E_TIME]))
 
     def close(self):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class Batch:
+    """The arrays of N envs that the compiled kernels step (rows are envs), configured like ``env``."""
+
+    def __init__(self, n: int, env: PourEnv):
+        self.env = env
+        self.X = np.zeros((n, sim.N_STATE))
+        self.K = np.zeros((n, sim.N_CTRL))
+        self.P = np.tile(env.base_params.as_array(), (n, 1))
+        self.Pc = self.P.copy()
+        self.T = np.tile(env._task_row, (n, 1))
+        self.E = np.zeros((n, task.N_EPISODE))
+        self.terms = np.zeros((n, task.N_TERMS))
+        self.status = np.zeros(n, dtype=np.int64)
+        self.outflowing = np.zeros(n, dtype=bool)
+        self.obs = np.zeros((n, env.observation_space.shape[0]), dtype=np.float32)
+        self.targets = np.zeros(n)
+
+    def load(self, i: int, s: scenarios.Scenario) -> None:
+        """Start env i on scenario s."""
+        self.X[i] = s.x0
+        self.P[i] = s.plant.as_array()
+        self.Pc[i] = s.nominal.as_array()
+        self.K[i] = sim.controller_row(s.nominal, s.q_dt, (0.0, 0.0, 0.0))
+        self.T[i, task.T_TARGET] = s.target_mass
+        self.targets[i] = s.target_mass
+        self.E[i] = 0.0
+        self.terms[i] = 0.0
+        self.status[i] = task.RUNNING
+        self.outflowing[i] = s.x0[sim.DQL] > s.x0[sim.DQT]
+
+    def observe(self, i: int) -> None:
+        env = self.env
+        task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, env._obs_code, env._obs_scale,
+                     env._obs_low, env._obs_high, self.obs[i])
+
+    def poured(self, i: int) -> float:
+        return float(task.poured_mass(self.X, i, self.P[i]))
+
+    def rollout_gains(self, i: int, gains) -> np.ndarray:
+        """Run env i's whole episode under the sampled PID with ``gains``; returns the summary row."""
+        env = self.env
+        self.K[i, sim.K_F1:sim.K_F3 + 1] = gains
+        n_steps = max(1, int(round(env.episode_time / env.step_time)))
+        r = slice(i, i + 1)  # views: the rollout writes env i's final state in place
+        summary = task.rollout_pid(self.X[r], self.K[r], self.P[r], self.Pc[r], self.T[r], n_steps, *W3_RANGE)
+        self.status[i] = int(summary[task.S_STATUS])
+        self.E[i, task.E_TIME] = summary[task.S_STEPS] * env.step_time
+        self.terms[i] = summary[task.S_TERMS:task.S_TERMS + task.N_TERMS]
+        self.outflowing[i] = False
+        self.observe(i)
+        return summary
+
+    def info(self, i: int) -> dict[str, Any]:
+        x = self.X[i]
+        status = int(self.status[i])
+        return {
+            "poured_mass": self.poured(i), "target_mass": float(self.targets[i]), "h_s": float(x[sim.HS]),
+            "eta": float(x[sim.QL] - x[sim.QT]), "q_l": float(x[sim.QL]), "outflowing": bool(self.outflowing[i]),
+            "time": float(self.E[i, task.E_TIME]), "status": _STATUS[status], "is_success": status == task.SUCCESS,
+            "out_of_domain": status == task.OUT_OF_DOMAIN,
+            "reward_terms": dict(zip(task.TERM_NAMES, self.terms[i].tolist())),  # pid_gains: episode sums
+        }
 
 
 def decode_observation(obs, observation: str = "measured") -> dict[str, np.ndarray]:
@@ -376,6 +403,17 @@ def _check_number(name, value, lo, hi):
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
             or not math.isfinite(value) or not lo <= value <= hi:
         raise ValueError(f"{name} = {value!r}: must be a finite number in [{lo}, {hi}]")
+
+
+def _check_w3_action(action) -> float:
+    """The w3-mode action as a float; ValueError if it is not one finite number (shape (1,) or scalar)."""
+    if type(action) is np.ndarray and action.shape == (1,):
+        v = float(action[0])
+    else:
+        v = float(_check_action(action, (1,))[0])
+    if not math.isfinite(v):
+        raise ValueError(f"action [{v}] contains NaN or inf")
+    return v
 
 
 def _check_action(action, shape) -> np.ndarray:

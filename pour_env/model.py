@@ -25,7 +25,7 @@ from pour_env.params import PourParams, pendulum_length, rim_level
 
 # Indices into P = PourParams.as_array().
 _IDX = {name: i for i, name in enumerate(PourParams.field_names())}
-I_RT, I_HT, I_HS0, I_MP0, I_C = _IDX["R"], _IDX["h_t"], _IDX["h_s0"], _IDX["m_p0"], _IDX["c"]
+I_RT, I_HT, I_HS0, I_MP0, I_C, I_MT = _IDX["R"], _IDX["h_t"], _IDX["h_s0"], _IDX["m_p0"], _IDX["c"], _IDX["m_t"]
 
 
 @njit(cache=True)

@@ -19,15 +19,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, vectorize
 
-from pour_env.model import I_HS0, I_HT, I_MP0, I_RT
+from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT
 from pour_env.params import critical_angle
-from pour_env.sim import DQ1, DQ2, DQL, DQT, EFFORT, HOLD_W3, HS, N_STATE, QL, QT, Z, _advance_one, pid_sample
+from pour_env.sim import DQ1, DQ2, DQL, DQT, EFFORT, HOLD_W3, HS, K_QD1, K_QD2, K_QDT, N_STATE, Q1, Q2, QL, QT, Z, \
+    _advance_one, pid_sample
 
-N_TASK = 14
+N_TASK = 15
 (T_TARGET, T_TOL, T_W_MASS, T_W_SLOSH, T_W_TIME, T_W_SUCCESS, T_W_FAILURE, T_QL_REF,
- T_FLOW_TOL, T_RATE_TOL, T_QL_TOL, T_DT, T_NSUB, T_REPEAT) = range(N_TASK)
+ T_FLOW_TOL, T_RATE_TOL, T_QL_TOL, T_DT, T_NSUB, T_REPEAT, T_EPISODE_TIME) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Episode status codes returned by :func:`control_step`."""
@@ -176,3 +177,96 @@ def summary_dict(row, step_time: float) -> dict:
             "outflow_interruptions": int(row[S_INTERRUPTIONS]), "eta_dot_min": float(row[S_ETA_DOT_MIN]),
             "success": status == SUCCESS,
             "episode_reward_terms": dict(zip(TERM_NAMES, (float(v) for v in row[S_TERMS:S_TERMS + N_TERMS])))}
+
+
+# Observations and actions, shared by the scalar and the vector env ---------------------
+
+OBS_MEASURED, OBS_LOAD_CELL, OBS_FULL, OBS_SCENARIO = 0, 1, 2, 3
+N_EPISODE = 2
+E_TIME, E_PREV_ACTION = range(N_EPISODE)
+"""Per-env episode row: elapsed time [s], previous (clipped) normalised action."""
+
+
+@vectorize(["float64(float64, float64, float64)"], cache=True)
+def action_to_w3(action, w3_lo, w3_hi):
+    """Normalised action in [-1, 1] -> w3 [rad], affine onto [w3_lo, w3_hi] (no clipping)."""
+    return w3_lo + (action + 1.0) * 0.5 * (w3_hi - w3_lo)
+
+
+@njit(cache=True)
+def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
+    """Write env i's observation (layout ``mode``; tables in PourEnv's docstring) into out (float32)."""
+    Pi, Pci = P[i], Pc[i]
+    n = 0
+    if mode == OBS_SCENARIO:
+        out[0] = TASK[i, T_TARGET] / Pi[I_MP0]
+        out[1] = Pi[I_HS0] / Pi[I_HT]
+        out[2] = Pi[I_C] / Pci[I_C] if Pci[I_C] > 0.0 else 1.0
+        out[3] = Pi[I_MT] / Pci[I_MT]
+        out[4] = Pi[I_RT] / Pci[I_RT]
+        n = 5
+    else:
+        out[0] = X[i, Q1] - K[i, K_QD1]
+        out[1] = X[i, Q2] - K[i, K_QD2]
+        out[2] = X[i, QT]
+        out[3] = X[i, DQ1]
+        out[4] = X[i, DQ2]
+        out[5] = X[i, DQT]
+        out[6] = K[i, K_QDT] - X[i, QT]
+        out[7] = TASK[i, T_TARGET] / Pci[I_MP0]
+        out[8] = E[i, E_TIME] / TASK[i, T_EPISODE_TIME]
+        out[9] = E[i, E_PREV_ACTION]
+        n = 10
+        if mode >= OBS_LOAD_CELL:
+            out[10] = poured_mass(X, i, Pi) / Pi[I_MP0]
+            n = 11
+        if mode == OBS_FULL:
+            out[11] = X[i, QL]
+            out[12] = X[i, DQL]
+            out[13] = X[i, HS] / Pi[I_HS0]
+            n = 14
+    for j in range(n):
+        out[j] = min(max(out[j] / scale[j], low[j]), high[j])
+
+
+@njit(cache=True)
+def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
+    """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
+    a = min(max(action, -1.0), 1.0)
+    status = control_step(X, i, action_to_w3(a, w3_lo, w3_hi), K, P, Pc, TASK, terms)
+    E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
+    E[i, E_PREV_ACTION] = a
+    return status
+
+
+@njit(cache=True)
+def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
+    status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi)
+    observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs[i])
+
+
+@njit(cache=True)
+def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
+    """w3-mode agent step of every env (rows), writing status, reward terms and observations."""
+    for i in range(X.shape[0]):
+        _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi)
+
+
+@njit(cache=True, parallel=True)
+def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
+    """:func:`step_w3_batch` spread over threads."""
+    for i in prange(X.shape[0]):
+        _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi)
+
+
+@njit(cache=True)
+def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, high, w3_lo, w3_hi):
+    """The scalar env's w3 step in one compiled call: returns (status, reward, poured_mass [kg],
+    h_s [m], eta [rad], q_l [rad], time [s], outflowing)."""
+    h_before = X[0, HS]
+    status = act_w3(X, 0, action, K, P, Pc, TASK, E, terms[0], w3_lo, w3_hi)
+    observe(X, 0, K, P, Pc, TASK, E, mode, scale, low, high, obs[0])
+    t = terms[0]
+    reward = t[0] + t[1] + t[2] + t[3] + t[4]
+    return (status, reward, poured_mass(X, 0, P[0]), X[0, HS], X[0, QL] - X[0, QT], X[0, QL], E[0, E_TIME],
+            X[0, HS] < h_before)
