@@ -28,7 +28,7 @@ def positive(name):
     return parse
 
 
-COMMANDS = ["baselines.paper"]
+COMMANDS = ["baselines.paper", "agents.train", "benchmarks.bench"]
 """Modules that each define ``add_command(subparsers)``: one per subcommand, in help order."""
 
 

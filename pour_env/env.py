@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from pour_env import scenarios, sim, task
 from pour_env.control import PAPER_GAINS
+from pour_env.model import I_HS0, I_MP0
 from pour_env.params import PAPER, PourParams
 
 W3_RANGE = (-1.5, 0.1)
@@ -116,7 +117,8 @@ class PourEnv(gym.Env):
     + w_success [success] - w_failure [over-pour or out of domain]``;
     each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``.
     In pid_gains mode the reward is the sum of the rewards the sampled PID would
-    collect step by step in w3 mode on the same scenario.
+    collect step by step in w3 mode on the same scenario, and ``info["reward_terms"]``
+    holds each term's episode sum (they add up to the reward to rounding, ~1e-13).
 
     ## Starting State
     The paper's Section 4 (``randomize=None``): surface at the rim, q_t = -eta_c0,
@@ -136,7 +138,7 @@ class PourEnv(gym.Env):
     |------|------|---------|---------|
     | action_mode | str | "w3" | "w3" or "pid_gains" |
     | observation | str | "measured" | "measured", "load_cell" or "full" |
-    | target_mass | float | 0.3655 | liquid to pour [kg] (unless randomised) |
+    | target_mass | float | None | liquid to pour [kg]; None: the paper's 0.3655 kg, or drawn with ``randomize``; a number fixes it even when randomising |
     | params | PourParams or dict | None | the nominal plant (dict: overrides of Table 1) |
     | randomize | None, "default" or dict | None | scenario ranges (pour_env/scenarios.py) |
     | control_period | float | 0.01 | control period [s]; the PID is stable when sampled only below ~0.025 s |
@@ -148,7 +150,7 @@ class PourEnv(gym.Env):
     | w_slosh | float | 1.0 | weight of (q_l / q_l_ref)^2 [1/s] |
     | w_time | float | 0.5 | weight of elapsed time [1/s] |
     | w_success | float | 10.0 | bonus on success |
-    | w_failure | float | 10.0 | penalty on over-pour or leaving the domain |
+    | w_failure | float | 25.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_time) * 15 s an episode can still cost, so ending early never pays) |
     | q_l_ref | float | 0.05 | sloshing angle that costs w_slosh per second [rad] |
     | render_mode | str | None | "human" or "rgb_array" |
 
@@ -166,7 +168,7 @@ class PourEnv(gym.Env):
                  params: PourParams | dict | None = None, randomize: str | dict | None = None,
                  control_period: float = 0.01, n_substeps: int = 1, frame_skip: int = 1,
                  episode_time: float = 15.0, mass_tolerance: float = 0.005, w_mass: float = 1.0,
-                 w_slosh: float = 1.0, w_time: float = 0.5, w_success: float = 10.0, w_failure: float = 10.0,
+                 w_slosh: float = 1.0, w_time: float = 0.5, w_success: float = 10.0, w_failure: float = 25.0,
                  q_l_ref: float = 0.05, render_mode: str | None = None):
         if action_mode not in ("w3", "pid_gains"):
             raise ValueError(f"action_mode = {action_mode!r}: must be 'w3' or 'pid_gains'")
@@ -180,6 +182,7 @@ class PourEnv(gym.Env):
         self.fixed_values = {}
         if target_mass is not None:
             scenarios.check_values({"target_mass": target_mass}, "target_mass")
+            scenarios.build({"target_mass": target_mass}, self.base_params)  # feasible in this tank?
             self.fixed_values["target_mass"] = float(target_mass)
         for name, value, lo, hi in [("control_period", control_period, 1e-4, 0.1), ("episode_time", episode_time, 0.01, 1e4),
                                     ("mass_tolerance", mass_tolerance, 1e-6, 1.0), ("q_l_ref", q_l_ref, 1e-4, 1.0)]:
@@ -193,6 +196,9 @@ class PourEnv(gym.Env):
         self.control_period, self.n_substeps, self.frame_skip = float(control_period), int(n_substeps), int(frame_skip)
         self.episode_time = float(episode_time)
         self.step_time = self.control_period * self.frame_skip
+        self.episode_steps = max(1, int(round(self.episode_time / self.step_time)))
+        """Agent steps in ``episode_time``: the pid_gains horizon, and the time limit the SB3 adapter and the
+        evaluation use."""
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.step_time}
         self._task_row = np.zeros(task.N_TASK)
         self._task_row[[task.T_TOL, task.T_W_MASS, task.T_W_SLOSH, task.T_W_TIME, task.T_W_SUCCESS, task.T_W_FAILURE,
@@ -268,8 +274,9 @@ class PourEnv(gym.Env):
             raise TypeError(f"options must be a dict of scenario values, got {type(options).__name__}")
         explicit = dict(options or {})
         scenarios.check_values(explicit, "reset(options)")
-        ranges = {k: r for k, r in self.randomize.items() if k not in explicit}
-        return scenarios.sample(rng, ranges, {**self.fixed_values, **explicit}, self.base_params)
+        fixed = {**self.fixed_values, **explicit}
+        ranges = {k: r for k, r in self.randomize.items() if k not in fixed}
+        return scenarios.sample(rng, ranges, fixed, self.base_params)
 
     def step(self, action):
         if self.scenario is None:
@@ -361,11 +368,15 @@ class Batch:
     def poured(self, i: int) -> float:
         return float(task.poured_mass(self.X, i, self.P[i]))
 
+    def poured_all(self) -> np.ndarray:
+        """Poured mass of every env [kg], eq. (1)."""
+        return self.P[:, I_MP0] * (1.0 - self.X[:, sim.HS] / self.P[:, I_HS0])
+
     def rollout_gains(self, i: int, gains) -> np.ndarray:
         """Run env i's whole episode under the sampled PID with ``gains``; returns the summary row."""
         env = self.env
         self.K[i, sim.K_F1:sim.K_F3 + 1] = gains
-        n_steps = max(1, int(round(env.episode_time / env.step_time)))
+        n_steps = env.episode_steps
         r = slice(i, i + 1)  # views: the rollout writes env i's final state in place
         summary = task.rollout_pid(self.X[r], self.K[r], self.P[r], self.Pc[r], self.T[r], n_steps, *W3_RANGE)
         self.status[i] = int(summary[task.S_STATUS])

@@ -14,15 +14,19 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from pour_env import MAX_EPISODE_STEPS
 from pour_env.vector import PourVectorEnv
 
 
 class PourSB3VecEnv(VecEnv):
     """``num_envs`` Pour-v0 envs (PourEnv keyword arguments) in one batched SB3 VecEnv."""
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = MAX_EPISODE_STEPS, **kwargs: Any):
-        self.venv = PourVectorEnv(num_envs, max_episode_steps=max_episode_steps, **kwargs)
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any):
+        """``max_episode_steps=None`` truncates after the env's ``episode_time`` (15 s by default),
+        whatever the frame_skip."""
+        self.venv = PourVectorEnv(num_envs, **kwargs)
+        if max_episode_steps is None:
+            max_episode_steps = self.venv.env.episode_steps
+        self.venv.max_episode_steps = max_episode_steps
         self.env_kwargs = dict(kwargs)
         super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions = None

@@ -11,7 +11,7 @@ and ``"default"`` means :data:`DEFAULT_RANGES`.
 | h_s0 | initial level (known to the controller) | m | 0.12 - 0.15 |
 | c_scale | plant viscosity c / nominal | - | 0.5 - 2 |
 | m_t_scale | plant tank mass / nominal | - | 0.8 - 1.2 |
-| R_scale | plant tank width / nominal | - | 0.9 - 1.1 |
+| R_scale | plant tank width / nominal | - | 1 (not randomised by default) |
 | dq_t0 | initial tank rate | rad/s | -pi/8 - 0 |
 | dq_l0 | initial surface rate | rad/s | -pi/8 - pi/8 |
 
@@ -42,9 +42,11 @@ PAPER_VALUES = {"target_mass": PAPER_TARGET_MASS, "h_s0": PAPER.h_s0, "c_scale":
 """The paper's Section 4 scenario in scenario keys."""
 
 DEFAULT_RANGES = {"target_mass": (0.15, 0.8), "h_s0": (0.12, 0.15), "c_scale": (0.5, 2.0),
-                  "m_t_scale": (0.8, 1.2), "R_scale": (0.9, 1.1), "dq_t0": (-math.pi / 8, 0.0),
-                  "dq_l0": (-math.pi / 8, math.pi / 8)}
-KEYS = tuple(DEFAULT_RANGES)
+                  "m_t_scale": (0.8, 1.2), "dq_t0": (-math.pi / 8, 0.0), "dq_l0": (-math.pi / 8, math.pi / 8)}
+"""The default randomisation. The tank width is left out: it changes the rim geometry, hence the
+angle that pours a given mass, and without a load cell no controller can tell (the width
+mismatch scenarios of the comparison measure that on purpose)."""
+KEYS = ("target_mass", "h_s0", "c_scale", "m_t_scale", "R_scale", "dq_t0", "dq_l0")
 VALID = {"target_mass": (1e-3, math.inf), "h_s0": (1e-3, math.inf), "c_scale": (0.0, math.inf),
          "m_t_scale": (1e-3, math.inf), "R_scale": (1e-3, math.inf), "dq_t0": (-5.0, 5.0), "dq_l0": (-5.0, 5.0)}
 """Allowed values of each key (a target must also be less than the liquid in the tank)."""

@@ -18,7 +18,6 @@ from gymnasium.vector.utils import batch_space
 
 from pour_env import sim, task
 from pour_env.env import W3_RANGE, Batch, PourEnv
-from pour_env.model import I_HS0, I_MP0
 
 PARALLEL_MIN_ENVS = 64
 """From this many envs on, the kernels run on all cores (numba prange); below, one thread is faster."""
@@ -134,7 +133,7 @@ class PourVectorEnv(VectorEnv):
         returns the episode returns and leaves the summaries in ``self.last_summaries``."""
         b, env = self.batch, self.env
         b.K[:, sim.K_F1:sim.K_F3 + 1] = gains
-        n_steps = max(1, int(round(env.episode_time / env.step_time)))
+        n_steps = env.episode_steps
         X0 = b.X.copy()
         summaries = task.rollout_pid_batch(b.X, b.K, b.P, b.Pc, b.T, n_steps, *W3_RANGE)
         b.status[:] = summaries[:, task.S_STATUS].astype(np.int64)
@@ -151,7 +150,7 @@ class PourVectorEnv(VectorEnv):
         b = self.batch
         X = b.X
         values = {
-            "poured_mass": b.P[:, I_MP0] * (1.0 - X[:, sim.HS] / b.P[:, I_HS0]), "target_mass": b.targets.copy(),
+            "poured_mass": b.poured_all(), "target_mass": b.targets.copy(),
             "h_s": X[:, sim.HS].copy(), "eta": X[:, sim.QL] - X[:, sim.QT], "q_l": X[:, sim.QL].copy(),
             "outflowing": b.outflowing.copy(), "time": b.E[:, task.E_TIME].copy(),
             "is_success": b.status == task.SUCCESS, "overpour": b.status == task.OVERPOUR,

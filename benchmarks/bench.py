@@ -1,0 +1,174 @@
+"""``pour bench``: speed and memory of Pour-v0 next to Gymnasium's own envs, measured back to back.
+
+Figures: single-env steps/s through ``gym.make`` (random actions pre-sampled for
+every env alike) next to Acrobot-v1 and Pendulum-v1; PourVectorEnv env-steps/s at
+N = 1, 64, 1024 next to CartPoleVectorEnv; batched pid_gains episodes per second;
+the reference solver's real-time factor; the fast integrator's energy drift;
+memory per env; the cold start of a new process.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+VECTOR_SIZES = (1, 64, 1024)
+
+
+def _steps_per_s(env, n_steps: int, seed: int = 0) -> float:
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(n_steps)]
+    for a in actions[:200]:  # warm-up (compilation, caches)
+        _, _, te, tr, _ = env.step(a)
+        if te or tr:
+            env.reset()
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, te, tr, _ = env.step(a)
+        if te or tr:
+            env.reset()
+    return n_steps / (time.perf_counter() - t0)
+
+
+def _vector_steps_per_s(venv, n_calls: int, seed: int = 0) -> float:
+    venv.reset(seed=seed)
+    venv.action_space.seed(seed)
+    actions = [venv.action_space.sample() for _ in range(n_calls)]
+    for a in actions[:5]:
+        venv.step(a)
+    t0 = time.perf_counter()
+    for a in actions:
+        venv.step(a)
+    return n_calls * venv.num_envs / (time.perf_counter() - t0)
+
+
+def _rss_mb() -> float:
+    import psutil
+
+    return psutil.Process().memory_info().rss / 2**20
+
+
+def _cold_start() -> dict:
+    code = ("import time; t0 = time.perf_counter(); import gymnasium as gym, numpy as np, pour_env; "
+            "env = gym.make('Pour-v0'); env.reset(seed=0); t1 = time.perf_counter(); "
+            "env.step(np.zeros(1, np.float32)); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ)
+    import_s, first_step_s = (float(v) for v in out.stdout.split())
+    return {"import_and_reset_s": import_s, "first_step_s": first_step_s, "total_s": import_s + first_step_s}
+
+
+def run(quick: bool = False) -> dict:
+    import gymnasium as gym
+    from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+
+    import pour_env  # noqa: F401  (registers Pour-v0)
+    from baselines.paper import paper_controller_row
+    from pour_env import model, sim
+    from pour_env.params import PAPER
+    from pour_env.vector import PourVectorEnv
+
+    n_single = 5_000 if quick else 30_000
+    res: dict = {"quick": quick}
+    res["single_steps_per_s"] = _steps_per_s(gym.make("Pour-v0"), n_single)
+    res["acrobot_steps_per_s"] = _steps_per_s(gym.make("Acrobot-v1"), n_single)
+    res["pendulum_steps_per_s"] = _steps_per_s(gym.make("Pendulum-v1"), n_single)
+    step_time = 0.01
+    res["single_sim_s_per_wall_s"] = res["single_steps_per_s"] * step_time
+
+    res["vector_steps_per_s"], res["cartpole_vector_steps_per_s"] = {}, {}
+    for n in VECTOR_SIZES:
+        calls = max(20, (200_000 if not quick else 40_000) // n)
+        res["vector_steps_per_s"][str(n)] = _vector_steps_per_s(PourVectorEnv(n, max_episode_steps=1500), calls)
+        res["cartpole_vector_steps_per_s"][str(n)] = _vector_steps_per_s(CartPoleVectorEnv(n), calls)
+
+    n_pop = 256 if quick else 1024
+    venv = PourVectorEnv(n_pop, action_mode="pid_gains", randomize="default")
+    venv.reset(seed=0)
+    gains = np.tile([1.8566, 2.4191, 0.5634], (n_pop, 1))
+    venv.reset(seed=0)
+    venv.rollout_gains(gains[:4] if n_pop < 4 else gains)  # warm-up
+    venv.reset(seed=0)
+    t0 = time.perf_counter()
+    venv.rollout_gains(gains)
+    wall = time.perf_counter() - t0
+    steps = venv.last_summaries[:, 2].sum()
+    res["rollouts_per_s"] = n_pop / wall
+    res["rollout_steps_per_s"] = float(steps / wall)
+
+    p = PAPER
+    K = paper_controller_row(p)
+    x0 = sim.initial_state(p)
+    t0 = time.perf_counter()
+    sim.reference_solve(p, x0, 30.0, K=K)
+    ref_wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim.simulate(p, x0, K, 30.0, dt=0.01, n_sub=1)
+    fast_wall = time.perf_counter() - t0
+    res["reference_real_time_factor"] = 30.0 / ref_wall
+    res["paper_30s_reference_wall_s"] = ref_wall
+    res["paper_30s_fast_wall_s"] = fast_wall
+
+    pc = p.replace(c=0.0)
+    xe = sim.initial_state(pc, q=(-math.pi / 2 + 0.1, 0.1, 0.05, 0.1), dq=(0.0, 0.0, 0.0, 0.0))
+    tr = sim.simulate(pc, xe, np.zeros(sim.N_CTRL), 10.0, dt=0.01, n_sub=1, pid="open_loop")
+    E = np.array([sum(model.mechanical_energy(x[:4], x[4:8], x[sim.HS], pc)) for x in tr.X])
+    res["fast_energy_drift_rel_10s"] = float(np.ptp(E) / abs(E[0]))
+
+    before = _rss_mb()
+    big = PourVectorEnv(4096, max_episode_steps=1500)
+    big.reset(seed=0)
+    for _ in range(3):
+        big.step(big.action_space.sample())
+    res["memory_per_env_kb"] = (_rss_mb() - before) * 1024 / 4096
+    res["cold_start"] = _cold_start()
+    res["threads"] = int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))
+    return res
+
+
+def report(res: dict) -> str:
+    lines = [
+        f"single env (gym.make, random actions): {res['single_steps_per_s']:>12,.0f} steps/s "
+        f"({res['single_sim_s_per_wall_s']:,.0f} simulated s per wall s)",
+        f"  Acrobot-v1:                          {res['acrobot_steps_per_s']:>12,.0f} steps/s   "
+        f"ratio {res['single_steps_per_s'] / res['acrobot_steps_per_s']:.2f}x",
+        f"  Pendulum-v1:                         {res['pendulum_steps_per_s']:>12,.0f} steps/s   "
+        f"ratio {res['single_steps_per_s'] / res['pendulum_steps_per_s']:.2f}x",
+    ]
+    for n, v in res["vector_steps_per_s"].items():
+        c = res["cartpole_vector_steps_per_s"][n]
+        lines.append(f"PourVectorEnv N={n:>5}: {v:>12,.0f} env-steps/s ({v * 0.01:,.0f} sim s/s)   "
+                     f"CartPoleVectorEnv {c:>12,.0f}   ratio {v / c:.3f}x")
+    lines += [
+        f"pid_gains rollouts (batched, 15 s episodes): {res['rollouts_per_s']:,.0f} episodes/s "
+        f"({res['rollout_steps_per_s']:,.0f} control steps/s)",
+        f"reference solver (DOP853, rtol 1e-11): real-time factor {res['reference_real_time_factor']:.1f} "
+        f"(paper 30 s in {res['paper_30s_reference_wall_s']:.3f} s; fast path {res['paper_30s_fast_wall_s']:.4f} s)",
+        f"fast integrator energy drift (c = 0, 10 s, default 10 ms step): {res['fast_energy_drift_rel_10s']:.2e}",
+        f"memory per env (N = 4096): {res['memory_per_env_kb']:.2f} kB",
+        f"cold start (new process, cached kernels): import+reset {res['cold_start']['import_and_reset_s']:.2f} s, "
+        f"first step {res['cold_start']['first_step_s']:.3f} s",
+    ]
+    return "\n".join(lines)
+
+
+def add_command(sub) -> None:
+    p = sub.add_parser("bench", help="speed and memory of Pour-v0 next to Gymnasium's envs")
+    p.add_argument("--json", help="write the figures here")
+    p.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier figures)")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from pour_env.files import write_json
+
+    res = run(quick=args.quick)
+    print(report(res))
+    if args.json:
+        write_json(args.json, res)
+    return 0
