@@ -91,7 +91,7 @@ def make_envs(mode: str, n_envs: int, seed: int, env_kwargs: dict, normalize: bo
 
     from pour_env.sb3 import PourSB3VecEnv
 
-    kwargs = {**env_kwargs, "action_mode": mode}
+    kwargs = {**env_kwargs, "action_mode": mode}  # max_episode_steps, if given, is the adapter's own
     venv = VecMonitor(PourSB3VecEnv(n_envs, **kwargs), info_keywords=("is_success",))
     venv.seed(seed)
     if normalize:

@@ -28,7 +28,7 @@ def positive(name):
     return parse
 
 
-COMMANDS = ["baselines.paper", "agents.train", "benchmarks.bench"]
+COMMANDS = ["baselines.paper", "baselines.tune", "agents.train", "agents.evaluate", "benchmarks.compare", "benchmarks.bench"]
 """Modules that each define ``add_command(subparsers)``: one per subcommand, in help order."""
 
 

@@ -18,8 +18,8 @@ W3_RANGE = (-1.5, 0.1)
 """Physical range of the auxiliary input w3 [rad] in action_mode="w3": from slightly back-tilted
 (nothing pours) to q_t = -1.5 rad, which empties the tank to 5% of its level."""
 GAIN_LOW = np.array([0.0, 0.0, 0.0])
-GAIN_HIGH = np.array([4.0, 4.0, 2.0])
-"""Gain hyperrectangle of action_mode="pid_gains": f1 in [0, 4], f2 in [0, 4] s, f3 in [0, 2] 1/s
+GAIN_HIGH = np.array([4.0, 4.0, 4.0])
+"""Gain hyperrectangle of action_mode="pid_gains": f1 in [0, 4], f2 in [0, 4] s, f3 in [0, 4] 1/s
 (contains the paper's 1.8566, 2.4191, 0.5634)."""
 
 _STATUS = {task.RUNNING: "running", task.SUCCESS: "success", task.OVERPOUR: "overpour",
@@ -67,7 +67,7 @@ class PourEnv(gym.Env):
     |-----|---------|-----|-----|------|
     | 0   | f1      | 0   | 4   | -    |
     | 1   | f2      | 0   | 4   | s    |
-    | 2   | f3      | 0   | 2   | 1/s  |
+    | 2   | f3      | 0   | 4   | 1/s  |
 
     ## Observation Space
     A flat float32 Box; each entry is the physical value divided by a scale
@@ -113,8 +113,8 @@ class PourEnv(gym.Env):
 
     ## Rewards
     Per step of length T = control_period * frame_skip [s], from the post-step state:
-    ``r = -w_mass |m - m*| / m* T - w_slosh (q_l / q_l_ref)^2 T - w_time T
-    + w_success [success] - w_failure [over-pour or out of domain]``;
+    ``r = -w_mass |m - m*| / m* T - w_excess max(m - m*, 0) / mass_tolerance T
+    - w_slosh (q_l / q_l_ref)^2 T - w_time T + w_success [success] - w_failure [over-pour or out of domain]``;
     each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``.
     In pid_gains mode the reward is the sum of the rewards the sampled PID would
     collect step by step in w3 mode on the same scenario, and ``info["reward_terms"]``
@@ -147,10 +147,11 @@ class PourEnv(gym.Env):
     | episode_time | float | 15.0 | horizon of a pid_gains episode and the time scale of obs 8 [s] |
     | mass_tolerance | float | 0.005 | success band and over-pour limit [kg] |
     | w_mass | float | 1.0 | weight of the relative mass error [1/s] |
-    | w_slosh | float | 1.0 | weight of (q_l / q_l_ref)^2 [1/s] |
+    | w_excess | float | 1.0 | weight of the mass poured beyond the target, in units of mass_tolerance [1/s] |
+    | w_slosh | float | 4.0 | weight of (q_l / q_l_ref)^2 [1/s] |
     | w_time | float | 0.5 | weight of elapsed time [1/s] |
     | w_success | float | 10.0 | bonus on success |
-    | w_failure | float | 25.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_time) * 15 s an episode can still cost, so ending early never pays) |
+    | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
     | q_l_ref | float | 0.05 | sloshing angle that costs w_slosh per second [rad] |
     | render_mode | str | None | "human" or "rgb_array" |
 
@@ -168,7 +169,8 @@ class PourEnv(gym.Env):
                  params: PourParams | dict | None = None, randomize: str | dict | None = None,
                  control_period: float = 0.01, n_substeps: int = 1, frame_skip: int = 1,
                  episode_time: float = 15.0, mass_tolerance: float = 0.005, w_mass: float = 1.0,
-                 w_slosh: float = 1.0, w_time: float = 0.5, w_success: float = 10.0, w_failure: float = 25.0,
+                 w_excess: float = 1.0, w_slosh: float = 4.0, w_time: float = 0.5, w_success: float = 10.0,
+                 w_failure: float = 40.0,
                  q_l_ref: float = 0.05, render_mode: str | None = None):
         if action_mode not in ("w3", "pid_gains"):
             raise ValueError(f"action_mode = {action_mode!r}: must be 'w3' or 'pid_gains'")
@@ -187,7 +189,7 @@ class PourEnv(gym.Env):
         for name, value, lo, hi in [("control_period", control_period, 1e-4, 0.1), ("episode_time", episode_time, 0.01, 1e4),
                                     ("mass_tolerance", mass_tolerance, 1e-6, 1.0), ("q_l_ref", q_l_ref, 1e-4, 1.0)]:
             _check_number(name, value, lo, hi)
-        for name, value in [("w_mass", w_mass), ("w_slosh", w_slosh), ("w_time", w_time), ("w_success", w_success),
+        for name, value in [("w_mass", w_mass), ("w_excess", w_excess), ("w_slosh", w_slosh), ("w_time", w_time), ("w_success", w_success),
                             ("w_failure", w_failure)]:
             _check_number(name, value, 0.0, 1e6)
         for name, value, hi in [("n_substeps", n_substeps, 1000), ("frame_skip", frame_skip, 10000)]:
@@ -203,9 +205,9 @@ class PourEnv(gym.Env):
         self._task_row = np.zeros(task.N_TASK)
         self._task_row[[task.T_TOL, task.T_W_MASS, task.T_W_SLOSH, task.T_W_TIME, task.T_W_SUCCESS, task.T_W_FAILURE,
                         task.T_QL_REF, task.T_FLOW_TOL, task.T_RATE_TOL, task.T_QL_TOL, task.T_DT, task.T_NSUB,
-                        task.T_REPEAT, task.T_EPISODE_TIME]] = [
+                        task.T_REPEAT, task.T_EPISODE_TIME, task.T_W_EXCESS]] = [
             mass_tolerance, w_mass, w_slosh, w_time, w_success, w_failure, q_l_ref, 1e-3, 0.02, 0.01,
-            self.control_period, self.n_substeps, self.frame_skip, self.episode_time]
+            self.control_period, self.n_substeps, self.frame_skip, self.episode_time, w_excess]
         if action_mode == "w3":
             self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
             self._obs_code = {"measured": task.OBS_MEASURED, "load_cell": task.OBS_LOAD_CELL,
@@ -291,7 +293,8 @@ class PourEnv(gym.Env):
             info = {"poured_mass": poured, "target_mass": float(b.targets[0]), "h_s": h_s, "eta": eta, "q_l": q_l,
                     "outflowing": flowing, "time": time, "status": _STATUS[status], "is_success": status == task.SUCCESS,
                     "out_of_domain": status == task.OUT_OF_DOMAIN,
-                    "reward_terms": {"mass": t[0], "slosh": t[1], "time": t[2], "success": t[3], "failure": t[4]}}
+                    "reward_terms": {"mass": t[0], "excess": t[1], "slosh": t[2], "time": t[3], "success": t[4],
+                                     "failure": t[5]}}
         else:
             a = _check_action(action, self.action_space.shape)
             summary = b.rollout_gains(0, self.action_to_gains(np.clip(a, -1.0, 1.0)))

@@ -3,7 +3,9 @@
 A controller is an SB3-style ``PolicyPredictor`` acting in ``action_mode="w3"``:
 ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``
 on a batch of observations. Episodes run side by side in one
-:class:`pour_env.vector.PourVectorEnv`.
+:class:`pour_env.vector.PourVectorEnv`; a controller with a ``begin(venv)`` method
+is shown the vector env once its scenarios are drawn (a gain-scheduled PID reads
+them there, as pid_gains mode observes them).
 
 Metrics per episode (SI units):
 
@@ -75,6 +77,8 @@ def run_episodes(controller: PolicyPredictor, seeds, env_kwargs: dict | None = N
                 venv.reset_env(i, opt)
         obs = venv.batch.obs.copy()
     b = venv.batch
+    if hasattr(controller, "begin"):  # e.g. a gain-scheduled PID that reads the scenarios
+        controller.begin(venv)
     rng = np.random.default_rng([s + 7919 for s in seeds])
     poured = [b.poured_all()]
     q_l = [b.X[:, sim.QL].copy()]

@@ -123,3 +123,31 @@ def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams
             lo, hi = ranges[k]
             values[k] = float(rng.uniform(lo, hi))
     return build(values, base)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A named family of scenarios for the comparison: env arguments, and sensor noise on the
+    measured joints [rad, rad/s] (standard deviation)."""
+
+    name: str
+    description: str
+    env_kwargs: dict
+    obs_noise: float = 0.0
+
+
+SUITE = {s.name: s for s in [
+    Suite("paper", "the paper's Section 4 scenario (deterministic)", {"randomize": None}),
+    Suite("targets", "poured-mass targets 0.15-0.8 kg, otherwise the paper's plant",
+          {"randomize": {"target_mass": (0.15, 0.8)}}),
+    Suite("viscosity", "plant viscosity c x0.5-x2 (controllers designed on the nominal c)",
+          {"randomize": {"c_scale": (0.5, 2.0)}}),
+    Suite("level", "initial level 0.12-0.15 m (known to the controller)", {"randomize": {"h_s0": (0.12, 0.15)}}),
+    Suite("tank_mass", "plant tank mass +-20% (unknown to the controller)", {"randomize": {"m_t_scale": (0.8, 1.2)}}),
+    Suite("tank_width", "plant tank width +-10% (changes the rim geometry; unknown to the controller)",
+          {"randomize": {"R_scale": (0.9, 1.1)}}),
+    Suite("sensor_noise", "the default distribution with 0.005 rad (rad/s) Gaussian noise on the measured joints",
+          {"randomize": "default"}, obs_noise=0.005),
+    Suite("default", "the default randomisation (the agents' training distribution)", {"randomize": "default"}),
+]}
+"""The comparison's scenario suite (``pour compare --scenarios``)."""

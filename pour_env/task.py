@@ -6,6 +6,7 @@ The scalar env, the vector env and the batched pid_gains rollouts all call
 Reward per control step of length T [s] (weights are env keyword arguments):
 
     mass    = -w_mass  * |m_poured - m_target| / m_target * T
+    excess  = -w_excess * max(m_poured - m_target, 0) / mass_tolerance * T
     slosh   = -w_slosh * (q_l / q_l_ref)^2 * T
     time    = -w_time  * T
     success = +w_success   once, when the episode ends in success
@@ -26,15 +27,15 @@ from pour_env.params import critical_angle
 from pour_env.sim import DQ1, DQ2, DQL, DQT, EFFORT, HOLD_W3, HS, K_QD1, K_QD2, K_QDT, N_STATE, Q1, Q2, QL, QT, Z, \
     _advance_one, pid_sample
 
-N_TASK = 15
+N_TASK = 16
 (T_TARGET, T_TOL, T_W_MASS, T_W_SLOSH, T_W_TIME, T_W_SUCCESS, T_W_FAILURE, T_QL_REF,
- T_FLOW_TOL, T_RATE_TOL, T_QL_TOL, T_DT, T_NSUB, T_REPEAT, T_EPISODE_TIME) = range(N_TASK)
+ T_FLOW_TOL, T_RATE_TOL, T_QL_TOL, T_DT, T_NSUB, T_REPEAT, T_EPISODE_TIME, T_W_EXCESS) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Episode status codes returned by :func:`control_step`."""
-N_TERMS = 5
-R_MASS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE = range(N_TERMS)
-TERM_NAMES = ("mass", "slosh", "time", "success", "failure")
+N_TERMS = 6
+R_MASS, R_EXCESS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE = range(N_TERMS)
+TERM_NAMES = ("mass", "excess", "slosh", "time", "success", "failure")
 
 H_MIN_FRACTION = 0.02
 """The model's domain ends when less than this fraction of the initial level is left."""
@@ -88,6 +89,7 @@ def control_step(X, i, w3, K, P, Pc, TASK, terms):
     err = poured_mass(X, i, Pi) - target
     ql = X[i, QL] / Ti[T_QL_REF]
     terms[R_MASS] = -Ti[T_W_MASS] * abs(err) / target * step_time
+    terms[R_EXCESS] = -Ti[T_W_EXCESS] * max(err, 0.0) / Ti[T_TOL] * step_time
     terms[R_SLOSH] = -Ti[T_W_SLOSH] * ql * ql * step_time
     terms[R_TIME] = -Ti[T_W_TIME] * step_time
     if err > Ti[T_TOL]:
@@ -129,7 +131,7 @@ def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out):
     for _ in range(n_steps):
         h = X[i, HS]
         status, _ = pid_step(X, i, K, P, Pc, TASK, terms, w3_lo, w3_hi)
-        total += terms[0] + terms[1] + terms[2] + terms[3] + terms[4]
+        total += terms[0] + terms[1] + terms[2] + terms[3] + terms[4] + terms[5]
         for j in range(N_TERMS):
             out[S_TERMS + j] += terms[j]
         steps += 1
@@ -267,6 +269,6 @@ def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, h
     status = act_w3(X, 0, action, K, P, Pc, TASK, E, terms[0], w3_lo, w3_hi)
     observe(X, 0, K, P, Pc, TASK, E, mode, scale, low, high, obs[0])
     t = terms[0]
-    reward = t[0] + t[1] + t[2] + t[3] + t[4]
+    reward = t[0] + t[1] + t[2] + t[3] + t[4] + t[5]
     return (status, reward, poured_mass(X, 0, P[0]), X[0, HS], X[0, QL] - X[0, QT], X[0, QL], E[0, E_TIME],
             X[0, HS] < h_before)

@@ -146,6 +146,19 @@ class PourVectorEnv(VectorEnv):
         self.last_initial_states = X0
         return summaries[:, task.S_RETURN].copy()
 
+    def scenario_observations(self) -> np.ndarray:
+        """Each env's current scenario as pid_gains mode observes it (N x 5, float32)."""
+        from pour_env.env import SCENARIO_OBS
+
+        scale = np.array([s for _, s, _, _ in SCENARIO_OBS])
+        low = np.array([lo for *_, lo, _ in SCENARIO_OBS])
+        high = np.array([hi for *_, hi in SCENARIO_OBS])
+        out = np.zeros((self.num_envs, len(SCENARIO_OBS)), dtype=np.float32)
+        b = self.batch
+        for i in range(self.num_envs):
+            task.observe(b.X, i, b.K, b.P, b.Pc, b.T, b.E, task.OBS_SCENARIO, scale, low, high, out[i])
+        return out
+
     def _infos(self) -> dict[str, Any]:
         b = self.batch
         X = b.X

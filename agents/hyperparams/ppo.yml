@@ -21,6 +21,7 @@ Pour-v0:
     action_mode: w3
     randomize: default
     frame_skip: 5
+    max_episode_steps: 300  # 15 s at 5 x 10 ms (a gym.make argument; rl-zoo3 passes env_kwargs to gym.make)
 
 PourGains-v0:
   n_envs: 16

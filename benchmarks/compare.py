@@ -1,0 +1,275 @@
+"""``pour compare``: every controller on the same scenarios, one table and plots.
+
+Controllers are scored through one code path, :func:`pour_env.evaluation.run_episodes`:
+each is a PolicyPredictor acting in Pour-v0's w3 mode, with its own env arguments
+(e.g. the frame_skip a PPO agent was trained with). Register your own with
+:func:`register` or pass ``--controllers module:factory`` where ``factory()``
+returns a :class:`Controller`.
+
+Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
+compare.json, compare_metrics.png (bars per metric, scenario and controller),
+compare_paper_trajectories.png (q_t, q_l, poured mass and w3 of every controller
+on the paper's scenario).
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import io
+import json
+import pathlib
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from pour_env import evaluation, scenarios
+from pour_env.cli import UserError
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TUNED = ROOT / "baselines" / "tuned"
+"""Shipped ``pour tune`` results, one JSON per method (README gives the commands that wrote them)."""
+PRETRAINED = ROOT / "agents" / "pretrained"
+JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
+TABLE_METRICS = ("success", "mass_error_kg", "mass_error_pct", "overpour_kg", "q_l_abs_max", "residual_slosh",
+                 "pouring_time_s", "outflow_interruptions", "control_effort", "episode_return")
+
+
+@dataclass
+class Controller:
+    """A named controller: ``make_policy()`` returns a fresh PolicyPredictor; ``env_kwargs`` are the
+    Pour-v0 arguments it runs with (merged over the scenario's)."""
+
+    name: str
+    make_policy: Callable[[], evaluation.PolicyPredictor]
+    env_kwargs: dict = field(default_factory=dict)
+    description: str = ""
+
+
+def _pid(name: str, gains, description: str) -> Controller:
+    from baselines.policy import IDPIDPolicy
+
+    return Controller(name, lambda: IDPIDPolicy(gains=tuple(gains)), {}, description)
+
+
+def _tuned(method: str) -> Callable[[], Controller]:
+    def make() -> Controller:
+        path = TUNED / f"{method}.json"
+        if not path.exists():
+            raise UserError(f"{path} is missing (pour tune --method {method} --json {path} writes it)")
+        gains = json.loads(path.read_text())["gains"]
+        return _pid(f"{method}_pid", gains, f"PID with {method}-tuned gains {np.round(gains, 4).tolist()}")
+    return make
+
+
+def _ppo(mode: str) -> Callable[[], Controller]:
+    def make() -> Controller:
+        from agents.train import NormalizedPolicy
+
+        run = PRETRAINED / f"ppo_{mode}"
+        policy = NormalizedPolicy(run)
+        kwargs = {k: v for k, v in policy.env_kwargs.items()
+                  if k not in ("randomize", "action_mode", "max_episode_steps")}
+        if mode == "w3":
+            return Controller("ppo_w3", lambda: NormalizedPolicy(run), kwargs, "PPO setting w3 every step")
+        from baselines.policy import GainScheduledPID
+
+        return Controller("ppo_pid_gains", lambda: GainScheduledPID(NormalizedPolicy(run)), kwargs,
+                          "PID with gains chosen per scenario by PPO")
+    return make
+
+
+REGISTRY: dict[str, Callable[[], Controller]] = {
+    "paper_pid": lambda: _pid("paper_pid", (1.8566, 2.4191, 0.5634), "the paper's ID+PID, its gains"),
+    "metaheuristic_pid": _tuned("metaheuristic"),
+    "cmaes_pid": _tuned("cmaes"),
+    "ppo_w3": _ppo("w3"),
+    "ppo_pid_gains": _ppo("pid_gains"),
+}
+"""Controller factories by name (``pour compare --controllers``)."""
+
+
+def register(name: str, factory: Callable[[], Controller]) -> None:
+    """Add a controller to the comparison: ``factory()`` returns a :class:`Controller`."""
+    REGISTRY[name] = factory
+
+
+def resolve(names) -> list[Controller]:
+    out = []
+    for name in names:
+        if name in REGISTRY:
+            out.append(REGISTRY[name]())
+        elif ":" in name:
+            mod, _, attr = name.partition(":")
+            try:
+                factory = getattr(importlib.import_module(mod), attr)
+            except (ImportError, AttributeError) as e:
+                raise UserError(f"--controllers {name!r}: cannot import ({e})") from None
+            out.append(factory())
+        else:
+            raise UserError(f"unknown controller {name!r}; known: {sorted(REGISTRY)} (or module:factory)")
+    return out
+
+
+def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int, progress: bool = True) -> dict:
+    """Score every controller on every suite (``seeds`` episodes each); returns the results dict."""
+    from rich.progress import Progress
+
+    results = {"controllers": {}, "scenarios": {s.name: s.description for s in suites}, "seeds": seeds}
+    paper_traj = {}
+    with Progress(disable=not progress, transient=True) as bar:
+        job = bar.add_task("comparing", total=len(controllers) * len(suites))
+        for c in controllers:
+            per = {}
+            all_metrics = {k: [] for k in evaluation.METRICS}
+            for s in suites:
+                bar.update(job, description=f"{c.name} on {s.name}")
+                kwargs = {**s.env_kwargs, **c.env_kwargs}
+                n = 1 if s.env_kwargs.get("randomize") is None and s.obs_noise == 0 else seeds
+                batch = evaluation.run_episodes(c.make_policy(), range(1000, 1000 + n), kwargs,
+                                                obs_noise=s.obs_noise, record=s.name == "paper")
+                if s.name == "paper":
+                    paper_traj[c.name] = {"t": batch.t, **{k: v[:, 0] for k, v in batch.traj.items()
+                                                           if k != "target_mass"}}
+                per[s.name] = {"episodes": n, **evaluation.summarize(batch.metrics)}
+                for k, v in batch.metrics.items():
+                    all_metrics[k].extend(v.tolist())
+                bar.advance(job)
+            overall = evaluation.as_row({k: np.array(v) for k, v in all_metrics.items()})
+            results["controllers"][c.name] = {"description": c.description, "env_kwargs": c.env_kwargs,
+                                              **overall, "by_scenario": per}
+    results["_paper_trajectories"] = paper_traj
+    return results
+
+
+def _fmt(m: dict, key: str) -> str:
+    return f"{m[key]['mean']:.3g} ± {m[key]['std']:.2g}"
+
+
+def markdown(results: dict) -> str:
+    names = list(results["controllers"])
+    lines = ["| controller | " + " | ".join(JSON_METRICS) + " |", "|---" * (len(JSON_METRICS) + 1) + "|"]
+    for n in names:
+        r = results["controllers"][n]
+        lines.append(f"| {n} | " + " | ".join(f"{r[k]:.4g}" for k in JSON_METRICS) + " |")
+    lines += ["", f"Means over all scenarios; each randomised scenario has {results['seeds']} episodes "
+              "(seeds 1000...), the paper's scenario is a single deterministic run.", ""]
+    for s, desc in results["scenarios"].items():
+        lines += [f"### {s}: {desc}", "", "| controller | " + " | ".join(TABLE_METRICS) + " |",
+                  "|---" * (len(TABLE_METRICS) + 1) + "|"]
+        for n in names:
+            m = results["controllers"][n]["by_scenario"][s]
+            lines.append(f"| {n} | " + " | ".join(_fmt(m, k) for k in TABLE_METRICS) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def csv_text(results: dict) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["controller", "scenario", "episodes", *[f"{k}_{s}" for k in evaluation.METRICS for s in ("mean", "std")]])
+    for n, r in results["controllers"].items():
+        for s, m in r["by_scenario"].items():
+            w.writerow([n, s, m["episodes"], *[f"{m[k][stat]:.6g}" for k in evaluation.METRICS
+                                              for stat in ("mean", "std")]])
+    return buf.getvalue()
+
+
+def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pour_env.files import save_figure
+
+    names = list(results["controllers"])
+    suites = list(results["scenarios"])
+    keys = ("success", "mass_error_pct", "overpour_kg", "q_l_abs_max", "pouring_time_s", "control_effort")
+    fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.3 * len(keys)), layout="constrained", sharex=True)
+    width = 0.8 / len(names)
+    x = np.arange(len(suites))
+    for ax, k in zip(axes, keys):
+        for j, n in enumerate(names):
+            per = results["controllers"][n]["by_scenario"]
+            mean = [per[s][k]["mean"] for s in suites]
+            std = [per[s][k]["std"] for s in suites]
+            ax.bar(x + (j - (len(names) - 1) / 2) * width, mean, width, yerr=std, capsize=2, label=n)
+        ax.set_ylabel("success rate" if k == "success" else k)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(ncol=len(names), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0))
+    axes[-1].set_xticks(x, suites)
+    paths = [save_figure(fig, out / "compare_metrics.png", dpi=90)]
+    plt.close(fig)
+    traj = results.get("_paper_trajectories") or {}
+    if traj:
+        fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), layout="constrained", sharex=True)
+        for (ax, key, label) in zip(axes.flat, ("q_t", "q_l", "poured_mass", "w3"),
+                                    ("q_t [rad]", "q_l [rad]", "poured mass [kg]", "w3 [rad]")):
+            for n, tr in traj.items():
+                ax.plot(tr["t"], tr[key], lw=1.1, label=n)
+            ax.set(ylabel=label)
+            ax.grid(alpha=0.3)
+        axes[0, 1].axhline(0, color="k", lw=0.5)
+        axes[1, 0].axhline(scenarios.PAPER_TARGET_MASS, color="k", lw=0.8, ls="--", label="target")
+        axes[1, 0].legend(fontsize=8)
+        for ax in axes[1]:
+            ax.set_xlabel("t [s]")
+        fig.suptitle("The paper's scenario: every controller")
+        paths.append(save_figure(fig, out / "compare_paper_trajectories.png", dpi=90))
+        plt.close(fig)
+    return paths
+
+
+def print_table(results: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"pour compare: means over {len(results['scenarios'])} scenarios")
+    t.add_column("controller")
+    for k in JSON_METRICS:
+        t.add_column(k, justify="right")
+    for n, r in results["controllers"].items():
+        t.add_row(n, *[f"{r[k]:.4g}" for k in JSON_METRICS])
+    Console().print(t)
+
+
+def add_command(sub) -> None:
+    p = sub.add_parser("compare", help="every controller on the same scenarios: table, CSV, JSON and plots")
+    p.add_argument("--quick", action="store_true", help="2 scenarios x 4 seeds (a smoke run)")
+    p.add_argument("--controllers", nargs="+", default=None, help=f"default: {list(REGISTRY)}")
+    p.add_argument("--scenarios", nargs="+", default=None, help=f"default: {list(scenarios.SUITE)}")
+    p.add_argument("--seeds", type=int, default=None, help="episodes per randomised scenario (default 32; quick 4)")
+    p.add_argument("--out", default="out/compare", help="output folder (default out/compare)")
+    p.add_argument("--json", help="path of the JSON results (default OUT/compare.json)")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from pour_env.files import save_figure  # noqa: F401  (fail early if matplotlib is missing)
+    from pour_env.files import write_json, write_text
+
+    names = args.controllers or list(REGISTRY)
+    suite_names = args.scenarios or (["paper", "default"] if args.quick else list(scenarios.SUITE))
+    unknown = [s for s in suite_names if s not in scenarios.SUITE]
+    if unknown:
+        raise UserError(f"unknown scenario(s) {unknown}; known: {list(scenarios.SUITE)}")
+    seeds = args.seeds or (4 if args.quick else 32)
+    if seeds < 1:
+        raise UserError(f"--seeds {seeds}: must be >= 1")
+    controllers = resolve(names)
+    t0 = time.perf_counter()
+    results = run(controllers, [scenarios.SUITE[s] for s in suite_names], seeds)
+    results["wall_time_s"] = time.perf_counter() - t0
+    out = pathlib.Path(args.out)
+    figures(results, out)
+    results.pop("_paper_trajectories", None)
+    write_text(out / "compare.md", markdown(results) + "\n")
+    write_text(out / "compare.csv", csv_text(results))
+    write_json(pathlib.Path(args.json) if args.json else out / "compare.json", results)
+    print_table(results)
+    print(f"{len(controllers)} controllers x {len(suite_names)} scenarios in {results['wall_time_s']:.1f} s; "
+          f"wrote {out}/compare.md, .csv, .json and figures")
+    return 0
