@@ -72,6 +72,19 @@ def load_hyperparams(path: str | pathlib.Path, env_id: str) -> dict:
     return hp
 
 
+def _schedules(ppo_kwargs: dict) -> dict:
+    """rl-zoo3's "lin_<value>" strings for learning_rate / clip_range -> linear schedules to 0."""
+    out = dict(ppo_kwargs)
+    for key in ("learning_rate", "clip_range"):
+        v = out.get(key)
+        if isinstance(v, str):
+            if not v.startswith("lin_"):
+                raise TypeError(f"{key} = {v!r}: a number or 'lin_<number>'")
+            start = float(v[4:])
+            out[key] = lambda progress_remaining, start=start: progress_remaining * start
+    return out
+
+
 def _new_run_dir(out: str, mode: str, seed: int) -> pathlib.Path:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     base = pathlib.Path(out) / f"ppo_{mode}_seed{seed}_{stamp}"
@@ -125,7 +138,7 @@ def train(args: TrainArgs) -> pathlib.Path:
     env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize)
     eval_env = make_envs(args.mode, min(args.eval_episodes, 16), args.seed + EVAL_SEED_OFFSET, env_kwargs,
                          normalize, training=False)
-    ppo_kwargs = {k: v for k, v in hp.items() if k in PPO_KEYS}
+    ppo_kwargs = _schedules({k: v for k, v in hp.items() if k in PPO_KEYS})
     if not args.resume:
         write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
         write_text(run / "args.yml", yaml.safe_dump(dataclasses.asdict(args)))

@@ -156,6 +156,32 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
     return paths
 
 
+def write_animation(run: PaperRun, path: pathlib.Path, seconds: float = 6.0, fps: int = 15,
+                    size=(400, 300)) -> pathlib.Path:
+    """An animated GIF of the run, drawn by Pour-v0's renderer (needs the ``render`` extra)."""
+    import os
+
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    from PIL import Image
+
+    from pour_env.files import atomic_write
+    from pour_env.render import PourRenderer
+    from pour_env.scenarios import PAPER_TARGET_MASS
+
+    p, t, X = run.params, run.traj.t, run.traj.X
+    r = PourRenderer(p, "rgb_array", fps, width=size[0], height=size[1])
+    frames = []
+    for ts in np.arange(0.0, min(seconds, t[-1]) + 1e-9, 1.0 / fps):
+        k = int(np.searchsorted(t, ts))
+        x = X[k]
+        flowing = k > 0 and x[sim.HS] < X[max(k - 10, 0), sim.HS]
+        img = r.draw(x, PAPER_TARGET_MASS, p.m_p0 * (1 - x[sim.HS] / p.h_s0), bool(flowing), float(t[k]))
+        frames.append(Image.fromarray(img).quantize(colors=64))
+    r.close()
+    return atomic_write(path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                                                        duration=int(1000 / fps), loop=0, optimize=True))
+
+
 def add_command(sub) -> None:
     """``pour paper``."""
     from pour_env.cli import positive
@@ -168,6 +194,7 @@ def add_command(sub) -> None:
                    help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)")
     p.add_argument("--control-period", type=positive("--control-period"), default=None,
                    help="sample the PID every this many seconds, as Pour-v0 does (default: continuous PID)")
+    p.add_argument("--gif", metavar="PATH", help="also write an animated GIF of the first 6 s (render extra)")
     p.set_defaults(func=main)
 
 
@@ -185,6 +212,8 @@ def main(args) -> int:
     paths = write_figures(result, out)
     json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
     write_json(json_path, s)
+    if args.gif:
+        write_animation(result, pathlib.Path(args.gif))
     for k in ("h_s_final", "m_p_final", "eta_dot_min", "q_l_abs_max", "arm_deviation_max",
               "q_t_settling_time", "outflow_interruptions"):
         print(f"{k:22s} {s[k]}")

@@ -152,7 +152,7 @@ class PourEnv(gym.Env):
     | w_time | float | 0.5 | weight of elapsed time [1/s] |
     | w_success | float | 10.0 | bonus on success |
     | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
-    | q_l_ref | float | 0.05 | sloshing angle that costs w_slosh per second [rad] |
+    | q_l_ref | float | 0.02 | sloshing angle that costs w_slosh per second [rad] |
     | render_mode | str | None | "human" or "rgb_array" |
 
     ## Version History
@@ -171,7 +171,7 @@ class PourEnv(gym.Env):
                  episode_time: float = 15.0, mass_tolerance: float = 0.005, w_mass: float = 1.0,
                  w_excess: float = 1.0, w_slosh: float = 4.0, w_time: float = 0.5, w_success: float = 10.0,
                  w_failure: float = 40.0,
-                 q_l_ref: float = 0.05, render_mode: str | None = None):
+                 q_l_ref: float = 0.02, render_mode: str | None = None):
         if action_mode not in ("w3", "pid_gains"):
             raise ValueError(f"action_mode = {action_mode!r}: must be 'w3' or 'pid_gains'")
         if observation not in OBSERVATION_LAYOUTS:

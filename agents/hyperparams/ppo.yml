@@ -1,8 +1,8 @@
 # PPO hyperparameters for Pour-v0, in rl-baselines3-zoo's format (keyed by env id).
 # PourGains-v0 is Pour-v0 with action_mode="pid_gains" (one decision per episode).
 Pour-v0:
-  n_envs: 16
-  n_timesteps: !!float 1e6
+  n_envs: 32
+  n_timesteps: !!float 4e6
   policy: MlpPolicy
   normalize: true
   n_steps: 256
@@ -11,12 +11,12 @@ Pour-v0:
   gae_lambda: 0.95
   n_epochs: 10
   ent_coef: 0.0
-  learning_rate: !!float 3e-4
+  learning_rate: lin_3e-4
   clip_range: 0.2
   max_grad_norm: 0.5
   policy_kwargs:
     net_arch: {pi: [64, 64], vf: [64, 64]}
-    log_std_init: -1.5
+    log_std_init: -2.0
   env_kwargs:
     action_mode: w3
     randomize: default
