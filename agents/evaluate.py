@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pathlib
 
-
 from pour_env import evaluation
 from pour_env.cli import UserError
 

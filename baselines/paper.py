@@ -76,8 +76,8 @@ def _v(x, K, w3):
 def count_interruptions(h_s: np.ndarray) -> int:
     """How often outflow stops and later restarts, read off the sampled level h_s [m]."""
     falling = np.diff(h_s) < 0
-    starts = np.flatnonzero(falling[1:] & ~falling[:-1])  # a period with flow after one without
-    return int(len(starts) if falling.any() else 0)
+    poured_before = np.cumsum(falling) > 0
+    return int(np.sum(falling[1:] & ~falling[:-1] & poured_before[:-1]))  # flow again after a pause
 
 
 def settling_time(t, y, target, band=0.02) -> float:

@@ -20,8 +20,8 @@ import io
 import json
 import pathlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -248,8 +248,11 @@ def add_command(sub) -> None:
 
 
 def main(args) -> int:
-    from pour_env.files import save_figure  # noqa: F401  (fail early if matplotlib is missing)
-    from pour_env.files import write_json, write_text
+    from pour_env.files import (
+        save_figure,  # noqa: F401  (fail early if matplotlib is missing)
+        write_json,
+        write_text,
+    )
 
     names = args.controllers or list(REGISTRY)
     suite_names = args.scenarios or (["paper", "default"] if args.quick else list(scenarios.SUITE))

@@ -111,7 +111,7 @@ from numba import njit
 
 def _function(name: str, args: str, outputs: list, P: dict, doc: str) -> str:
     used = set().union(*(sp.sympify(o).free_symbols for o in outputs))
-    lines = [f"@njit(cache=True)", f"def {name}({args}, P):", f'    """{doc}"""']
+    lines = ["@njit(cache=True)", f"def {name}({args}, P):", f'    """{doc}"""']
     for i, pname in enumerate(PARAM_NAMES):
         if P[pname] in used:
             lines.append(f"    {pname} = P[{i}]")

@@ -120,7 +120,8 @@ def run_episodes(controller: PolicyPredictor, seeds, env_kwargs: dict | None = N
     within = np.abs(poured - final[None, :]) <= 0.01 * np.maximum(final[None, :], 1e-9)
     last_out = np.array([np.flatnonzero(~within[:, i])[-1] if (~within[:, i]).any() else -1 for i in range(n)])
     falling = np.diff(h, axis=0) < 0
-    restarts = (falling[1:] & ~falling[:-1]).sum(axis=0)
+    poured_before = np.cumsum(falling, axis=0) > 0
+    restarts = (falling[1:] & ~falling[:-1] & poured_before[:-1]).sum(axis=0)  # the first start is no restart
     metrics = {
         "success": success.astype(float), "mass_error_kg": np.abs(err), "mass_error_pct": 100 * np.abs(err) / target,
         "overpour_kg": np.maximum(err, 0.0), "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),

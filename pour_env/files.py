@@ -7,7 +7,8 @@ import json
 import os
 import pathlib
 import tempfile
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], Any]) -> pathlib.Path:

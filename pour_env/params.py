@@ -73,7 +73,7 @@ class PourParams:
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
 
-    def replace(self, **changes: float) -> "PourParams":
+    def replace(self, **changes: float) -> PourParams:
         """A copy with some fields changed; unknown names raise TypeError."""
         unknown = sorted(set(changes) - set(self.field_names()))
         if unknown:

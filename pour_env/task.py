@@ -24,8 +24,26 @@ from numba import njit, prange, vectorize
 
 from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT
 from pour_env.params import critical_angle
-from pour_env.sim import DQ1, DQ2, DQL, DQT, EFFORT, HOLD_W3, HS, K_QD1, K_QD2, K_QDT, N_STATE, Q1, Q2, QL, QT, Z, \
-    _advance_one, pid_sample
+from pour_env.sim import (
+    DQ1,
+    DQ2,
+    DQL,
+    DQT,
+    EFFORT,
+    HOLD_W3,
+    HS,
+    K_QD1,
+    K_QD2,
+    K_QDT,
+    N_STATE,
+    Q1,
+    Q2,
+    QL,
+    QT,
+    Z,
+    _advance_one,
+    pid_sample,
+)
 
 N_TASK = 16
 (T_TARGET, T_TOL, T_W_MASS, T_W_SLOSH, T_W_TIME, T_W_SUCCESS, T_W_FAILURE, T_QL_REF,
