@@ -11,10 +11,11 @@ from pour_env.cli import UserError
 def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
     """Mean and std of every comparison metric over ``episodes`` scenarios (seeds 1000...)."""
     from agents.train import NormalizedPolicy
+    from benchmarks.compare import RUN_KWARGS
     from baselines.policy import GainScheduledPID
 
     policy = NormalizedPolicy(run, best=best)
-    kwargs = {k: v for k, v in policy.env_kwargs.items() if k not in ("action_mode", "max_episode_steps")}
+    kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
     kwargs["randomize"] = randomize
     controller = GainScheduledPID(policy) if policy.mode == "pid_gains" else policy
     batch = evaluation.run_episodes(controller, range(1000, 1000 + episodes), kwargs)

@@ -32,6 +32,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TUNED = ROOT / "baselines" / "tuned"
 """Shipped ``pour tune`` results, one JSON per method (README gives the commands that wrote them)."""
 PRETRAINED = ROOT / "agents" / "pretrained"
+RUN_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation")
+"""A trained agent's env arguments the comparison keeps (how it acts and what it sees); its training
+reward weights are not kept, so every controller's return is on the env's default reward."""
 JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
 TABLE_METRICS = ("success", "mass_error_kg", "mass_error_pct", "overpour_kg", "q_l_abs_max", "residual_slosh",
                  "pouring_time_s", "outflow_interruptions", "control_effort", "episode_return")
@@ -70,8 +73,7 @@ def _ppo(mode: str) -> Callable[[], Controller]:
 
         run = PRETRAINED / f"ppo_{mode}"
         policy = NormalizedPolicy(run)
-        kwargs = {k: v for k, v in policy.env_kwargs.items()
-                  if k not in ("randomize", "action_mode", "max_episode_steps")}
+        kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
         if mode == "w3":
             return Controller("ppo_w3", lambda: NormalizedPolicy(run), kwargs, "PPO setting w3 every step")
         from baselines.policy import GainScheduledPID

@@ -4,9 +4,11 @@ scenarios; no error, and memory that stays flat.
     python -m benchmarks.soak                      # 10^6 env-steps: 256 envs x 3907 calls
     python -m benchmarks.soak --steps 200000 --num-envs 64 --json out/soak.json
 
-Actions: a third of the envs draw uniform noise every step (partly beyond the
-[-1, 1] box, which the env clips), a third play bang-bang with their own period,
-a third hold a constant (often an extreme) that changes at random times. Scenarios:
+Actions: a quarter of the envs draw uniform noise every step (partly beyond the
+[-1, 1] box, which the env clips), a quarter play bang-bang with their own period,
+a quarter hold a constant (often an extreme) that changes at random times, and a
+quarter run the paper's PID (so that episodes also end in success or by the time
+limit, not only by over-pouring). Scenarios:
 the default randomisation plus the tank width and the fastest initial rates
 (:data:`SOAK_RANGES`), every autoreset drawing a new one. After every call the run
 checks that observations are finite and inside the space, rewards finite and
@@ -67,7 +69,12 @@ def run(steps: int = 1_000_000, num_envs: int = 256, seed: int = 0, max_episode_
     space = venv.observation_space
     low, high = space.low, space.high
     n = num_envs
-    kind = np.arange(n) % 3  # 0 noise, 1 bang-bang, 2 constant
+    from baselines.policy import IDPIDPolicy
+
+    kind = np.arange(n) % 4  # 0 noise, 1 bang-bang, 2 constant, 3 the paper's PID
+    pid_envs = np.flatnonzero(kind == 3)
+    pid = IDPIDPolicy(step_time=venv.env.step_time)
+    fresh = np.ones(n, dtype=bool)  # envs whose latest observation starts an episode
     period = rng.integers(1, 60, n)
     level = rng.choice([-1.0, 1.0, 0.0, 0.5, -0.5], n)
     h_prev = infos["h_s"].copy()
@@ -81,9 +88,12 @@ def run(steps: int = 1_000_000, num_envs: int = 256, seed: int = 0, max_episode_
     for k in range(calls):
         noise = rng.uniform(-1.3, 1.3, n)
         bang = np.where((k // period) % 2 == 0, -1.0, 1.0)
-        change = rng.random(n) < 0.01
+        change = rng.random(n) < 0.002
         level[change] = rng.choice([-1.0, 1.0, 0.0, 0.5, -0.5], int(change.sum()))
         a[:, 0] = np.where(kind == 0, noise, np.where(kind == 1, bang, level))
+        if len(pid_envs):
+            a[pid_envs] = pid.predict(obs[pid_envs], episode_start=fresh[pid_envs])[0]
+        fresh = done_prev.copy()
         obs, rewards, terminated, truncated, infos = venv.step(a)
         # invariants -----------------------------------------------------------------
         if not (np.isfinite(obs).all() and (obs >= low).all() and (obs <= high).all()):

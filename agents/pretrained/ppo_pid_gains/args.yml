@@ -1,0 +1,11 @@
+checkpoint_freq: 10000
+config: /work/main/agents/hyperparams/ppo.yml
+eval_episodes: 16
+eval_freq: 2000
+mode: pid_gains
+n_envs: null
+out: /tmp/train3
+progress: false
+resume: null
+seed: 0
+timesteps: null
