@@ -242,11 +242,11 @@ class NormalizedPolicy:
         run = pathlib.Path(run)
         model_path = run / ("best/best_model.zip" if best else "model.zip")
         if not model_path.exists():
-            raise UserError(f"--model {run}: no {model_path.relative_to(run)} (not a finished run folder?)")
+            raise UserError(f"{run}: no {model_path.relative_to(run)} (not a finished pour train run folder?)")
         try:
             self.model = PPO.load(str(model_path), device="cpu")
         except Exception as e:  # a truncated or foreign zip
-            raise UserError(f"--model {model_path}: cannot load ({type(e).__name__}: {e})") from None
+            raise UserError(f"{model_path}: cannot load ({type(e).__name__}: {e})") from None
         self.obs_rms = None
         vn = run / "vecnormalize.pkl"
         if vn.exists():
@@ -254,7 +254,7 @@ class NormalizedPolicy:
                 with open(vn, "rb") as f:
                     v = pickle.load(f)
             except Exception as e:
-                raise UserError(f"--model {vn}: cannot load ({type(e).__name__}: {e})") from None
+                raise UserError(f"{vn}: cannot load ({type(e).__name__}: {e})") from None
             self.obs_rms, self.clip_obs, self.epsilon = v.obs_rms, v.clip_obs, v.epsilon
         config = yaml.safe_load((run / "config.yml").read_text()) if (run / "config.yml").exists() else {}
         self.env_kwargs = dict(config.get("env_kwargs") or {})

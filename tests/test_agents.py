@@ -1,0 +1,104 @@
+"""PPO training (pour train), resuming, determinism, rl-zoo3, and the shipped checkpoints."""
+
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("torch")
+
+from agents.evaluate import evaluate_run  # noqa: E402
+from agents.train import HYPERPARAMS, TrainArgs, load_hyperparams, train  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PRETRAINED = ROOT / "agents" / "pretrained"
+
+
+def _args(tmp_path, **kw):
+    return TrainArgs(**{"timesteps": 2048, "n_envs": 4, "out": str(tmp_path), "eval_freq": 1024,
+                        "eval_episodes": 2, "checkpoint_freq": 1024, "progress": False, **kw})
+
+
+def _params(run):
+    from stable_baselines3 import PPO
+
+    m = PPO.load(str(run / "model.zip"), device="cpu")
+    return np.concatenate([p.detach().numpy().ravel() for p in m.policy.parameters()]), m.num_timesteps
+
+
+def test_train_writes_a_run_folder_and_never_overwrites_one(tmp_path):
+    a = train(_args(tmp_path))
+    b = train(_args(tmp_path))
+    assert a != b and a.parent == b.parent == tmp_path
+    for name in ("model.zip", "vecnormalize.pkl", "config.yml", "args.yml", "train.yml", "evaluations.npz",
+                 "learning_curve.png"):
+        assert (a / name).exists(), name
+    assert yaml.safe_load((a / "args.yml").read_text())["seed"] == 0
+    assert yaml.safe_load((a / "config.yml").read_text())["env_kwargs"]["frame_skip"] == 5
+    # same seed, same budget: the same policy (SB3 on the CPU is deterministic)
+    pa, na = _params(a)
+    pb, nb = _params(b)
+    assert na == nb == 2048
+    np.testing.assert_array_equal(pa, pb)
+    c = train(_args(tmp_path, seed=1))
+    assert not np.array_equal(_params(c)[0], pa)
+
+
+def test_resume_continues_from_the_last_checkpoint(tmp_path):
+    run = train(_args(tmp_path))
+    resumed = train(_args(tmp_path, resume=str(run), timesteps=4096))
+    assert resumed == run
+    assert _params(run)[1] == 4096
+    assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] == 4096
+
+
+def test_pid_gains_mode_trains(tmp_path):
+    run = train(_args(tmp_path, mode="pid_gains", timesteps=256, eval_freq=128, checkpoint_freq=128))
+    assert (run / "model.zip").exists()
+
+
+def test_hyperparameter_file_is_checked(tmp_path):
+    hp = load_hyperparams(HYPERPARAMS, "Pour-v0")
+    assert hp["policy"] == "MlpPolicy" and hp["env_kwargs"]["action_mode"] == "w3"
+    bad = tmp_path / "bad.yml"
+    bad.write_text("Pour-v0:\n  n_steps: 64\n  learning_rte: 0.1\n")
+    with pytest.raises(TypeError, match="learning_rte"):
+        load_hyperparams(bad, "Pour-v0")
+    bad.write_text("Pour-v0:\n  policy_kwargs: 'dict(net_arch=[8])'\n")
+    with pytest.raises(TypeError, match="never evaluated"):
+        load_hyperparams(bad, "Pour-v0")
+
+
+def test_config_reaches_the_model(tmp_path):
+    cfg = tmp_path / "ppo.yml"
+    data = yaml.safe_load(HYPERPARAMS.read_text())
+    data["Pour-v0"]["policy_kwargs"]["net_arch"] = {"pi": [7], "vf": [5]}
+    cfg.write_text(yaml.safe_dump(data))
+    run = train(_args(tmp_path, config=str(cfg), timesteps=512))
+    from stable_baselines3 import PPO
+
+    m = PPO.load(str(run / "model.zip"), device="cpu")
+    assert m.policy.mlp_extractor.policy_net[0].out_features == 7
+
+
+def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    out = subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "Pour-v0",
+                          "--gym-packages", "pour_env", "-conf", str(HYPERPARAMS), "-n", "1024",
+                          "--eval-freq", "-1", "-f", str(tmp_path), "--n-eval-envs", "1"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert list(tmp_path.glob("ppo/Pour-v0_*/Pour-v0.zip"))
+
+
+@pytest.mark.parametrize("mode", ["w3", "pid_gains"])
+def test_shipped_checkpoint_loads_and_evaluates(mode):
+    run = PRETRAINED / f"ppo_{mode}"
+    if not run.exists():
+        pytest.fail(f"{run} is not shipped")
+    res = evaluate_run(run, episodes=4)
+    assert res["mode"] == mode
+    assert 0.0 <= res["success"]["mean"] <= 1.0 and np.isfinite(res["episode_return"]["mean"])

@@ -1,0 +1,39 @@
+"""pour compare end to end: files, columns, JSON keys, and that a controller's config reaches its row."""
+
+import csv
+import json
+
+import numpy as np
+
+from baselines.policy import IDPIDPolicy
+from benchmarks import compare
+from pour_env import scenarios
+from pour_env.cli import main
+
+
+def test_compare_quick_end_to_end(tmp_path):
+    assert main(["compare", "--quick", "--out", str(tmp_path)]) == 0
+    for name in ("compare.md", "compare.csv", "compare.json", "compare_metrics.png", "compare_paper_trajectories.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    data = json.loads((tmp_path / "compare.json").read_text())
+    assert set(data["controllers"]) == set(compare.REGISTRY)
+    for row in data["controllers"].values():
+        for key in ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg"):
+            assert np.isfinite(row[key]), key
+    with open(tmp_path / "compare.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(compare.REGISTRY) * 2
+    assert {"controller", "scenario", "episodes", "success_mean", "pouring_time_s_std"} <= set(rows[0])
+
+
+def test_changing_a_controllers_gains_changes_its_row():
+    ctrls = [compare.Controller("a", lambda: IDPIDPolicy(gains=(1.8566, 2.4191, 0.5634))),
+             compare.Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9)))]
+    res = compare.run(ctrls, [scenarios.SUITE["paper"]], seeds=1, progress=False)
+    a, b = res["controllers"]["a"], res["controllers"]["b"]
+    assert a["pouring_time_s"] != b["pouring_time_s"] and a["q_l_abs_max"] != b["q_l_abs_max"]
+
+
+def test_unknown_controller_is_a_user_error(capsys):
+    assert main(["compare", "--quick", "--controllers", "nonesuch"]) == 2
+    assert "unknown controller 'nonesuch'" in capsys.readouterr().err

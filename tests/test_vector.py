@@ -1,0 +1,122 @@
+"""PourVectorEnv and the SB3 adapter give the numbers of N PourEnv; PPO trains the same through either."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import pour_env  # noqa: F401
+from pour_env import task
+from pour_env.env import PourEnv
+from pour_env.vector import PourVectorEnv
+
+
+def _scalar_envs(n, **kw):
+    return [gym.make("Pour-v0", **kw) for _ in range(n)]
+
+
+@pytest.mark.parametrize("kw", [dict(randomize="default"), dict(observation="full", frame_skip=3)])
+def test_vector_env_equals_n_scalar_envs_through_autoresets(kw):
+    n = 5
+    venv = gym.make_vec("Pour-v0", num_envs=n, **kw)
+    assert isinstance(venv.unwrapped, PourVectorEnv)
+    envs = _scalar_envs(n, **kw)
+    obs, _ = venv.reset(seed=10)
+    np.testing.assert_array_equal(obs, np.array([e.reset(seed=10 + i)[0] for i, e in enumerate(envs)]))
+    rng = np.random.default_rng(0)
+    needs_reset = [False] * n
+    ended = 0
+    for _ in range(1600):
+        a = rng.uniform(-1.2, 1.2, (n, 1)).astype(np.float32)  # includes out-of-range actions
+        obs, rew, term, trunc, infos = venv.step(a)
+        for i, e in enumerate(envs):
+            if needs_reset[i]:  # NEXT_STEP autoreset
+                o, r, te, tr = e.reset()[0], 0.0, False, False
+                needs_reset[i] = False
+            else:
+                o, r, te, tr, info = e.step(a[i])
+                needs_reset[i] = te or tr
+                ended += te or tr
+                assert infos["poured_mass"][i] == info["poured_mass"]
+            np.testing.assert_array_equal(obs[i], o)
+            assert rew[i] == r and term[i] == te and trunc[i] == tr
+    assert ended >= n  # the check crossed episode ends
+
+
+def test_vector_env_truncates_itself_and_rejects_bad_actions():
+    venv = PourVectorEnv(3, max_episode_steps=7)
+    venv.reset(seed=0)
+    for _ in range(6):
+        _, _, term, trunc, _ = venv.step(np.zeros((3, 1), np.float32))
+        assert not trunc.any()
+    _, _, term, trunc, _ = venv.step(np.zeros((3, 1), np.float32))
+    assert trunc.all() and not term.any()
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    with pytest.raises(ValueError, match="NaN"):
+        venv.step(np.array([[0.0], [np.nan], [0.0]]))
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(np.zeros((2, 1)))
+
+
+def test_batched_pid_rollouts_equal_one_by_one():
+    gains = np.array([[1.8566, 2.4191, 0.5634], [1.0, 1.5, 0.3], [3.0, 0.5, 2.5], [0.2, 3.9, 0.1]])
+    actions = PourEnv.gains_to_action(gains)  # float64: the same gains reach both
+    venv = PourVectorEnv(4, action_mode="pid_gains", randomize="default")
+    venv.reset(seed=3)
+    _, returns, term, _, _ = venv.step(actions)
+    assert term.all()
+    for i in range(4):
+        env = gym.make("Pour-v0", action_mode="pid_gains", randomize="default")
+        env.reset(seed=3 + i)
+        _, r, term, trunc, info = env.step(actions[i])
+        assert r == returns[i] and term and not trunc
+        assert info["steps"] == venv.last_summaries[i, task.S_STEPS]
+
+
+def test_sb3_adapter_equals_make_vec_env():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from pour_env.sb3 import PourSB3VecEnv
+
+    n = 4
+    a = PourSB3VecEnv(n, randomize="default", max_episode_steps=1500)
+    b = make_vec_env("Pour-v0", n_envs=n, seed=5, env_kwargs=dict(randomize="default"))
+    a.seed(5)
+    np.testing.assert_array_equal(a.reset(), b.reset())
+    rng = np.random.default_rng(1)
+    dones = 0
+    for _ in range(1600):
+        act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        oa, ra, da, ia = a.step(act)
+        ob, rb, db, ib = b.step(act)
+        np.testing.assert_array_equal(oa, ob)
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(da, db)
+        for i in np.flatnonzero(da):
+            dones += 1
+            np.testing.assert_array_equal(ia[i]["terminal_observation"], ib[i]["terminal_observation"])
+            assert ia[i]["TimeLimit.truncated"] == ib[i].get("TimeLimit.truncated", False)
+    assert dones > 0
+
+
+def _params(model):
+    return np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
+
+
+def test_ppo_trains_identically_through_the_adapter_and_make_vec_env():
+    torch = pytest.importorskip("torch")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from pour_env.sb3 import PourSB3VecEnv
+
+    torch.set_num_threads(1)
+    kw = dict(randomize="default", frame_skip=5)
+    fast = PourSB3VecEnv(4, max_episode_steps=300, **kw)
+    fast.seed(0)
+    ref = make_vec_env("Pour-v0", n_envs=4, seed=0, env_kwargs={**kw, "max_episode_steps": 300})
+    models = []
+    for venv in (fast, ref):
+        m = PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=2, seed=0, device="cpu")
+        m.learn(2048)
+        models.append(m)
+    np.testing.assert_array_equal(_params(models[0]), _params(models[1]))
