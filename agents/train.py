@@ -62,6 +62,8 @@ def load_hyperparams(path: str | pathlib.Path, env_id: str) -> dict:
         raise UserError(f"config {path} is not valid YAML: {str(e).splitlines()[0]}") from None
     if not isinstance(data, dict) or env_id not in data:
         raise UserError(f"config {path} has no entry for {env_id!r}")
+    if not isinstance(data[env_id], dict):
+        raise UserError(f"config {path}: the entry {env_id!r} must be a mapping of hyperparameters")
     hp = dict(data[env_id])
     unknown = sorted(set(hp) - PPO_KEYS - ZOO_KEYS)
     if unknown:
@@ -116,28 +118,40 @@ def train(args: TrainArgs) -> pathlib.Path:
     """Train (or continue) a PPO run; returns its folder."""
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
+    if args.resume:
+        run = pathlib.Path(args.resume)
+        try:
+            hp = yaml.safe_load((run / "config.yml").read_text())
+            saved = yaml.safe_load((run / "args.yml").read_text()) if (run / "args.yml").exists() else {}
+        except (OSError, yaml.YAMLError) as e:
+            raise UserError(f"--resume {run}: not a run folder ({type(e).__name__}: {e})") from None
+        if not isinstance(hp, dict) or not isinstance(saved, dict):
+            raise UserError(f"--resume {run}: not a run folder (config.yml / args.yml are not mappings)")
+        # the run's mode and seed, not the command line's
+        mode = (hp.get("env_kwargs") or {}).get("action_mode", saved.get("mode", args.mode))
+        args = dataclasses.replace(args, mode=mode, seed=int(saved.get("seed", args.seed)))
     if args.mode not in MODE_ENV_IDS:
         raise UserError(f"--mode {args.mode!r}: must be one of {list(MODE_ENV_IDS)}")
     torch.set_num_threads(1)
-    env_id = MODE_ENV_IDS[args.mode]
-    if args.resume:
-        run = pathlib.Path(args.resume)
-        if not (run / "config.yml").exists():
-            raise UserError(f"--resume {run}: not a run folder (no config.yml)")
-        hp = yaml.safe_load((run / "config.yml").read_text())
-    else:
-        hp = load_hyperparams(args.config, env_id)
-        run = _new_run_dir(args.out, args.mode, args.seed)
-    n_envs = int(args.n_envs or hp.get("n_envs", 8))
-    timesteps = int(args.timesteps or hp.get("n_timesteps", 1e5))
+    if not args.resume:
+        hp = load_hyperparams(args.config, MODE_ENV_IDS[args.mode])
+    n_envs = int(hp.get("n_envs", 8) if args.n_envs is None else args.n_envs)
+    timesteps = int(hp.get("n_timesteps", 1e5) if args.timesteps is None else args.timesteps)
+    if n_envs < 1 or timesteps < 1:
+        raise UserError(f"--n-envs {n_envs} and --timesteps {timesteps} must be >= 1")
     env_kwargs = dict(hp.get("env_kwargs") or {})
     normalize = bool(hp.get("normalize", True))
-    env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize)
-    eval_env = make_envs(args.mode, min(args.eval_episodes, 16), args.seed + EVAL_SEED_OFFSET, env_kwargs,
-                         normalize, training=False)
+    try:  # build the envs before the run folder, so a bad config leaves nothing behind
+        env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize)
+        eval_env = make_envs(args.mode, min(args.eval_episodes, 16), args.seed + EVAL_SEED_OFFSET, env_kwargs,
+                             normalize, training=False)
+    except (TypeError, ValueError) as e:
+        raise UserError(f"env_kwargs {env_kwargs}: {e}") from None
+    if not args.resume:
+        run = _new_run_dir(args.out, args.mode, args.seed)
     ppo_kwargs = _schedules({k: v for k, v in hp.items() if k in PPO_KEYS})
     if not args.resume:
         write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
@@ -147,14 +161,15 @@ def train(args: TrainArgs) -> pathlib.Path:
         done = 0
     else:
         latest = _latest_checkpoint(run)
-        if normalize:
-            env = VecNormalize.load(str(latest.with_name(latest.stem + "_vecnormalize.pkl")), env.venv)
-        model = PPO.load(str(latest), env=env, device="cpu", tensorboard_log=str(run / "tb"))
+        try:
+            if normalize:
+                env = VecNormalize.load(str(_vecnormalize_path(latest)), env.venv)
+            model = PPO.load(str(latest), env=env, device="cpu", tensorboard_log=str(run / "tb"))
+        except Exception as e:  # a truncated or foreign file: say which, not a traceback
+            raise UserError(f"--resume {run}: cannot load {latest.name} ({type(e).__name__}: {e})") from None
         done = model.num_timesteps
-    ckpt_dir = run / "checkpoints"
     callbacks = CallbackList([
-        CheckpointCallback(max(args.checkpoint_freq // n_envs, 1), str(ckpt_dir), name_prefix="ppo",
-                           save_vecnormalize=normalize),
+        _checkpoint_callback()(max(args.checkpoint_freq // n_envs, 1), run, normalize),
         EvalCallback(eval_env, n_eval_episodes=args.eval_episodes, eval_freq=max(args.eval_freq // n_envs, 1),
                      log_path=str(run), best_model_save_path=str(run / "best"), deterministic=True, verbose=0),
     ])
@@ -184,12 +199,36 @@ def _save_final(model, run: pathlib.Path, normalize: bool) -> None:
 
 
 def _save_checkpoint(model, run: pathlib.Path, normalize: bool) -> None:
+    """checkpoints/ppo_N_steps.zip and ppo_vecnormalize_N_steps.pkl (SB3's names), each written atomically,
+    statistics first, so the newest zip always has its statistics."""
     ckpt = run / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
-    name = f"ppo_{model.num_timesteps}_steps"
-    atomic_write(ckpt / f"{name}.zip", lambda tmp: model.save(tmp))
     if normalize:
-        atomic_write(ckpt / f"{name}_vecnormalize.pkl", lambda tmp: model.get_vec_normalize_env().save(tmp))
+        atomic_write(ckpt / f"ppo_vecnormalize_{model.num_timesteps}_steps.pkl",
+                     lambda tmp: model.get_vec_normalize_env().save(tmp))
+    atomic_write(ckpt / f"ppo_{model.num_timesteps}_steps.zip", lambda tmp: model.save(tmp))
+
+
+def _vecnormalize_path(checkpoint: pathlib.Path) -> pathlib.Path:
+    return checkpoint.with_name(f"ppo_vecnormalize_{checkpoint.stem.split('_')[1]}_steps.pkl")
+
+
+def _checkpoint_callback():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class AtomicCheckpoint(BaseCallback):
+        """Every ``every`` calls, :func:`_save_checkpoint` (SB3's CheckpointCallback writes in place)."""
+
+        def __init__(self, every: int, run: pathlib.Path, normalize: bool):
+            super().__init__()
+            self.every, self.run, self.normalize = every, run, normalize
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.every == 0:
+                _save_checkpoint(self.model, self.run, self.normalize)
+            return True
+
+    return AtomicCheckpoint
 
 
 def _latest_checkpoint(run: pathlib.Path) -> pathlib.Path:

@@ -184,16 +184,16 @@ def write_animation(run: PaperRun, path: pathlib.Path, seconds: float = 6.0, fps
 
 def add_command(sub) -> None:
     """``pour paper``."""
-    from pour_env.cli import positive
+    from pour_env.cli import finite, positive
 
     p = sub.add_parser("paper", help="reproduce the paper's Section 4 (Figures 3-12 and a JSON summary)")
     p.add_argument("--out", default="out/paper", help="folder for the figures (default: out/paper)")
     p.add_argument("--json", help="path of the JSON summary (default: OUT/paper.json)")
-    p.add_argument("--t-end", type=positive("--t-end"), default=30.0, help="simulated time [s] (default 30)")
-    p.add_argument("--gains", type=float, nargs=3, metavar=("F1", "F2", "F3"), default=PAPER_GAINS,
+    p.add_argument("--t-end", type=positive("--t-end"), default=30.0, help="simulated time [s] (default 30, at most 3600)")
+    p.add_argument("--gains", type=finite("--gains"), nargs=3, metavar=("F1", "F2", "F3"), default=PAPER_GAINS,
                    help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)")
     p.add_argument("--control-period", type=positive("--control-period"), default=None,
-                   help="sample the PID every this many seconds, as Pour-v0 does (default: continuous PID)")
+                   help="sample the PID every this many seconds (1 ms to 0.1 s), as Pour-v0 does (default: continuous PID)")
     p.add_argument("--gif", metavar="PATH", help="also write an animated GIF of the first 6 s (render extra)")
     p.set_defaults(func=main)
 
@@ -203,9 +203,19 @@ def main(args) -> int:
 
     from pour_env.files import write_json
 
+    from pour_env.cli import UserError
+
+    if args.t_end > 3600:
+        raise UserError(f"--t-end {args.t_end}: at most 3600 s")
+    if args.control_period is not None and not 1e-3 <= args.control_period <= 0.1:
+        raise UserError(f"--control-period {args.control_period}: must be in [0.001, 0.1] s")
     out = pathlib.Path(args.out)
     t0 = time.perf_counter()
     result = run(gains=args.gains, t_end=args.t_end, control_period=args.control_period)
+    bad = ~np.all(np.isfinite(result.traj.X), axis=1)
+    if bad.any():
+        raise UserError(f"the closed loop with gains {list(args.gains)} diverged (non-finite state at "
+                        f"t = {result.traj.t[np.argmax(bad)]:.3g} s); nothing written")
     wall = time.perf_counter() - t0
     s = summary(result)
     s["wall_time_s"] = wall

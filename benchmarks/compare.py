@@ -109,7 +109,10 @@ def resolve(names) -> list[Controller]:
                 factory = getattr(importlib.import_module(mod), attr)
             except (ImportError, AttributeError) as e:
                 raise UserError(f"--controllers {name!r}: cannot import ({e})") from None
-            out.append(factory())
+            ctrl = factory()
+            if not isinstance(ctrl, Controller):
+                raise UserError(f"--controllers {name!r}: the factory returned {type(ctrl).__name__}, not a Controller")
+            out.append(ctrl)
         else:
             raise UserError(f"unknown controller {name!r}; known: {sorted(REGISTRY)} (or module:factory)")
     return out
@@ -261,7 +264,7 @@ def main(args) -> int:
     unknown = [s for s in suite_names if s not in scenarios.SUITE]
     if unknown:
         raise UserError(f"unknown scenario(s) {unknown}; known: {list(scenarios.SUITE)}")
-    seeds = args.seeds or (4 if args.quick else 32)
+    seeds = (4 if args.quick else 32) if args.seeds is None else args.seeds
     if seeds < 1:
         raise UserError(f"--seeds {seeds}: must be >= 1")
     controllers = resolve(names)

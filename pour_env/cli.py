@@ -28,7 +28,21 @@ def positive(name):
     return parse
 
 
-COMMANDS = ["baselines.paper", "baselines.tune", "agents.train", "agents.evaluate", "benchmarks.compare", "benchmarks.bench"]
+def finite(name):
+    """argparse type: a finite number, the error naming the option."""
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if v != v or v in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
+        return v
+    return parse
+
+
+COMMANDS = ["baselines.paper", "baselines.tune", "agents.train", "agents.evaluate", "benchmarks.compare",
+            "benchmarks.bench", "benchmarks.soak"]
 """Modules that each define ``add_command(subparsers)``: one per subcommand, in help order."""
 
 
@@ -47,13 +61,16 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except UserError as e:
-        print(f"pour {args.command}: error: {e}", file=sys.stderr)
+    except (UserError, OSError) as e:  # OSError: an output path that cannot be written, a missing input
+        message = " ".join(str(e).split())  # one line, whatever the message
+        print(f"pour {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"pour {args.command}: interrupted", file=sys.stderr)
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # run as pour_env.cli's main, so UserError is this module's class
+    from pour_env.cli import main as _main
+
+    sys.exit(_main())

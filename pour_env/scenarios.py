@@ -87,6 +87,8 @@ def check_ranges(ranges: dict, where: str = "randomize") -> dict:
             lo, hi = (float(v) for v in r)
         except (TypeError, ValueError):
             raise ValueError(f"{where}[{k!r}] = {r!r}: must be a (low, high) pair") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"{where}[{k!r}] = {r!r}: bounds must be finite")
         if not lo <= hi:
             raise ValueError(f"{where}[{k!r}] = {r!r}: low must not exceed high")
         check_values({k: lo}, where)
@@ -95,10 +97,17 @@ def check_ranges(ranges: dict, where: str = "randomize") -> dict:
     return out
 
 
+def base_values(base: PourParams) -> dict:
+    """The paper's scenario on the plant ``base``: its own initial level, the target that
+    q_dt = -1.5 eta_c0 pours (0.3655 kg for Table 1), the paper's initial rates."""
+    target = base.m_p0 - base.m_p0 / base.h_s0 * base.rim_level(1.5 * base.eta_c0)
+    return {**PAPER_VALUES, "h_s0": base.h_s0, "target_mass": target}
+
+
 def build(values: dict, base: PourParams = PAPER) -> Scenario:
-    """The scenario for the given values (missing keys take the paper's)."""
+    """The scenario for the given values (missing keys take :func:`base_values`)."""
     check_values(values, "scenario")
-    v = {**PAPER_VALUES, **values}
+    v = {**base_values(base), **values}
     m_p0 = base.m_p0 * v["h_s0"] / base.h_s0
     try:
         nominal = base.replace(h_s0=v["h_s0"], m_p0=m_p0)

@@ -105,7 +105,10 @@ class PourVectorEnv(VectorEnv):
         if self._rngs is None:
             raise RuntimeError("call reset() before step()")
         b = self.batch
-        a = np.asarray(actions, dtype=np.float64)
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions {actions!r} are not numeric; expected shape {self.action_space.shape}") from None
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions have shape {a.shape}; expected {self.action_space.shape}")
         if not np.all(np.isfinite(a)):

@@ -21,7 +21,6 @@ Pour-v0:
     action_mode: w3
     randomize: default
     frame_skip: 5
-    w_slosh: 10.0  # training reward only: the comparison scores everyone on the env's default reward
     max_episode_steps: 300  # 15 s at 5 x 10 ms (a gym.make argument; rl-zoo3 passes env_kwargs to gym.make)
 
 PourGains-v0:

@@ -1,0 +1,359 @@
+"""Nothing lost (issue 8, item 4): atomic outputs, crash-safe checkpoints, Ctrl-C and --resume.
+
+* pour_env.files: a writer that dies mid-write (exception, Ctrl-C, or a hard kill of the
+  process) leaves the old file byte for byte and, unless the process itself is killed,
+  no temporary file; the temporary file lives beside the target (same file system).
+* Every command's outputs go through write-then-rename: each command runs in-process
+  with ``os.replace`` traced, and every file it leaves in its output folder must have
+  been renamed into place (TensorBoard's append-only event logs excepted).
+* pour train: a crash while a checkpoint is written must not leave a corrupt "latest"
+  checkpoint; SIGINT saves a checkpoint that ``--resume`` continues; a hard kill leaves
+  periodic checkpoints that ``--resume`` continues; ``--resume`` alone continues a
+  pid_gains run.
+"""
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+
+import pytest
+import yaml
+
+from pour_env import files
+
+ENTRY = "import sys; from pour_env.cli import main; sys.exit(main())"
+# A child that handles Ctrl-C even when the test runner was started with SIGINT ignored (background jobs)
+SIGINT_ENTRY = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                "from pour_env.cli import main; sys.exit(main())")
+OLD = b"the good old file\n" * 100
+TINY = {
+    "Pour-v0": {"n_envs": 2, "n_timesteps": 128, "policy": "MlpPolicy", "normalize": True, "n_steps": 32,
+                "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
+                "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5}},
+    "PourGains-v0": {"n_envs": 2, "n_timesteps": 16, "policy": "MlpPolicy", "normalize": True, "n_steps": 8,
+                     "batch_size": 16, "n_epochs": 1, "gamma": 0.0, "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
+                     "env_kwargs": {"action_mode": "pid_gains", "randomize": "default", "episode_time": 3.0}},
+}
+
+
+def temp_files(folder: pathlib.Path) -> list[pathlib.Path]:
+    return [p for p in folder.rglob("*") if p.name.endswith(".tmp")]
+
+
+def child_env() -> dict:
+    return {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
+
+
+@pytest.fixture
+def old_file(tmp_path) -> pathlib.Path:
+    p = tmp_path / "out" / "result.json"
+    p.parent.mkdir()
+    p.write_bytes(OLD)
+    return p
+
+
+class Crash(Exception):
+    pass
+
+
+# pour_env.files -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("exc", [Crash, KeyboardInterrupt, MemoryError])
+def test_writer_dying_mid_write_keeps_the_old_file(old_file, exc):
+    seen = []
+
+    def writer(tmp):
+        seen.append(pathlib.Path(tmp))
+        with open(tmp, "wb") as f:
+            f.write(b"half a fi")
+            f.flush()
+            raise exc("crash mid-write")
+
+    with pytest.raises(exc):
+        files.atomic_write(old_file, writer)
+    assert old_file.read_bytes() == OLD
+    assert temp_files(old_file.parent) == [] and sorted(old_file.parent.iterdir()) == [old_file]
+    assert seen[0].parent == old_file.parent  # same folder, hence same file system: the rename is atomic
+    assert seen[0] != old_file
+
+
+def test_crash_between_write_and_rename_keeps_the_old_file(old_file, monkeypatch):
+    def replace(src, dst):
+        raise Crash("power cut before the rename")
+
+    monkeypatch.setattr(files.os, "replace", replace)
+    with pytest.raises(Crash):
+        files.write_text(old_file, "new content")
+    assert old_file.read_bytes() == OLD and temp_files(old_file.parent) == []
+
+
+def test_json_that_cannot_be_serialised_keeps_the_old_file(old_file):
+    with pytest.raises(TypeError):
+        files.write_json(old_file, {"a": object()})
+    assert old_file.read_bytes() == OLD and temp_files(old_file.parent) == []
+
+
+def test_figure_that_fails_to_render_keeps_the_old_file(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    png = tmp_path / "fig.png"
+    png.write_bytes(OLD)
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    real = fig.savefig
+
+    def savefig(target, **kw):
+        real(target, **kw)  # a complete PNG in the temporary file ...
+        with open(target, "r+b") as f:
+            f.truncate(10)  # ... then cut short, as a crash would
+        raise Crash("renderer died")
+
+    monkeypatch.setattr(fig, "savefig", savefig)
+    with pytest.raises(Crash):
+        files.save_figure(fig, png)
+    plt.close(fig)
+    assert png.read_bytes() == OLD and temp_files(tmp_path) == []
+
+
+def test_successful_write_replaces_and_has_open_permissions(old_file):
+    files.write_json(old_file, {"x": 1})
+    assert old_file.read_text() == '{\n  "x": 1\n}\n'
+    assert temp_files(old_file.parent) == []
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (old_file.stat().st_mode & 0o777) == (0o666 & ~umask)
+
+
+def test_hard_kill_mid_write_keeps_the_old_file(old_file):
+    """The process dies (os._exit: no finally, no cleanup) half-way through writing: the target is untouched."""
+    code = ("import os, sys; from pour_env.files import atomic_write\n"
+            "def w(tmp):\n"
+            "    f = open(tmp, 'wb'); f.write(b'half'); f.flush(); os._exit(9)\n"
+            "atomic_write(sys.argv[1], w)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(old_file)], capture_output=True, timeout=60)
+    assert r.returncode == 9
+    assert old_file.read_bytes() == OLD
+    leftovers = temp_files(old_file.parent)
+    assert all(p.name.startswith(".") for p in leftovers)  # at most a hidden temp file, never the target
+
+
+# Every command writes its outputs by rename ---------------------------------------------------
+
+
+@pytest.fixture
+def renames(monkeypatch) -> set:
+    """Trace os.replace: the set of destinations renamed into place."""
+    done = set()
+    real = os.replace
+
+    def replace(src, dst, **kw):
+        done.add(pathlib.Path(dst).resolve())
+        return real(src, dst, **kw)
+
+    monkeypatch.setattr(os, "replace", replace)
+    return done
+
+
+def not_renamed(folder: pathlib.Path, renamed: set, skip=("tb",)) -> list[str]:
+    out = []
+    for p in folder.rglob("*"):
+        rel = p.relative_to(folder)
+        if p.is_file() and rel.parts[0] not in skip and p.resolve() not in renamed:
+            out.append(str(rel))
+    return sorted(out)
+
+
+def run_cli(*argv) -> int:
+    from pour_env.cli import main
+
+    return main([str(a) for a in argv])
+
+
+def test_pour_paper_writes_every_output_by_rename(tmp_path, renames):
+    out = tmp_path / "o"
+    assert run_cli("paper", "--out", out, "--t-end", "0.2") == 0
+    assert len(list(out.glob("*.png"))) >= 10 and (out / "paper.json").exists()
+    assert not_renamed(tmp_path, renames) == []
+
+
+def test_pour_tune_writes_every_output_by_rename(tmp_path, renames):
+    assert run_cli("tune", "--method", "metaheuristic", "--budget", "20", "--json", tmp_path / "t.json",
+                   "--gains-out", tmp_path / "t.gains", "--no-progress") == 0
+    assert not_renamed(tmp_path, renames) == []
+
+
+def test_pour_compare_writes_every_output_by_rename(tmp_path, renames):
+    out = tmp_path / "o"
+    assert run_cli("compare", "--controllers", "paper_pid", "--scenarios", "paper", "--out", out) == 0
+    assert {"compare.md", "compare.csv", "compare.json"} <= {p.name for p in out.iterdir()}
+    assert not_renamed(tmp_path, renames) == []
+
+
+def test_pour_bench_writes_its_json_by_rename(tmp_path, renames, monkeypatch):
+    import benchmarks.bench as bench
+
+    monkeypatch.setattr(bench, "run", lambda quick=False: {"quick": quick})  # the figures are not the point
+    monkeypatch.setattr(bench, "report", lambda res: "")
+    assert run_cli("bench", "--quick", "--json", tmp_path / "b.json") == 0
+    assert not_renamed(tmp_path, renames) == []
+
+
+def _tiny_config(tmp_path) -> pathlib.Path:
+    p = tmp_path / "tiny.yml"
+    p.write_text(yaml.safe_dump(TINY))
+    return p
+
+
+@pytest.fixture(scope="module")
+def train_run(tmp_path_factory) -> pathlib.Path:
+    """A tiny finished run: checkpoints every 64 steps, one evaluation, 128 steps (subprocess)."""
+    pytest.importorskip("stable_baselines3")
+    d = tmp_path_factory.mktemp("train")
+    cfg = _tiny_config(d)
+    r = subprocess.run([sys.executable, "-c", ENTRY, "train", "--config", cfg, "--timesteps", "128", "--out", d / "runs",
+                        "--checkpoint-freq", "64", "--eval-freq", "64", "--no-progress"],
+                       cwd=d, env=child_env(), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return next((d / "runs").iterdir())
+
+
+def test_pour_evaluate_writes_its_json_by_rename(tmp_path, renames, train_run):
+    assert run_cli("evaluate", "--model", train_run, "--episodes", "2", "--json", tmp_path / "e.json") == 0
+    assert not_renamed(tmp_path, renames) == []
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: pour train's SB3 callbacks write in place: CheckpointCallback "
+                   "(checkpoints/ppo_N_steps.zip, ppo_vecnormalize_N_steps.pkl) and EvalCallback (evaluations.npz, "
+                   "best/best_model.zip) call model.save / np.savez on the final path. Fix in agents/train.py: "
+                   "subclass them to save through pour_env.files.atomic_write (or save to a temp name and os.replace)")
+def test_pour_train_writes_every_output_by_rename(tmp_path, renames):
+    cfg = _tiny_config(tmp_path)
+    assert run_cli("train", "--config", cfg, "--timesteps", "128", "--out", tmp_path / "runs", "--checkpoint-freq", "64",
+                   "--eval-freq", "64", "--no-progress") == 0
+    run = next((tmp_path / "runs").iterdir())
+    assert {"model.zip", "vecnormalize.pkl", "train.yml", "config.yml", "args.yml"} <= {p.name for p in run.iterdir()}
+    assert not_renamed(run, renames) == []
+
+
+def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tmp_path, monkeypatch):
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    from agents import train as train_mod
+
+    real = BaseAlgorithm.save
+    calls = []
+
+    def save(self, path, *a, **kw):
+        calls.append(str(path))
+        real(self, path, *a, **kw)
+        if len(calls) == 2:  # the second save of the run: cut the file short, then die
+            with open(path, "r+b") as f:
+                f.truncate(100)
+            raise Crash("power cut while writing a checkpoint")
+
+    monkeypatch.setattr(BaseAlgorithm, "save", save)
+    cfg = _tiny_config(tmp_path)
+    with pytest.raises(Crash):
+        run_cli("train", "--config", cfg, "--timesteps", "256", "--out", tmp_path / "runs", "--checkpoint-freq", "64",
+                "--eval-freq", "100000", "--no-progress")
+    run = next((tmp_path / "runs").iterdir())
+    assert temp_files(run) == []
+    latest = train_mod._latest_checkpoint(run)
+    assert zipfile.is_zipfile(latest), f"the latest checkpoint {latest.name} is corrupt"
+
+
+# Ctrl-C, hard kill and --resume --------------------------------------------------------------
+
+
+def _start_training(tmp_path, *extra, entry=SIGINT_ENTRY) -> subprocess.Popen:
+    cfg = _tiny_config(tmp_path)
+    return subprocess.Popen([sys.executable, "-c", entry, "train", "--config", str(cfg), "--timesteps", "10000000",
+                             "--out", str(tmp_path / "runs"), "--eval-freq", "10000000", "--no-progress",
+                             *[str(e) for e in extra]],
+                            cwd=tmp_path, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_checkpoint(tmp_path, proc, timeout=60.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout and proc.poll() is None:
+        if list(tmp_path.glob("runs/*/checkpoints/ppo_*_steps.zip")):
+            time.sleep(0.5)
+            return
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()[1][-3000:]
+
+
+def _resume(run: pathlib.Path, timesteps: int, tmp_path, *extra) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", ENTRY, "train", "--resume", str(run), "--timesteps", str(timesteps),
+                           "--no-progress", "--eval-freq", "10000000", *extra],
+                          cwd=tmp_path, env=child_env(), capture_output=True, text=True, timeout=600)
+
+
+def _steps(ckpt: pathlib.Path) -> int:
+    return int(ckpt.stem.split("_")[1])
+
+
+def test_sigint_saves_a_checkpoint_that_resume_continues(tmp_path):
+    proc = _start_training(tmp_path, "--checkpoint-freq", "256")
+    try:
+        _wait_for_checkpoint(tmp_path, proc)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    run = next((tmp_path / "runs").iterdir())
+    assert f"--resume {run.relative_to(tmp_path)}" in out or f"--resume {run}" in out, out
+    n = int(out.split("interrupted at ")[1].split()[0])
+    ckpt = run / "checkpoints" / f"ppo_{n}_steps.zip"
+    assert ckpt.exists() and zipfile.is_zipfile(ckpt)
+    assert (run / "checkpoints" / f"ppo_{n}_steps_vecnormalize.pkl").exists()
+    assert temp_files(run) == []
+
+    r = _resume(run, n + 128, tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] >= n + 128
+    assert max(_steps(p) for p in (run / "checkpoints").glob("ppo_*_steps.zip")) >= n + 128
+    assert zipfile.is_zipfile(run / "model.zip")
+
+
+def test_hard_kill_leaves_checkpoints_that_resume_continues(tmp_path):
+    proc = _start_training(tmp_path, "--checkpoint-freq", "256", entry=ENTRY)
+    try:
+        _wait_for_checkpoint(tmp_path, proc)
+        time.sleep(1.0)
+        proc.kill()  # SIGKILL: no handler runs, nothing is saved on the way out
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    run = next((tmp_path / "runs").iterdir())
+    ckpts = sorted((run / "checkpoints").glob("ppo_*_steps.zip"), key=_steps)
+    assert ckpts
+    n = _steps(ckpts[-1])
+    r = _resume(run, n + 128, tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+
+
+def test_resume_alone_continues_a_pid_gains_run(tmp_path):
+    cfg = _tiny_config(tmp_path)
+    r = subprocess.run([sys.executable, "-c", ENTRY, "train", "--mode", "pid_gains", "--config", str(cfg), "--timesteps",
+                        "16", "--out", str(tmp_path / "runs"), "--eval-freq", "10000000", "--no-progress"],
+                       cwd=tmp_path, env=child_env(), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    run = next((tmp_path / "runs").iterdir())
+    r = _resume(run, 32, tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] >= 32

@@ -1,0 +1,345 @@
+"""The ``pour`` CLI on bad input (issue 8, item 3): one clear line on stderr, exit status 2, no traceback.
+
+Every case runs the console script's entry point in a fresh process
+(``python -c "from pour_env.cli import main; sys.exit(main())"``, which is what the
+installed ``pour`` script executes) inside a temporary folder. Two kinds of error:
+
+* problems with the inputs (missing/corrupt files, unknown names, infeasible values):
+  ``pour CMD: error: ...``, the only line on stderr;
+* malformed command lines, caught by argparse: its usage block, then exactly one
+  ``pour CMD: error: ...`` line naming the option (argparse's convention; the usage
+  lines are the only other output).
+
+Bugs are kept as strict xfails whose reason says where the fix belongs.
+"""
+
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+ENTRY = "import sys; from pour_env.cli import main; sys.exit(main())"
+TIMEOUT = 600
+
+
+def pour(*args, cwd, module: bool = False) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "pour_env.cli", *args] if module else [sys.executable, "-c", ENTRY, *args]
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
+    return subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT)
+
+
+def assert_user_error(r: subprocess.CompletedProcess, command: str, *needles: str) -> str:
+    """Exit 2, no traceback, exactly one line on stderr: ``pour COMMAND: error: ...`` containing the needles."""
+    err = r.stderr
+    assert "Traceback" not in err, f"traceback (exit {r.returncode}):\n{err[-3000:]}"
+    lines = err.strip().splitlines()
+    assert r.returncode == 2, f"exit status {r.returncode}, stderr:\n{err[-3000:]}"
+    assert len(lines) == 1, f"{len(lines)} lines on stderr:\n{err[-3000:]}"
+    line = lines[0]
+    assert line.startswith(f"pour {command}: error: "), line
+    for n in needles:
+        assert n in line, f"{n!r} not in {line!r}"
+    return line
+
+
+def assert_usage_error(r: subprocess.CompletedProcess, command: str | None, *needles: str) -> str:
+    """argparse's error: exit 2, no traceback, usage lines and one ``error:`` line naming the problem."""
+    err = r.stderr
+    assert "Traceback" not in err, err[-3000:]
+    assert r.returncode == 2, f"exit status {r.returncode}:\n{err[-3000:]}"
+    lines = err.strip().splitlines()
+    errors = [ln for ln in lines if ": error: " in ln]
+    assert len(errors) == 1 and lines[-1] == errors[0], err
+    assert all(ln.startswith("usage: ") or ln.startswith(" ") for ln in lines[:-1]), err
+    prefix = f"pour {command}: error: " if command else "pour: error: "
+    assert errors[0].startswith(prefix), errors[0]
+    for n in needles:
+        assert n in errors[0], f"{n!r} not in {errors[0]!r}"
+    return errors[0]
+
+
+# Files ----------------------------------------------------------------------------------
+
+TINY_HP = {
+    "n_envs": 2, "n_timesteps": 128, "policy": "MlpPolicy", "normalize": True, "n_steps": 16, "batch_size": 32,
+    "n_epochs": 1, "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
+    "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5},
+}
+
+
+def write_config(path: pathlib.Path, entry, env_id: str = "Pour-v0") -> pathlib.Path:
+    path.write_text(yaml.safe_dump({env_id: entry}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> pathlib.Path:
+    """A valid run folder as ``pour train`` writes it (untrained tiny PPO): config.yml, model.zip,
+    vecnormalize.pkl and one checkpoint, ppo_64_steps.zip with ppo_64_steps_vecnormalize.pkl."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from agents.train import PPO_KEYS, make_envs
+
+    d = tmp_path_factory.mktemp("run")
+    env = make_envs("w3", TINY_HP["n_envs"], 0, TINY_HP["env_kwargs"], normalize=True)
+    model = PPO("MlpPolicy", env, device="cpu", seed=0, **{k: v for k, v in TINY_HP.items() if k in PPO_KEYS})
+    model.num_timesteps = 64
+    model.save(str(d / "model.zip"))
+    env.save(str(d / "vecnormalize.pkl"))
+    (d / "config.yml").write_text(yaml.safe_dump(TINY_HP))
+    (d / "checkpoints").mkdir()
+    shutil.copy(d / "model.zip", d / "checkpoints" / "ppo_64_steps.zip")
+    shutil.copy(d / "vecnormalize.pkl", d / "checkpoints" / "ppo_64_steps_vecnormalize.pkl")
+    env.close()
+    return d
+
+
+def copy_run(run_dir: pathlib.Path, tmp_path: pathlib.Path, corrupt: str | None = None,
+             content: bytes = b"PK\x03\x04 not a zip, truncated") -> pathlib.Path:
+    d = tmp_path / "run"
+    shutil.copytree(run_dir, d)
+    if corrupt:
+        (d / corrupt).write_bytes(content)
+    return d
+
+
+# pour train -------------------------------------------------------------------------------
+
+
+def test_train_missing_config(tmp_path):
+    assert_user_error(pour("train", "--config", "nope.yml", cwd=tmp_path), "train", "nope.yml", "does not exist")
+
+
+@pytest.mark.parametrize("text", ["Pour-v0: [unclosed\n  n_envs: 2\n", "\x00\x01 binary", "a: b: c\n"])
+def test_train_corrupt_yaml(tmp_path, text):
+    (tmp_path / "bad.yml").write_text(text)
+    assert_user_error(pour("train", "--config", "bad.yml", cwd=tmp_path), "train", "bad.yml", "not valid YAML")
+
+
+def test_train_config_without_the_env_entry(tmp_path):
+    write_config(tmp_path / "c.yml", TINY_HP, env_id="CartPole-v1")
+    assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "c.yml", "Pour-v0")
+
+
+def test_train_config_with_unknown_hyperparameter(tmp_path):
+    write_config(tmp_path / "c.yml", {**TINY_HP, "learning_rat": 0.1})
+    assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "learning_rat")
+
+
+def test_train_config_with_unknown_env_argument(tmp_path):
+    write_config(tmp_path / "c.yml", {**TINY_HP, "env_kwargs": {"frame_skipp": 5}})
+    assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "frame_skipp")
+
+
+def test_train_config_entry_that_is_not_a_mapping(tmp_path):
+    (tmp_path / "c.yml").write_text("Pour-v0: 5\n")
+    assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "c.yml", "Pour-v0")
+
+
+def test_train_config_with_invalid_env_argument(tmp_path):
+    write_config(tmp_path / "c.yml", {**TINY_HP, "env_kwargs": {"frame_skip": 0}})
+    r = pour("train", "--config", "c.yml", "--out", "runs", cwd=tmp_path)
+    assert_user_error(r, "train", "frame_skip")
+    assert not list((tmp_path / "runs").glob("*")), "a failed start left a run folder behind"
+
+
+def test_train_negative_n_envs(tmp_path):
+    write_config(tmp_path / "c.yml", TINY_HP)
+    r = pour("train", "--config", "c.yml", "--n-envs", "-1", "--timesteps", "10", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "--n-envs" in r.stderr.strip().splitlines()[-1] or "num_envs" in r.stderr
+
+
+def test_train_unknown_mode(tmp_path):
+    assert_usage_error(pour("train", "--mode", "w4", cwd=tmp_path), "train", "--mode", "w4")
+
+
+def test_train_resume_not_a_run_folder(tmp_path):
+    assert_user_error(pour("train", "--resume", "nowhere", cwd=tmp_path), "train", "nowhere", "not a run folder")
+
+
+def test_train_resume_without_checkpoints(tmp_path):
+    (tmp_path / "r" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "r" / "config.yml").write_text(yaml.safe_dump(TINY_HP))
+    assert_user_error(pour("train", "--resume", "r", cwd=tmp_path), "train", "no checkpoint")
+
+
+RESUME_BUG = ("BUG: agents/train.py train() --resume loads config.yml (yaml.safe_load), the VecNormalize pickle "
+              "and PPO.load without catching their errors -> traceback, exit 1. Fix: wrap them like "
+              "NormalizedPolicy does and raise UserError naming the file")
+
+
+@pytest.mark.xfail(strict=True, reason=RESUME_BUG)
+@pytest.mark.parametrize("corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_64_steps_vecnormalize.pkl",
+                                     "config.yml"])
+def test_train_resume_corrupt_file(run_dir, tmp_path, corrupt):
+    d = copy_run(run_dir, tmp_path, corrupt, b"a: [\n" if corrupt.endswith(".yml") else b"PK\x03\x04 truncated")
+    r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
+    assert_user_error(r, "train", pathlib.Path(corrupt).name)
+
+
+@pytest.mark.xfail(strict=True, reason=RESUME_BUG + " (a missing VecNormalize pickle raises FileNotFoundError)")
+def test_train_resume_checkpoint_without_its_vecnormalize(run_dir, tmp_path):
+    d = copy_run(run_dir, tmp_path)
+    (d / "checkpoints" / "ppo_64_steps_vecnormalize.pkl").unlink()
+    r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
+    assert_user_error(r, "train", "vecnormalize")
+
+
+def test_train_resume_valid_run_continues(run_dir, tmp_path):
+    """The fixture's run folder is valid: --resume continues it (so the corrupt-file cases test only the corruption)."""
+    d = copy_run(run_dir, tmp_path)
+    r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", "--eval-freq", "100000", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert yaml.safe_load((d / "train.yml").read_text())["timesteps"] >= 96
+
+
+# pour evaluate ---------------------------------------------------------------------------
+
+
+def test_evaluate_missing_run_folder(tmp_path):
+    assert_user_error(pour("evaluate", "--model", "nowhere", cwd=tmp_path), "evaluate", "nowhere")
+
+
+def test_evaluate_folder_without_model(tmp_path):
+    (tmp_path / "r").mkdir()
+    assert_user_error(pour("evaluate", "--model", "r", cwd=tmp_path), "evaluate", "model.zip")
+
+
+@pytest.mark.parametrize("corrupt", [
+    "model.zip",
+    "vecnormalize.pkl",
+])
+def test_evaluate_corrupt_checkpoint(run_dir, tmp_path, corrupt):
+    d = copy_run(run_dir, tmp_path, corrupt)
+    assert_user_error(pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", corrupt,
+                      "cannot load")
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: agents/train.py NormalizedPolicy reads config.yml with an unguarded "
+                   "yaml.safe_load -> traceback for a corrupt config.yml. Fix: catch yaml.YAMLError -> UserError")
+def test_evaluate_corrupt_config(run_dir, tmp_path):
+    d = copy_run(run_dir, tmp_path, "config.yml", b"a: [\n")
+    assert_user_error(pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", "config.yml")
+
+
+def test_evaluate_zero_episodes(run_dir, tmp_path):
+    assert_user_error(pour("evaluate", "--model", run_dir, "--episodes", "0", cwd=tmp_path), "evaluate", "--episodes")
+
+
+def test_evaluate_valid_run(run_dir, tmp_path):
+    r = pour("evaluate", "--model", run_dir, "--episodes", "2", "--json", "e.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
+
+
+# pour compare ------------------------------------------------------------------------------
+
+
+def test_compare_unknown_controller(tmp_path):
+    line = assert_user_error(pour("compare", "--controllers", "pid_of_doom", "--quick", cwd=tmp_path), "compare",
+                             "pid_of_doom")
+    assert "paper_pid" in line  # lists the known names
+
+
+def test_compare_controller_module_that_does_not_import(tmp_path):
+    assert_user_error(pour("compare", "--controllers", "no_such_module:make", cwd=tmp_path), "compare",
+                      "no_such_module")
+
+
+def test_compare_controller_factory_that_returns_something_else(tmp_path):
+    assert_user_error(pour("compare", "--controllers", "os:getcwd", "--scenarios", "paper", cwd=tmp_path), "compare",
+                      "os:getcwd")
+
+
+def test_compare_unknown_scenario(tmp_path):
+    assert_user_error(pour("compare", "--scenarios", "moon", cwd=tmp_path), "compare", "moon")
+
+
+def test_compare_negative_seeds(tmp_path):
+    assert_user_error(pour("compare", "--seeds", "-1", "--controllers", "paper_pid", cwd=tmp_path), "compare",
+                      "--seeds")
+
+
+def test_compare_zero_seeds(tmp_path):
+    r = pour("compare", "--seeds", "0", "--controllers", "paper_pid", "--scenarios", "targets", "--out", "o",
+             cwd=tmp_path)
+    assert_user_error(r, "compare", "--seeds")
+
+
+# pour tune -------------------------------------------------------------------------------
+
+
+def test_tune_infeasible_target(tmp_path):
+    assert_user_error(pour("tune", "--target-mass", "100", "--budget", "5", cwd=tmp_path), "tune", "target_mass")
+
+
+def test_tune_unknown_method(tmp_path):
+    assert_usage_error(pour("tune", "--method", "gradient_descent", cwd=tmp_path), "tune", "--method")
+
+
+def test_tune_zero_budget(tmp_path):
+    assert_usage_error(pour("tune", "--budget", "0", cwd=tmp_path), "tune", "--budget")
+
+
+# pour paper ------------------------------------------------------------------------------
+
+
+def test_paper_negative_time(tmp_path):
+    assert_usage_error(pour("paper", "--t-end", "-1", cwd=tmp_path), "paper", "--t-end")
+
+
+def test_paper_non_numeric_gains(tmp_path):
+    assert_usage_error(pour("paper", "--gains", "a", "b", "c", cwd=tmp_path), "paper", "--gains")
+
+
+def test_paper_non_finite_gains(tmp_path):
+    assert_usage_error(pour("paper", "--gains", "nan", "1", "1", "--t-end", "0.5", cwd=tmp_path), "paper", "--gains")
+
+
+@pytest.mark.parametrize("args", [("--gains", "-5", "-5", "-5"), ("--control-period", "1.0")])
+def test_paper_never_writes_nan(tmp_path, args):
+    r = pour("paper", *args, "--t-end", "5", "--out", "o", cwd=tmp_path)
+    if r.returncode == 2:  # refused: as a usage error or a user error, either way one error line, no traceback
+        assert "Traceback" not in r.stderr and r.stderr.strip().splitlines()[-1].startswith("pour paper: error: ")
+        return
+    assert r.returncode == 0, r.stderr[-3000:]
+
+    def reject(token):
+        raise ValueError(f"non-finite {token} in paper.json")
+
+    json.loads((tmp_path / "o" / "paper.json").read_text(), parse_constant=reject)
+
+
+@pytest.mark.parametrize("option", ["--out", "--json"])
+def test_paper_output_path_blocked_by_a_file(tmp_path, option):
+    (tmp_path / "blocker").write_text("a file, not a folder")
+    target = "blocker" if option == "--out" else "blocker/paper.json"
+    assert_user_error(pour("paper", option, target, "--t-end", "0.1", cwd=tmp_path), "paper", "blocker")
+
+
+@pytest.mark.parametrize("args", [("--t-end", "1e9"), ("--control-period", "1e-12", "--t-end", "0.1")])
+def test_paper_absurd_horizon(tmp_path, args):
+    r = pour("paper", *args, cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+# The entry point itself --------------------------------------------------------------------
+
+
+def test_no_subcommand(tmp_path):
+    assert_usage_error(pour(cwd=tmp_path), None, "command")
+
+
+def test_unknown_subcommand(tmp_path):
+    assert_usage_error(pour("pur", cwd=tmp_path), None, "pur")
+
+
+def test_module_entry_point_reports_user_errors_in_one_line(tmp_path):
+    assert_user_error(pour("train", "--config", "nope.yml", cwd=tmp_path, module=True), "train", "nope.yml")
