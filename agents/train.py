@@ -127,7 +127,7 @@ def train(args: TrainArgs) -> pathlib.Path:
             hp = yaml.safe_load((run / "config.yml").read_text())
             saved = yaml.safe_load((run / "args.yml").read_text()) if (run / "args.yml").exists() else {}
         except (OSError, yaml.YAMLError) as e:
-            raise UserError(f"--resume {run}: not a run folder ({type(e).__name__}: {e})") from None
+            raise UserError(f"--resume {run}: not a run folder (config.yml / args.yml: {type(e).__name__}: {e})") from None
         if not isinstance(hp, dict) or not isinstance(saved, dict):
             raise UserError(f"--resume {run}: not a run folder (config.yml / args.yml are not mappings)")
         # the run's mode and seed, not the command line's
@@ -161,11 +161,15 @@ def train(args: TrainArgs) -> pathlib.Path:
         done = 0
     else:
         latest = _latest_checkpoint(run)
-        try:
+        stats = _vecnormalize_path(latest)
+        try:  # a missing, truncated or foreign file: say which, not a traceback
             if normalize:
-                env = VecNormalize.load(str(_vecnormalize_path(latest)), env.venv)
+                env = VecNormalize.load(str(stats), env.venv)
+        except Exception as e:
+            raise UserError(f"--resume {run}: cannot load {stats.name} ({type(e).__name__}: {e})") from None
+        try:
             model = PPO.load(str(latest), env=env, device="cpu", tensorboard_log=str(run / "tb"))
-        except Exception as e:  # a truncated or foreign file: say which, not a traceback
+        except Exception as e:
             raise UserError(f"--resume {run}: cannot load {latest.name} ({type(e).__name__}: {e})") from None
         done = model.num_timesteps
     callbacks = CallbackList([
@@ -210,6 +214,7 @@ def _save_checkpoint(model, run: pathlib.Path, normalize: bool) -> None:
 
 
 def _vecnormalize_path(checkpoint: pathlib.Path) -> pathlib.Path:
+    """The statistics saved with a checkpoint (SB3's CheckpointCallback's name for them)."""
     return checkpoint.with_name(f"ppo_vecnormalize_{checkpoint.stem.split('_')[1]}_steps.pkl")
 
 

@@ -98,17 +98,16 @@ def check_ranges(ranges: dict, where: str = "randomize") -> dict:
 
 
 def base_values(base: PourParams) -> dict:
-    """The paper's scenario on the plant ``base``: its own initial level, the target that
-    q_dt = -1.5 eta_c0 pours (0.3655 kg for Table 1), the paper's initial rates."""
-    target = base.m_p0 - base.m_p0 / base.h_s0 * base.rim_level(1.5 * base.eta_c0)
-    return {**PAPER_VALUES, "h_s0": base.h_s0, "target_mass": target}
+    """The paper's scenario on the plant ``base``: its own initial level, the paper's share of the
+    liquid as the target (0.3655 kg of 2.744 kg for Table 1), the paper's initial rates."""
+    return {**PAPER_VALUES, "h_s0": base.h_s0, "target_mass": PAPER_TARGET_MASS / PAPER.m_p0 * base.m_p0}
 
 
 def build(values: dict, base: PourParams = PAPER) -> Scenario:
     """The scenario for the given values (missing keys take :func:`base_values`)."""
     check_values(values, "scenario")
     v = {**base_values(base), **values}
-    m_p0 = base.m_p0 * v["h_s0"] / base.h_s0
+    m_p0 = base.m_p0 if v["h_s0"] == base.h_s0 else base.m_p0 * v["h_s0"] / base.h_s0  # same liquid, its level
     try:
         nominal = base.replace(h_s0=v["h_s0"], m_p0=m_p0)
         plant = nominal.replace(c=base.c * v["c_scale"], m_t=base.m_t * v["m_t_scale"], R=base.R * v["R_scale"],

@@ -318,7 +318,7 @@ def test_sigint_saves_a_checkpoint_that_resume_continues(tmp_path):
     n = int(out.split("interrupted at ")[1].split()[0])
     ckpt = run / "checkpoints" / f"ppo_{n}_steps.zip"
     assert ckpt.exists() and zipfile.is_zipfile(ckpt)
-    assert (run / "checkpoints" / f"ppo_{n}_steps_vecnormalize.pkl").exists()
+    assert (run / "checkpoints" / f"ppo_vecnormalize_{n}_steps.pkl").exists()
     assert temp_files(run) == []
 
     r = _resume(run, n + 128, tmp_path)

@@ -80,7 +80,7 @@ def write_config(path: pathlib.Path, entry, env_id: str = "Pour-v0") -> pathlib.
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> pathlib.Path:
     """A valid run folder as ``pour train`` writes it (untrained tiny PPO): config.yml, model.zip,
-    vecnormalize.pkl and one checkpoint, ppo_64_steps.zip with ppo_64_steps_vecnormalize.pkl."""
+    vecnormalize.pkl and one checkpoint, ppo_64_steps.zip with ppo_vecnormalize_64_steps.pkl."""
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
 
@@ -95,7 +95,7 @@ def run_dir(tmp_path_factory) -> pathlib.Path:
     (d / "config.yml").write_text(yaml.safe_dump(TINY_HP))
     (d / "checkpoints").mkdir()
     shutil.copy(d / "model.zip", d / "checkpoints" / "ppo_64_steps.zip")
-    shutil.copy(d / "vecnormalize.pkl", d / "checkpoints" / "ppo_64_steps_vecnormalize.pkl")
+    shutil.copy(d / "vecnormalize.pkl", d / "checkpoints" / "ppo_vecnormalize_64_steps.pkl")
     env.close()
     return d
 
@@ -170,13 +170,7 @@ def test_train_resume_without_checkpoints(tmp_path):
     assert_user_error(pour("train", "--resume", "r", cwd=tmp_path), "train", "no checkpoint")
 
 
-RESUME_BUG = ("BUG: agents/train.py train() --resume loads config.yml (yaml.safe_load), the VecNormalize pickle "
-              "and PPO.load without catching their errors -> traceback, exit 1. Fix: wrap them like "
-              "NormalizedPolicy does and raise UserError naming the file")
-
-
-@pytest.mark.xfail(strict=True, reason=RESUME_BUG)
-@pytest.mark.parametrize("corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_64_steps_vecnormalize.pkl",
+@pytest.mark.parametrize("corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_vecnormalize_64_steps.pkl",
                                      "config.yml"])
 def test_train_resume_corrupt_file(run_dir, tmp_path, corrupt):
     d = copy_run(run_dir, tmp_path, corrupt, b"a: [\n" if corrupt.endswith(".yml") else b"PK\x03\x04 truncated")
@@ -184,10 +178,9 @@ def test_train_resume_corrupt_file(run_dir, tmp_path, corrupt):
     assert_user_error(r, "train", pathlib.Path(corrupt).name)
 
 
-@pytest.mark.xfail(strict=True, reason=RESUME_BUG + " (a missing VecNormalize pickle raises FileNotFoundError)")
 def test_train_resume_checkpoint_without_its_vecnormalize(run_dir, tmp_path):
     d = copy_run(run_dir, tmp_path)
-    (d / "checkpoints" / "ppo_64_steps_vecnormalize.pkl").unlink()
+    (d / "checkpoints" / "ppo_vecnormalize_64_steps.pkl").unlink()
     r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
     assert_user_error(r, "train", "vecnormalize")
 
