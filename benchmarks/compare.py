@@ -234,7 +234,7 @@ def print_table(results: dict) -> None:
 
     t = Table(title=f"pour compare: means over {len(results['scenarios'])} scenarios")
     t.add_column("controller")
-    for k in JSON_METRICS:
+    for k in ("success", "mass error [kg]", "max |q_l| [rad]", "pour time [s]", "over-pour [kg]"):
         t.add_column(k, justify="right")
     for n, r in results["controllers"].items():
         t.add_row(n, *[f"{r[k]:.4g}" for k in JSON_METRICS])

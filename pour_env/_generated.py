@@ -2,7 +2,10 @@
 
 Euler-Lagrange terms of eq. (7a) for the chain arm + tank + pendulum. Arguments:
 joint angles [rad] and rates [rad/s], m_p [kg], l_p [m], their rates dm_p [kg/s],
-dl_p [m/s], and P = PourParams.as_array().
+dl_p [m/s], and P = PourParams.as_array(). The ``*_sc`` functions take the sines
+and cosines of the four absolute angles instead of the angles: (s1, c1) of q1,
+(s12, c12) of q1 + q2, (st, ct) of q_t and (sl, cl) of q_l; every other angle
+combination is expanded through them, so a caller computes 8 trig values once.
 """
 import math
 
@@ -10,10 +13,10 @@ from numba import njit
 
 
 
-@njit(cache=True)
-def dynamics_terms(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
+@njit(cache=True, error_model="numpy", forceinline=True)
+def dynamics_terms_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
     """Upper triangle of D (M11 M12 M13 M14 M22 M23 M24 M33 M34 M44), the bias n = C dq + G with
-    ddl_p = 0 (4 entries), and b = dG/d(ddl_p) (4 entries)."""
+    ddl_p = 0 (4 entries), and b = dG/d(ddl_p) (4 entries); angles as sines and cosines."""
     m1 = P[0]
     m2 = P[1]
     l1 = P[2]
@@ -28,7 +31,7 @@ def dynamics_terms(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
     I_t = P[11]
     g = P[18]
     x0 = l1**2
-    x1 = l1*math.cos(q2)
+    x1 = l1*(c1*c12 + s1*s12)
     x2 = l2*mp
     x3 = x1*x2
     x4 = l2*m_t
@@ -38,128 +41,125 @@ def dynamics_terms(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
     x8 = l2**2
     x9 = I2 + lc2**2*m2 + m_t*x8 + mp*x8
     x10 = l_ct*m_t
-    x11 = -qt
-    x12 = q1 + x11
-    x13 = l1*math.sin(x12)
-    x14 = l_t*m_t
-    x15 = l_t*mp
-    x16 = l2*math.sin(q2 + x12)
-    x17 = q1 - ql
-    x18 = q2 + x17
-    x19 = l2*math.sin(x18)
-    x20 = lp*mp
-    x21 = l_t**2
-    x22 = 2*x10
-    x23 = ql + x11
-    x24 = lp*x15
-    x25 = math.cos(q1)
-    x26 = dmp*dq1
-    x27 = x0*x26
-    x28 = math.sin(q1)
-    x29 = g*mp
-    x30 = l1*x25
-    x31 = g*x30
-    x32 = dlp*dmp
-    x33 = math.cos(ql)
-    x34 = x30*x33
-    x35 = math.sin(ql)
-    x36 = x32*x35
-    x37 = l1*x28
-    x38 = dmp*dq2
-    x39 = q1 + q2
-    x40 = math.cos(x39)
-    x41 = l2*x40
-    x42 = math.sin(x39)
-    x43 = l2*x42
-    x44 = x38*x43
-    x45 = dmp*dql*lp
-    x46 = x35*x45
-    x47 = dmp*dqt
-    x48 = math.sin(qt)
-    x49 = l_t*x48
-    x50 = x47*x49
-    x51 = dql**2
-    x52 = x20*x51
-    x53 = x35*x37
-    x54 = dq2**2
-    x55 = x2*x54
-    x56 = x37*x40
-    x57 = math.cos(qt)
-    x58 = dqt**2
-    x59 = x15*x58
-    x60 = x57*x59
-    x61 = x48*x59
-    x62 = x54*x56
-    x63 = x10*x58
-    x64 = x30*x57
-    x65 = x37*x48
-    x66 = x14*x58
-    x67 = x33*x45
-    x68 = l_t*x57
-    x69 = x47*x68
-    x70 = x30*x42
-    x71 = x54*x70
-    x72 = 2*dlp
-    x73 = mp*x72
-    x74 = dql*x33
-    x75 = dql*x35
-    x76 = x26*x30*x41
-    x77 = x26*x37
-    x78 = x43*x77
-    x79 = dq1*dq2
-    x80 = 2*x79
-    x81 = x2*x80
-    x82 = x70*x80
-    x83 = x56*x80
-    x84 = x40**2
-    x85 = x26*x8
-    x86 = x42**2
-    x87 = x38*x8
-    x88 = g*x40
-    x89 = x32*x33
-    x90 = x41*x57
-    x91 = x43*x48
-    x92 = x2*x72
-    x93 = x29*x41 + x33*x41*x52 + x35*x43*x52 - x36*x43 + x4*x88 + x40*x75*x92 + x41*x46 + x41*x50 + x41*x60 - x41*x89 - x42*x74*x92 + x43*x61 - x43*x67 - x43*x69 + x6*x88 + x63*x90 + x63*x91 + x66*x90 + x66*x91 + x84*x85 + x84*x87 + x85*x86 + x86*x87
-    x94 = dq1**2
-    x95 = x2*x94
-    x96 = x70*x94
-    x97 = x56*x94
-    x98 = x10*x94
-    x99 = x14*x94
-    x100 = x15*x94
-    x101 = x10*x54
-    x102 = x14*x54
-    x103 = x15*x54
-    x104 = x22*x79
-    x105 = x14*x80
-    x106 = x15*x80
-    x107 = x26*x33
-    x108 = x35**2
-    x109 = x33**2
-    x110 = mp*x94
-    x111 = x35*x42
-    x112 = x33*x40
-    x113 = l2*math.cos(x18)
+    x11 = l_t*mp
+    x12 = l_t*m_t + x10 + x11
+    x13 = l2*(c12*st - ct*s12)
+    x14 = l1*(c1*st - ct*s1) + x13
+    x15 = l2*(c12*sl - cl*s12)
+    x16 = l1*(c1*sl - cl*s1) + x15
+    x17 = lp*mp
+    x18 = l_t**2
+    x19 = cl*ct + sl*st
+    x20 = x11*x19
+    x21 = dmp*dq2
+    x22 = l2*(l2 + x1)
+    x23 = dmp*dq1
+    x24 = l2*(c12*cl + s12*sl)
+    x25 = l1*(c1*cl + s1*sl) + x24
+    x26 = dlp*dmp
+    x27 = x2 + x4 + x6
+    x28 = l1*x27*(c1*s12 - c12*s1)
+    x29 = 2*dq1*dq2
+    x30 = dq2**2
+    x31 = dmp*dql*lp
+    x32 = dmp*dqt
+    x33 = l_t*x14
+    x34 = mp*x25
+    x35 = dql**2
+    x36 = lp*x35
+    x37 = 2*dlp*dql
+    x38 = mp*x37
+    x39 = c1*l1
+    x40 = dqt**2
+    x41 = l2*(c12*ct + s12*st)
+    x42 = x12*(l1*(c1*ct + s1*st) + x41)
+    x43 = l_t*x32
+    x44 = x12*x41
+    x45 = dq1**2
+    x46 = cl*st - ct*sl
+    x47 = x11*x46
+    x48 = mp*x24
     return (
         I1 + lc1**2*m1 + m2*x0 + m_t*x0 + mp*x0 + 2*x3 + 2*x5 + 2*x7 + x9,
         x3 + x5 + x7 + x9,
-        -x10*x13 - x10*x16 - x13*x14 - x13*x15 - x14*x16 - x15*x16,
-        -x20*(l1*math.sin(x17) + x19),
+        x12*x14,
+        x16*x17,
         x9,
-        -x16*(x10 + x14 + x15),
-        -x19*x20,
-        I_t + l_ct**2*m_t + l_t*x22 + m_t*x21 + mp*x21,
-        x24*math.cos(x23),
+        x12*x13,
+        x15*x17,
+        I_t + l_ct**2*m_t + 2*l_t*x10 + m_t*x18 + mp*x18,
+        lp*x20,
         lp**2*mp,
-        g*lc1*m1*x25 + m2*x31 + m_t*x31 + x25**2*x27 + x27*x28**2 + x29*x30 + x30*x38*x41 + x30*x46 + x30*x50 + x30*x60 + x30*x73*x75 - x32*x34 + x34*x52 - x36*x37 + x37*x44 + x37*x61 - x37*x67 - x37*x69 - x37*x73*x74 + x4*x62 - x4*x71 - x4*x82 + x4*x83 + x52*x53 + x55*x56 - x55*x70 + x56*x81 + x6*x62 - x6*x71 - x6*x82 + x6*x83 + x63*x64 + x63*x65 + x64*x66 + x65*x66 - x70*x81 + 2*x76 + 2*x78 + x93,
-        x4*x96 - x4*x97 - x56*x95 + x6*x96 - x6*x97 + x70*x95 + x76 + x78 + x93,
-        dlp*dmp*l_t*x35*x57 + 2*dlp*dql*l_t*mp*x33*x57 + 2*dlp*dql*l_t*mp*x35*x48 + dmp*dq1*l1*l_t*x25*x48 + dmp*dq1*l2*l_t*x40*x48 + dmp*dq2*l2*l_t*x40*x48 + dmp*dql*l_t*lp*x33*x57 + dmp*dql*l_t*lp*x35*x48 + dmp*dqt*x21*x48**2 + dmp*dqt*x21*x57**2 + g*l_ct*m_t*x48 + g*l_t*m_t*x48 + g*l_t*mp*x48 + l_t*lp*mp*x33*x48*x51 - x100*x64 - x100*x65 - x100*x90 - x100*x91 - x101*x90 - x101*x91 - x102*x90 - x102*x91 - x103*x90 - x103*x91 - x104*x90 - x104*x91 - x105*x90 - x105*x91 - x106*x90 - x106*x91 - x24*x35*x51*x57 - x26*x43*x68 - x44*x68 - x49*x89 - x64*x98 - x64*x99 - x65*x98 - x65*x99 - x68*x77 - x90*x98 - x90*x99 - x91*x98 - x91*x99,
-        lp*(2*dlp*dql*mp*x108 + 2*dlp*dql*mp*x109 + dmp*dq1*l1*x25*x35 + dmp*dq1*l2*x35*x40 + dmp*dq2*l2*x35*x40 + dmp*dql*lp*x108 + dmp*dql*lp*x109 + dmp*dqt*l_t*x33*x57 + dmp*dqt*l_t*x35*x48 + g*mp*x35 + l_t*mp*x35*x57*x58 - x107*x37 - x107*x43 - x110*x34 - x110*x53 - x111*x55 - x111*x81 - x111*x95 - x112*x55 - x112*x81 - x112*x95 - x33*x44 - x33*x61),
-        -mp*(l1*math.cos(x17) + x113),
-        -mp*x113,
-        x15*math.sin(x23),
-        0,
+        g*(c1*lc1*m1 + c12*x2 + c12*x4 + c12*x6 + m2*x39 + m_t*x39 + mp*x39) + x16*x31 + x16*x38 + x21*x22 + x23*(2*l2*x1 + x0 + x8) - x25*x26 - x28*x29 - x28*x30 + x32*x33 + x34*x36 + x40*x42,
+        c12*g*x27 + x13*x43 + x15*x31 + x15*x38 + x17*x24*x35 + x21*x8 + x22*x23 - x24*x26 + x28*x45 + x40*x44,
+        g*st*x12 + l_t*x13*x21 + l_t*x19*x31 - l_t*x26*x46 + x18*x32 + x20*x37 + x23*x33 - x29*x44 - x30*x44 + x36*x47 - x42*x45,
+        lp*(g*mp*sl + x15*x21 + x16*x23 + x19*x43 - x29*x48 - x30*x48 + x31 - x34*x45 + x38 - x40*x47),
+        -x34,
+        -x48,
+        -x47,
+        0.0,
+    )
+
+
+@njit(cache=True)
+def dynamics_terms(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
+    """:func:`dynamics_terms_sc` at the angles q1, q2, q_t, q_l (the same 18 values)."""
+    q12 = q1 + q2
+    return dynamics_terms_sc(math.sin(q1), math.cos(q1), math.sin(q12), math.cos(q12), math.sin(qt),
+                             math.cos(qt), math.sin(ql), math.cos(ql), dq1, dq2, dqt, dql, mp, lp, dmp, dlp,
+                             P)
+
+
+@njit(cache=True, error_model="numpy", forceinline=True)
+def controller_terms_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, mp, lp, P):
+    """The arm's and tank's block of D (M11 M12 M13 M22 M23 M33) and of n (3 entries) at q_l = dq_l = 0
+    and dm_p = dl_p = 0 (the inverse-dynamics law's model, docs/MODEL.md item 9)."""
+    m1 = P[0]
+    m2 = P[1]
+    l1 = P[2]
+    l2 = P[3]
+    I1 = P[4]
+    I2 = P[5]
+    lc1 = P[6]
+    lc2 = P[7]
+    m_t = P[8]
+    l_t = P[9]
+    l_ct = P[10]
+    I_t = P[11]
+    g = P[18]
+    x0 = l1**2
+    x1 = l2*mp
+    x2 = l1*(c1*c12 + s1*s12)
+    x3 = x1*x2
+    x4 = l2*m_t
+    x5 = x2*x4
+    x6 = lc2*m2
+    x7 = x2*x6
+    x8 = l2**2
+    x9 = I2 + lc2**2*m2 + m_t*x8 + mp*x8
+    x10 = l_ct*m_t
+    x11 = l_t*m_t + l_t*mp + x10
+    x12 = l2*(c12*st - ct*s12)
+    x13 = l_t**2
+    x14 = dq2**2
+    x15 = x1 + x4 + x6
+    x16 = l1*x15*(c1*s12 - c12*s1)
+    x17 = 2*dq1*dq2
+    x18 = c1*l1
+    x19 = dqt**2
+    x20 = l2*(c12*ct + s12*st)
+    x21 = l1*(c1*ct + s1*st) + x20
+    x22 = dq1**2
+    return (
+        I1 + lc1**2*m1 + m2*x0 + m_t*x0 + mp*x0 + 2*x3 + 2*x5 + 2*x7 + x9,
+        x3 + x5 + x7 + x9,
+        x11*(l1*(c1*st - ct*s1) + x12),
+        x9,
+        x11*x12,
+        I_t + l_ct**2*m_t + 2*l_t*x10 + m_t*x13 + mp*x13,
+        g*(c1*lc1*m1 + c12*x1 + c12*x4 + c12*x6 + m2*x18 + m_t*x18 + mp*x18) + x11*x19*x21 - x14*x16 - x16*x17,
+        c12*g*x15 + x11*x19*x20 + x16*x22,
+        x11*(g*st - x14*x20 - x17*x20 - x21*x22),
     )
 
 
@@ -201,17 +201,17 @@ def coriolis_matrix(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, P):
         dqt*x12,
         dql*x17*(x14 + x16),
         dq1*x2,
-        0,
+        0.0,
         dqt*x18,
         x19*x20,
         -dq1*x12 - dq2*x18,
         -x18*x3,
-        0,
+        0.0,
         -x19*x21,
         -x17*(dq1*x14 + dq1*x16 + dq2*x16),
         -lp*x20*x3,
         dqt*lp*x21,
-        0,
+        0.0,
     )
 
 

@@ -12,8 +12,8 @@ import math
 
 from numba import njit
 
-from pour_env._generated import dynamics_terms
-from pour_env.model import I_HS0, I_MP0, I_RT
+from pour_env._generated import controller_terms_sc
+from pour_env.model import I_HS0, I_MP0, I_RT, INLINED, sincos
 from pour_env.params import PourParams, pendulum_length
 
 K1 = 11.0
@@ -24,16 +24,11 @@ PAPER_GAINS = (1.8566, 2.4191, 0.5634)
 """The paper's PID gains (f1 [-], f2 [s], f3 [1/s]) of eq. (9)."""
 
 
-@njit(cache=True)
-def inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc):
-    """Eq. (8): u = C(q, dq) dq + G(q) + D(q) v on the nominal model, v the commanded accelerations.
-
-    Returns (u1, u2, u3) [N m], the generalised forces conjugate to q1, q2, q_t.
-    """
-    lp0 = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
-    (M11, M12, M13, _, M22, M23, _, M33, _, _,
-     n1, n2, n3, _, _, _, _, _) = dynamics_terms(
-        q1, q2, qt, 0.0, dq1, dq2, dqt, 0.0, Pc[I_MP0], lp0, 0.0, 0.0, Pc)
+@njit(**INLINED)
+def inverse_dynamics_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, mp0, lp0, Pc):
+    """:func:`inverse_dynamics` from the sines and cosines of q1, q1 + q2, q_t (``_generated``'s ``*_sc``
+    convention) and the controller's liquid mass m_p0 [kg] and pendulum length l_p(h_s0) [m]."""
+    M11, M12, M13, M22, M23, M33, n1, n2, n3 = controller_terms_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, mp0, lp0, Pc)
     return (
         n1 + M11 * v1 + M12 * v2 + M13 * v3,
         n2 + M12 * v1 + M22 * v2 + M23 * v3,
@@ -42,6 +37,19 @@ def inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc):
 
 
 @njit(cache=True)
+def inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc):
+    """Eq. (8): u = C(q, dq) dq + G(q) + D(q) v on the nominal model, v the commanded accelerations.
+
+    Returns (u1, u2, u3) [N m], the generalised forces conjugate to q1, q2, q_t.
+    """
+    s1, c1 = sincos(q1)
+    s12, c12 = sincos(q1 + q2)
+    st, ct = sincos(qt)
+    return inverse_dynamics_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, Pc[I_MP0],
+                               pendulum_length(Pc[I_HS0], Pc[I_RT])[0], Pc)
+
+
+@njit(**INLINED)
 def commanded_accelerations(q1, q2, qt, dq1, dq2, dqt, qd1, qd2, w3, k1, k2):
     """The bracket of eq. (8) for constant arm commands qd1, qd2 [rad] and auxiliary input w3 [rad]."""
     return (
@@ -51,7 +59,7 @@ def commanded_accelerations(q1, q2, qt, dq1, dq2, dqt, qd1, qd2, w3, k1, k2):
     )
 
 
-@njit(cache=True)
+@njit(**INLINED)
 def pid_w3(qt, dqt, z, qdt, w3_op, f1, f2, f3):
     """Eq. (9): w3 = w3_op + f1 e + f2 de/dt + f3 z, e = q_dt - q_t, z = int e dt [rad s].
 

@@ -223,6 +223,7 @@ class PourEnv(gym.Env):
         self.observation_space = spaces.Box(self._obs_low.astype(np.float32), self._obs_high.astype(np.float32),
                                             dtype=np.float32)
         self._renderer = None
+        self._fixed_scenario: scenarios.Scenario | None = None
         self.scenario: scenarios.Scenario | None = None
         self._b = Batch(1, self)
 
@@ -278,6 +279,10 @@ class PourEnv(gym.Env):
         scenarios.check_values(explicit, "reset(options)")
         fixed = {**self.fixed_values, **explicit}
         ranges = {k: r for k, r in self.randomize.items() if k not in fixed}
+        if not ranges and not explicit:  # the same scenario every episode: build it once
+            if self._fixed_scenario is None:
+                self._fixed_scenario = scenarios.sample(rng, {}, fixed, self.base_params)
+            return self._fixed_scenario
         return scenarios.sample(rng, ranges, fixed, self.base_params)
 
     def step(self, action):

@@ -20,54 +20,191 @@ import numpy as np
 from numba import njit
 
 from pour_env import _generated
-from pour_env._generated import dynamics_terms
-from pour_env.params import PourParams, pendulum_length, rim_level
+from pour_env._generated import dynamics_terms, dynamics_terms_sc
+from pour_env.params import PourParams, pendulum_length
+
+KERNEL = {"cache": True, "error_model": "numpy"}
+"""Compile flags of the simulator's hot path: a division by zero gives inf/NaN (which task.in_domain catches)
+instead of raising inside a kernel, and no fastmath (strict IEEE arithmetic), so the one-env-at-a-time path
+and the SIMD lane path (pour_env/sim.py) give the same numbers bit for bit. Set explicitly on every hot
+function: numba's flag inheritance depends on which caller compiles a function first."""
+INLINED = {**KERNEL, "forceinline": True}
+"""KERNEL, and always inlined (so the RK stage is one function and the lane loops vectorise)."""
 
 # Indices into P = PourParams.as_array().
 _IDX = {name: i for i, name in enumerate(PourParams.field_names())}
 I_RT, I_HT, I_HS0, I_MP0, I_C, I_MT = _IDX["R"], _IDX["h_t"], _IDX["h_s0"], _IDX["m_p0"], _IDX["c"], _IDX["m_t"]
 
 
-@njit(cache=True)
+# sin and cos without a library call ------------------------------------------------------
+# fdlibm's argument reduction (Cody-Waite, pi/2 in three parts) and its minimax kernels on
+# [-pi/4, pi/4], with the quadrant chosen by selects instead of branches: within an ulp of
+# math.sin/math.cos, inlined, and vectorisable across envs (a library call is neither). The
+# kernels take sin/cos of the four absolute angles once per RK stage and expand every other angle
+# through them (``_generated``'s ``*_sc`` functions).
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1 = 1.57079632673412561417e+00   # first 33 bits of pi/2
+_PIO2_2 = 6.07710050630396597660e-11   # next 33 bits
+_PIO2_3 = 2.02226624879595063154e-21   # pi/2 - _PIO2_1 - _PIO2_2
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@njit(**INLINED)
+def sincos(x):
+    """(sin x, cos x) within an ulp for |x| < 1e6 rad (the reduction is exact there; angles that large
+    lie far outside the model's domain). NaN and inf give NaN."""
+    n = math.floor(x * _INV_PIO2 + 0.5)
+    r = ((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
+    z = r * r
+    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    c = w + (((1.0 - w) - hz) + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
+    quadrant = n - 4.0 * math.floor(0.25 * n)  # n mod 4, as a float (no int conversion of NaN)
+    odd = (quadrant == 1.0) | (quadrant == 3.0)
+    sin_x = c if odd else s
+    cos_x = s if odd else c
+    sin_x = -sin_x if quadrant >= 2.0 else sin_x
+    cos_x = -cos_x if (quadrant == 1.0) | (quadrant == 2.0) else cos_x
+    return sin_x, cos_x
+
+
+@njit(**INLINED)
+def rim_level_tan(t, R, h_t):
+    """``params.rim_level`` given t = tan(eta) instead of eta (the same formulas: eq. (5) while the
+    surface meets the far wall, the triangle past it): h [m], dh/deta, d2h/deta2."""
+    sec2 = 1.0 + t * t
+    if t * R <= h_t:
+        return h_t - 0.5 * R * t, -0.5 * R * sec2, -R * sec2 * t
+    k = h_t * h_t / (2.0 * R)
+    return k / t, -k * sec2 / (t * t), 2.0 * k * sec2 / (t * t * t)
+
+
+@njit(**INLINED)
+def rim_level_sc(sl, cl, st, ct, R, h_t):
+    """:func:`rim_level_tan` at eta = q_l - q_t given (sin, cos) of q_l and of q_t."""
+    return rim_level_tan((sl * ct - cl * st) / (cl * ct + sl * st), R, h_t)
+
+
+# The implicit solve (docs/MODEL.md item 8) -------------------------------------------------
+
+
+@njit(**INLINED)
+def _ldl(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44):
+    """M = L diag(d) L^T for the SPD 4x4 M (upper triangle given): L's lower entries and 1/d (no square
+    roots, four divisions: the solves below only multiply)."""
+    i1 = 1.0 / M11
+    l21 = M12 * i1
+    l31 = M13 * i1
+    l41 = M14 * i1
+    a32 = M23 - l31 * M12
+    a42 = M24 - l41 * M12
+    i2 = 1.0 / (M22 - l21 * M12)
+    l32 = a32 * i2
+    l42 = a42 * i2
+    a43 = M34 - l41 * M13 - l42 * a32
+    i3 = 1.0 / (M33 - l31 * M13 - l32 * a32)
+    l43 = a43 * i3
+    i4 = 1.0 / (M44 - l41 * M14 - l42 * a42 - l43 * a43)
+    return l21, l31, l41, l32, l42, l43, i1, i2, i3, i4
+
+
+@njit(**INLINED)
+def _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, r1, r2, r3, r4):
+    """x = M^-1 r from M's LDL^T factors."""
+    y2 = r2 - l21 * r1
+    y3 = r3 - l31 * r1 - l32 * y2
+    y4 = r4 - l41 * r1 - l42 * y2 - l43 * y3
+    x4 = y4 * i4
+    x3 = y3 * i3 - l43 * x4
+    x2 = y2 * i2 - l32 * x3 - l42 * x4
+    x1 = r1 * i1 - l21 * x2 - l31 * x3 - l41 * x4
+    return x1, x2, x3, x4
+
+
+@njit(**INLINED)
 def _solve_rank1(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4):
     """Solve (M + beta * b k^T) x = r for SPD M (upper triangle given), k = [0, 0, -1, 1].
 
-    Cholesky of M, then Sherman-Morrison for the rank-one term that the implicit
+    LDL^T factorisation of M, then Sherman-Morrison for the rank-one term that the implicit
     outflow acceleration adds while pouring.
     """
-    L11 = math.sqrt(M11)
-    L21 = M12 / L11
-    L31 = M13 / L11
-    L41 = M14 / L11
-    L22 = math.sqrt(M22 - L21 * L21)
-    L32 = (M23 - L31 * L21) / L22
-    L42 = (M24 - L41 * L21) / L22
-    L33 = math.sqrt(M33 - L31 * L31 - L32 * L32)
-    L43 = (M34 - L41 * L31 - L42 * L32) / L33
-    L44 = math.sqrt(M44 - L41 * L41 - L42 * L42 - L43 * L43)
-
-    # x = M^-1 r
-    y1 = r1 / L11
-    y2 = (r2 - L21 * y1) / L22
-    y3 = (r3 - L31 * y1 - L32 * y2) / L33
-    y4 = (r4 - L41 * y1 - L42 * y2 - L43 * y3) / L44
-    x4 = y4 / L44
-    x3 = (y3 - L43 * x4) / L33
-    x2 = (y2 - L32 * x3 - L42 * x4) / L22
-    x1 = (y1 - L21 * x2 - L31 * x3 - L41 * x4) / L11
+    l21, l31, l41, l32, l42, l43, i1, i2, i3, i4 = _ldl(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44)
+    x1, x2, x3, x4 = _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, r1, r2, r3, r4)
     if beta == 0.0:
         return x1, x2, x3, x4
-    # z = M^-1 b
-    y1 = b1 / L11
-    y2 = (b2 - L21 * y1) / L22
-    y3 = (b3 - L31 * y1 - L32 * y2) / L33
-    y4 = (b4 - L41 * y1 - L42 * y2 - L43 * y3) / L44
-    z4 = y4 / L44
-    z3 = (y3 - L43 * z4) / L33
-    z2 = (y2 - L32 * z3 - L42 * z4) / L22
-    z1 = (y1 - L21 * z2 - L31 * z3 - L41 * z4) / L11
+    z1, z2, z3, z4 = _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, b1, b2, b3, b4)
     s = beta * (x4 - x3) / (1.0 + beta * (z4 - z3))
     return x1 - s * z1, x2 - s * z2, x3 - s * z3, x4 - s * z4
+
+
+@njit(**INLINED)
+def _solve_rank1_select(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4):
+    """:func:`_solve_rank1` without a branch (both solves, then a select): the same numbers, and a loop
+    over envs that calls it vectorises."""
+    l21, l31, l41, l32, l42, l43, i1, i2, i3, i4 = _ldl(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44)
+    x1, x2, x3, x4 = _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, r1, r2, r3, r4)
+    z1, z2, z3, z4 = _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, b1, b2, b3, b4)
+    s = beta * (x4 - x3) / (1.0 + beta * (z4 - z3))
+    frozen = beta == 0.0
+    return (x1 if frozen else x1 - s * z1, x2 if frozen else x2 - s * z2,
+            x3 if frozen else x3 - s * z3, x4 if frozen else x4 - s * z4)
+
+
+@njit(**INLINED)
+def _system(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
+            dh_deta, d2h_deta2, u1, u2, u3, P):
+    """The implicit system of eq. (7a): D's upper triangle, b, beta, the right-hand side, and dh_s/dt."""
+    rho = P[I_MP0] / P[I_HS0]
+    mp = rho * h_s
+    deta = dql - dqt
+    if pouring:
+        dh = dh_deta * deta
+    else:
+        dh_deta = 0.0
+        d2h_deta2 = 0.0
+        dh = 0.0
+    (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44,
+     n1, n2, n3, n4, b1, b2, b3, b4) = dynamics_terms_sc(
+        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, mp, lp, rho * dh, dlp_dh * dh, P)
+    # ddl_p = d2lp_dh2 dh^2 + dlp_dh ddh, ddh = dh_deta (ddq_l - ddq_t) + d2h_deta2 deta^2
+    ddlp_known = d2lp_dh2 * dh * dh + dlp_dh * d2h_deta2 * deta * deta
+    beta = dlp_dh * dh_deta
+    tau = -P[I_C] * lp * lp * cl * cl * deta
+    return (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta,
+            u1 - n1 - b1 * ddlp_known,
+            u2 - n2 - b2 * ddlp_known,
+            u3 - tau - n3 - b3 * ddlp_known,
+            tau - n4 - b4 * ddlp_known, dh)
+
+
+@njit(**INLINED)
+def accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
+                     dh_deta, d2h_deta2, u1, u2, u3, P):
+    """:func:`accelerations` from the sines and cosines of q1, q1 + q2, q_t, q_l (``_generated``'s
+    ``*_sc`` convention), l_p(h_s) and its derivatives (``pendulum_length``) and, while ``pouring``,
+    dh/deta and d2h/deta2 at the rim (:func:`rim_level_sc`). The simulator's hot path."""
+    (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4, dh) = _system(
+        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
+        dh_deta, d2h_deta2, u1, u2, u3, P)
+    ddq1, ddq2, ddqt, ddql = _solve_rank1(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta,
+                                          r1, r2, r3, r4)
+    return ddq1, ddq2, ddqt, ddql, dh
+
+
+@njit(**INLINED)
+def accelerations_sc_lanes(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
+                           dh_deta, d2h_deta2, u1, u2, u3, P):
+    """:func:`accelerations_sc` (the same numbers) with the branch-free solve, for loops over envs."""
+    (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4, dh) = _system(
+        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
+        dh_deta, d2h_deta2, u1, u2, u3, P)
+    ddq1, ddq2, ddqt, ddql = _solve_rank1_select(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4,
+                                                 beta, r1, r2, r3, r4)
+    return ddq1, ddq2, ddqt, ddql, dh
 
 
 @njit(cache=True)
@@ -82,34 +219,16 @@ def accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, 
     The viscous torque -c l_p^2 cos^2(q_l) (dq_l - dq_t) acts on the pendulum
     and its reaction on the tank.
     """
-    R = P[I_RT]
-    rho = P[I_MP0] / P[I_HS0]
-    mp = rho * h_s
-    lp, dlp_dh, d2lp_dh2 = pendulum_length(h_s, R)
-    deta = dql - dqt
+    s1, c1 = sincos(q1)
+    s12, c12 = sincos(q1 + q2)
+    st, ct = sincos(qt)
+    sl, cl = sincos(ql)
+    lp, dlp_dh, d2lp_dh2 = pendulum_length(h_s, P[I_RT])
+    dh_deta = d2h_deta2 = 0.0
     if pouring:
-        _, dh_deta, d2h_deta2 = rim_level(ql - qt, R, P[I_HT])
-        dh = dh_deta * deta
-    else:
-        dh_deta = 0.0
-        d2h_deta2 = 0.0
-        dh = 0.0
-    (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44,
-     n1, n2, n3, n4, b1, b2, b3, b4) = dynamics_terms(
-        q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, rho * dh, dlp_dh * dh, P)
-    # ddl_p = d2lp_dh2 dh^2 + dlp_dh ddh, ddh = dh_deta (ddq_l - ddq_t) + d2h_deta2 deta^2
-    ddlp_known = d2lp_dh2 * dh * dh + dlp_dh * d2h_deta2 * deta * deta
-    beta = dlp_dh * dh_deta
-    cq = math.cos(ql)
-    tau = -P[I_C] * lp * lp * cq * cq * deta
-    ddq1, ddq2, ddqt, ddql = _solve_rank1(
-        M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta,
-        u1 - n1 - b1 * ddlp_known,
-        u2 - n2 - b2 * ddlp_known,
-        u3 - tau - n3 - b3 * ddlp_known,
-        tau - n4 - b4 * ddlp_known,
-    )
-    return ddq1, ddq2, ddqt, ddql, dh
+        _, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
+    return accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
+                            dh_deta, d2h_deta2, u1, u2, u3, P)
 
 
 @njit(cache=True)

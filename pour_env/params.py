@@ -52,16 +52,15 @@ class PourParams:
     g: float = _f(9.81, "gravitational acceleration [m/s^2]")
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
+        for name, lo, lo_open, doc in _FIELDS:
+            value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise TypeError(f"PourParams.{f.name} must be a real number, got {value!r}")
+                raise TypeError(f"PourParams.{name} must be a real number, got {value!r}")
             value = float(value)
-            object.__setattr__(self, f.name, value)
-            lo, lo_open = f.metadata["lo"], f.metadata["lo_open"]
+            object.__setattr__(self, name, value)
             if not math.isfinite(value) or value < lo or (lo_open and value == lo):
                 bound = f"> {lo}" if lo_open else f">= {lo}"
-                raise ValueError(f"PourParams.{f.name} = {value!r}: must be finite and {bound} ({f.metadata['doc']})")
+                raise ValueError(f"PourParams.{name} = {value!r}: must be finite and {bound} ({doc})")
         if not self.h_s0 < self.h_t:
             raise ValueError(f"PourParams.h_s0 = {self.h_s0!r}: must satisfy 0 < h_s0 < h_t = {self.h_t} [m]")
         if not self.lc1 <= self.l1:
@@ -71,7 +70,7 @@ class PourParams:
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
+        return tuple(f[0] for f in _FIELDS)
 
     def replace(self, **changes: float) -> PourParams:
         """A copy with some fields changed; unknown names raise TypeError."""
@@ -82,7 +81,7 @@ class PourParams:
 
     def as_array(self) -> np.ndarray:
         """The fields in declaration order as float64 (the compiled kernels' layout)."""
-        return np.array([getattr(self, n) for n in self.field_names()], dtype=np.float64)
+        return np.array([getattr(self, f[0]) for f in _FIELDS], dtype=np.float64)
 
     # Derived quantities (the equations live once, below, compiled for the kernels)
     @property
@@ -109,6 +108,11 @@ class PourParams:
     def critical_angle(self, h_s: float) -> float:
         """Eq. (4): eta [rad] at which the surface at level h_s [m] reaches the rim."""
         return float(critical_angle(h_s, self.R, self.h_t))
+
+
+_FIELDS = tuple((f.name, f.metadata["lo"], f.metadata["lo_open"], f.metadata["doc"])
+                for f in dataclasses.fields(PourParams))
+"""(name, lower bound, bound open, doc) of every field, once (validation runs at every scenario reset)."""
 
 
 # Elementary equations (1)-(5), compiled so that the kernels call the same code.

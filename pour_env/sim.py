@@ -6,7 +6,11 @@ Two solvers call the same model functions:
   over envs. The level is not integrated: after each substep the ratchet
   h_s = min(h_s, rim_level(eta)) sets it exactly, and inside a step each RK stage
   evaluates the outflow mode (7b)/(7c) from its own state, so mass bookkeeping
-  holds to rounding whatever the step.
+  holds to rounding whatever the step. One env at a time (:func:`_advance_one`)
+  or LANES envs at a time (``lanes_*``: each RK stage as loops over the envs that
+  LLVM turns into SIMD code); both give the same numbers bit for bit. A stage
+  takes sin/cos of the four absolute angles once (``model.sincos``, no library
+  call) and the model terms expand every other angle through them.
 * :func:`reference_solve`, the high-accuracy solver: scipy ``solve_ivp`` (DOP853)
   with event detection at every mode switch and h_s integrated as a state by
   eq. (6). Tests use it to check the fast path.
@@ -19,22 +23,91 @@ Controller layout (columns of K): k1, k2, q_d1, q_d2, q_dt, w3_op, f1, f2, f3.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
+from numba.np.unsafe.ndarray import to_fixed_tuple
 from scipy.integrate import solve_ivp
 
-from pour_env.control import commanded_accelerations, inverse_dynamics, pid_w3
-from pour_env.model import I_HT, I_RT, accelerations
-from pour_env.params import PourParams, rim_level
+from pour_env.control import commanded_accelerations, inverse_dynamics_sc, pid_w3
+from pour_env.model import (
+    I_HS0,
+    I_HT,
+    I_MP0,
+    I_RT,
+    INLINED,
+    KERNEL,
+    accelerations,
+    accelerations_sc,
+    accelerations_sc_lanes,
+    rim_level_sc,
+    rim_level_tan,
+    sincos,
+)
+from pour_env.params import PourParams, pendulum_length, rim_level
+
+# OpenMP threads that spin between parallel regions (libgomp's default) fight for the CPU when the
+# machine is oversubscribed (e.g. training processes alongside): measured on 2 cores with other jobs
+# running, a 2-thread kernel call then waited for a scheduler time slice (7 us per env-step instead of
+# 0.3). Sleeping workers avoid that. numba loads its OpenMP layer at the first parallel call, after this
+# import; an explicit OMP_WAIT_POLICY wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 N_STATE = 11
 Q1, Q2, QT, QL, DQ1, DQ2, DQT, DQL, HS, Z, EFFORT = range(N_STATE)
 N_CTRL = 9
 K_K1, K_K2, K_QD1, K_QD2, K_QDT, K_W3OP, K_F1, K_F2, K_F3 = range(N_CTRL)
+N_PARAMS = len(PourParams.field_names())
 HOLD_W3, CONTINUOUS_PID, OPEN_LOOP = 0, 1, 2
 """The ``control`` modes of the kernels."""
+HOLD = np.int64(HOLD_W3)
+"""HOLD_W3 as the kernels pass it internally: an int64, not a literal, so numba compiles the stepping code
+once for all modes instead of once more for the literal 0."""
+
+# The scalar path (one env at a time) and the lane path (LANES envs at a time, SIMD) call the same
+# functions in the same order under model.KERNEL's flags (strict IEEE), so they agree bit for bit.
+
+
+@njit(**INLINED)
+def _control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K, Pc, lp0c):
+    """(u1, u2, u3) [N m] of the inverse-dynamics law (8) under ``control``, and dz/dt."""
+    if control == OPEN_LOOP:
+        return 0.0, 0.0, 0.0, 0.0
+    dz = 0.0
+    if control == CONTINUOUS_PID:
+        w3 = pid_w3(qt, dqt, z, K[K_QDT], K[K_W3OP], K[K_F1], K[K_F2], K[K_F3])
+        dz = K[K_QDT] - qt
+    else:
+        w3 = w3_hold
+    v1, v2, v3 = commanded_accelerations(q1, q2, qt, dq1, dq2, dqt, K[K_QD1], K[K_QD2], w3, K[K_K1], K[K_K2])
+    u1, u2, u3 = inverse_dynamics_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, Pc[I_MP0], lp0c, Pc)
+    return u1, u2, u3, dz
+
+
+@njit(**INLINED)
+def _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
+            pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c):
+    """:func:`closed_loop_rhs` from the sines and cosines of q1, q1 + q2, q_t, q_l, the plant's
+    l_p(h_s) with its derivatives, the rim's dh/deta, d2h/deta2 (used while pouring) and the controller's
+    l_p(h_s0) [m] ``lp0c``: the model terms are evaluated without a trig call of their own."""
+    u1, u2, u3, dz = _control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K,
+                                     Pc, lp0c)
+    a1, a2, a3, a4, dh = accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh,
+                                          d2lp_dh2, pouring, dh_deta, d2h_deta2, u1, u2, u3, P)
+    return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
+
+
+@njit(**INLINED)
+def _rhs_lanes(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
+               pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c):
+    """:func:`_rhs_sc` (the same numbers) with the branch-free solve, for the lane loops."""
+    u1, u2, u3, dz = _control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K,
+                                     Pc, lp0c)
+    a1, a2, a3, a4, dh = accelerations_sc_lanes(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp,
+                                                dlp_dh, d2lp_dh2, pouring, dh_deta, d2h_deta2, u1, u2, u3, P)
+    return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
 
 
 @njit(cache=True)
@@ -44,41 +117,63 @@ def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, control
 
     Returns the 8 state rates, dz/dt, u3^2 and the level rate dh_s/dt [m/s].
     """
-    dz = 0.0
-    if control == OPEN_LOOP:
-        u1 = u2 = u3 = 0.0
-    else:
-        if control == CONTINUOUS_PID:
-            w3 = pid_w3(qt, dqt, z, K[K_QDT], K[K_W3OP], K[K_F1], K[K_F2], K[K_F3])
-            dz = K[K_QDT] - qt
-        else:
-            w3 = w3_hold
-        v1, v2, v3 = commanded_accelerations(q1, q2, qt, dq1, dq2, dqt, K[K_QD1], K[K_QD2], w3, K[K_K1], K[K_K2])
-        u1, u2, u3 = inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc)
-    a1, a2, a3, a4, dh = accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, P)
-    return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
+    s1, c1 = sincos(q1)
+    s12, c12 = sincos(q1 + q2)
+    st, ct = sincos(qt)
+    sl, cl = sincos(ql)
+    lp, dlp_dh, d2lp_dh2 = pendulum_length(h_s, P[I_RT])
+    dh_deta = d2h_deta2 = 0.0
+    if pouring:
+        _, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
+    lp0c = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
+    return _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
+                   pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c)
 
 
-@njit(cache=True)
-def _stage(X, i, c, k, h, h_prev, w3, control, K, P, Pc):
-    """One RK stage at X[i] + c h k (k: rates of q, dq, z, effort); outflow mode from the stage's own state."""
-    q1 = X[i, Q1] + c * h * k[0]
-    q2 = X[i, Q2] + c * h * k[1]
-    qt = X[i, QT] + c * h * k[2]
-    ql = X[i, QL] + c * h * k[3]
-    dq1 = X[i, DQ1] + c * h * k[4]
-    dq2 = X[i, DQ2] + c * h * k[5]
-    dqt = X[i, DQT] + c * h * k[6]
-    dql = X[i, DQL] + c * h * k[7]
-    z = X[i, Z] + c * h * k[8]
-    rim = rim_level(ql - qt, P[I_RT], P[I_HT])[0]
-    pouring = dql > dqt and rim <= h_prev  # eq. (7b): at (or past) the rim with eta rising
-    h_s = min(h_prev, rim)
-    r = closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3, control, pouring, K, P, Pc)
+@njit(**INLINED)
+def _outflow_mode(dql, dqt, rim, h_prev, R, lp_prev):
+    """Eq. (7b) or (7c) at a stage: (pouring, h_s = min(h_prev, rim) [m], l_p(h_s) and its derivatives)."""
+    pouring = dql > dqt and rim <= h_prev  # at (or past) the rim with eta rising
+    if rim < h_prev:
+        lp, dlp_dh, d2lp_dh2 = pendulum_length(rim, R)
+        return pouring, rim, lp, dlp_dh, d2lp_dh2
+    return pouring, h_prev, lp_prev[0], lp_prev[1], lp_prev[2]
+
+
+@njit(**INLINED)
+def _stage(x, c, k, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
+    """One RK stage at x + c h k (x: the state tuple, k: rates of q, dq, z, effort); outflow mode from the
+    stage's own state. ``lp_prev`` is pendulum_length(h_prev), ``lp0c`` the controller's l_p(h_s0) [m];
+    K, P, Pc are tuples (no array traffic in the hot path)."""
+    q1 = x[Q1] + c * h * k[0]
+    q2 = x[Q2] + c * h * k[1]
+    qt = x[QT] + c * h * k[2]
+    ql = x[QL] + c * h * k[3]
+    dq1 = x[DQ1] + c * h * k[4]
+    dq2 = x[DQ2] + c * h * k[5]
+    dqt = x[DQT] + c * h * k[6]
+    dql = x[DQL] + c * h * k[7]
+    z = x[Z] + c * h * k[8]
+    s1, c1 = sincos(q1)
+    s12, c12 = sincos(q1 + q2)
+    st, ct = sincos(qt)
+    sl, cl = sincos(ql)
+    rim, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
+    pouring, h_s, lp, dlp_dh, d2lp_dh2 = _outflow_mode(dql, dqt, rim, h_prev, P[I_RT], lp_prev)
+    r = _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
+                pouring, dh_deta, d2h_deta2, w3, control, K, P, Pc, lp0c)
     return r[:10]
 
 
-@njit(cache=True)
+@njit(**INLINED)
+def _rim_at(ql, qt, R, h_t):
+    """rim_level(q_l - q_t) [m] computed as the RK stages compute it (so a state at the rim compares equal)."""
+    sl, cl = sincos(ql)
+    st, ct = sincos(qt)
+    return rim_level_sc(sl, cl, st, ct, R, h_t)[0]
+
+
+@njit(**INLINED)
 def _hermite_peak(y0, dy0, y1, dy1, h):
     """Maximum over the step of the cubic Hermite interpolant through (y0, dy0), (y1, dy1), given
     dy0 > 0 > dy1 (exactly one stationary point inside)."""
@@ -98,55 +193,337 @@ def _hermite_peak(y0, dy0, y1, dy1, h):
     return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * dy0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * dy1
 
 
+@njit(**INLINED)
+def _rk4_finish(x, k1, k2, k3, k4, h, R, h_t):
+    """The RK4 update of the state tuple x from the stage rates, then the outflow ratchet on h_s: the
+    level of the largest eta reached, at the step's end or at eta's peak inside the step (located on the
+    cubic Hermite interpolant). Returns the new state tuple."""
+    w = h / 6.0
+    q1 = x[Q1] + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    q2 = x[Q2] + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    qt = x[QT] + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    ql = x[QL] + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    dq1 = x[DQ1] + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+    dq2 = x[DQ2] + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    dqt = x[DQT] + w * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+    dql = x[DQL] + w * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+    z = x[Z] + w * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+    effort = x[EFFORT] + w * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+    eta1, deta0, deta1 = ql - qt, x[DQL] - x[DQT], dql - dqt
+    peaked = False
+    if deta0 > 0.0 and deta1 < 0.0:  # eta peaked inside the step: pour up to the peak, not the endpoint
+        peak = _hermite_peak(x[QL] - x[QT], deta0, eta1, deta1, h)
+        peaked = peak > eta1
+    if peaked:
+        sp, cp = sincos(peak)
+        rim = rim_level_tan(sp / cp, R, h_t)[0]
+    else:
+        rim = _rim_at(ql, qt, R, h_t)
+    return q1, q2, qt, ql, dq1, dq2, dqt, dql, min(x[HS], rim), z, effort
+
+
+@njit(**KERNEL)
+def _rk4(x, h, w3, control, K, P, Pc, lp0c):
+    """One RK4 step of h [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple."""
+    h_prev = x[HS]
+    lp_prev = pendulum_length(h_prev, P[I_RT])
+    zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    k1 = _stage(x, 0.0, zero, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    k2 = _stage(x, 0.5, k1, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    k3 = _stage(x, 0.5, k2, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    k4 = _stage(x, 1.0, k3, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    return _rk4_finish(x, k1, k2, k3, k4, h, P[I_RT], P[I_HT])
+
+
+@njit(**INLINED)
+def _store(X, i, x):
+    for j in range(N_STATE):
+        X[i, j] = x[j]
+
+
 @njit(cache=True)
 def rk4_substep(X, i, h, w3, control, K, P, Pc):
-    """Advance env i by one RK4 step of h [s], then apply the outflow ratchet to h_s (at the step's
-    end, or at eta's peak inside the step, located on the cubic Hermite interpolant)."""
-    h_prev = X[i, HS]
-    eta0, deta0 = X[i, QL] - X[i, QT], X[i, DQL] - X[i, DQT]
-    zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    k1 = _stage(X, i, 0.0, zero, h, h_prev, w3, control, K, P, Pc)
-    k2 = _stage(X, i, 0.5, k1, h, h_prev, w3, control, K, P, Pc)
-    k3 = _stage(X, i, 0.5, k2, h, h_prev, w3, control, K, P, Pc)
-    k4 = _stage(X, i, 1.0, k3, h, h_prev, w3, control, K, P, Pc)
-    for j in range(8):
-        X[i, j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-    X[i, Z] += h / 6.0 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
-    X[i, EFFORT] += h / 6.0 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
-    eta1, deta1 = X[i, QL] - X[i, QT], X[i, DQL] - X[i, DQT]
-    eta_max = eta1
-    if deta0 > 0.0 and deta1 < 0.0:  # eta peaked inside the step: pour up to the peak, not the endpoint
-        eta_max = max(eta1, _hermite_peak(eta0, deta0, eta1, deta1, h))
-    X[i, HS] = min(h_prev, rim_level(eta_max, P[I_RT], P[I_HT])[0])
+    """Advance env i by one RK4 step of h [s] (K, P, Pc: env i's rows), then apply the outflow ratchet
+    to h_s (at the step's end, or at eta's peak inside the step, located on the cubic Hermite interpolant)."""
+    lp0c = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
+    _store(X, i, _rk4(to_fixed_tuple(X[i], N_STATE), h, w3, control, to_fixed_tuple(K, N_CTRL),
+                      to_fixed_tuple(P, N_PARAMS), to_fixed_tuple(Pc, N_PARAMS), lp0c))
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _advance_one(X, i, w3, control, K, P, Pc, dt, n_sub):
+    """Advance env i by dt [s] in n_sub RK4 substeps with w3 [rad] held (one env at a time)."""
     h = dt / n_sub
+    Ki, Pi, Pci = to_fixed_tuple(K[i], N_CTRL), to_fixed_tuple(P[i], N_PARAMS), to_fixed_tuple(Pc[i], N_PARAMS)
+    lp0c = pendulum_length(Pci[I_HS0], Pci[I_RT])[0]
+    x = to_fixed_tuple(X[i], N_STATE)
     for _ in range(n_sub):
-        rk4_substep(X, i, h, w3, control, K[i], P[i], Pc[i])
+        x = _rk4(x, h, w3, control, Ki, Pi, Pci, lp0c)
+    _store(X, i, x)
 
 
-@njit(cache=True)
+# Lanes: LANES envs stepped together, each RK stage as loops over the lanes that LLVM vectorises.
+# A lane set is one float array W of N_ROWS rows x LANES lanes (structure of arrays, row r of lane j
+# at W[r * LANES + j]); constant row offsets and trip counts let LLVM prove the rows independent:
+#   R_X   the state at the substep's start (rows as the columns of X)
+#   R_P   the env's constants: P (N_PARAMS rows), Pc, K, then l_p(h_s0) of Pc and the held w3
+#   R_S   the stage's state (9 rows), sin/cos of q1, q1 + q2, q_t, q_l, and rim_level's 3 values
+#   R_L   the stage's outflow mode: h_s, l_p and its 2 derivatives, pouring (0/1); l_p(h_prev) (3 rows)
+#   R_K   the rates: the previous stage's (10 rows; zeros for the first), the stage's own, then the 4
+#         stages' for the RK4 update
+# Only the outflow mode (a tanh while pouring) and the ratchet run lane by lane. Lanes past the
+# set's envs repeat lane 0 (computed, never stored).
+LANES = 32
+LANES_MIN = 8
+"""From this many envs on, the batched kernels step lane sets rather than one env at a time."""
+MAX_CHUNKS = 16
+"""The parallel kernels split the lane sets into at most this many chunks (one lane set allocation each)."""
+R_X = 0
+R_P = R_X + N_STATE
+P_PC, P_K = N_PARAMS, 2 * N_PARAMS
+P_LP0C, P_W3 = 2 * N_PARAMS + N_CTRL, 2 * N_PARAMS + N_CTRL + 1
+R_S = R_P + P_W3 + 1
+S_TRIG, S_RIM = 9, 17
+R_L = R_S + 20
+L_HS, L_LP, L_POUR, L_LPPREV = 0, 1, 4, 5
+R_K = R_L + 8
+K_PREV, K_CUR, K_STAGES = 0, 10, 20
+N_ROWS = R_K + 60
+assert N_PARAMS == 19 and N_CTRL == 9 and N_STATE == 11, "update _params_at, _ctrl_at, _lanes_finish"
+
+
+@njit(**INLINED)
+def _params_at(W, r, j):
+    o = r * LANES + j
+    L = LANES
+    return (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
+            W[o + 8 * L], W[o + 9 * L], W[o + 10 * L], W[o + 11 * L], W[o + 12 * L], W[o + 13 * L], W[o + 14 * L],
+            W[o + 15 * L], W[o + 16 * L], W[o + 17 * L], W[o + 18 * L])
+
+
+@njit(**INLINED)
+def _ctrl_at(W, r, j):
+    o = r * LANES + j
+    L = LANES
+    return (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
+            W[o + 8 * L])
+
+
+@njit(**INLINED)
+def _rates_at(W, r, j):
+    o = r * LANES + j
+    L = LANES
+    return (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
+            W[o + 8 * L], W[o + 9 * L])
+
+
+@njit(**KERNEL)
+def lanes_new():
+    """An empty lane set (see the comment above LANES)."""
+    return np.zeros(N_ROWS * LANES)
+
+
+@njit(**INLINED)
+def lanes_load(W, j, X, i, w3, K, P, Pc):
+    """Put env i (state, constants, held w3 [rad]) into lane j."""
+    for r in range(N_STATE):
+        W[(R_X + r) * LANES + j] = X[i, r]
+    for r in range(N_PARAMS):
+        W[(R_P + r) * LANES + j] = P[i, r]
+        W[(R_P + P_PC + r) * LANES + j] = Pc[i, r]
+    for r in range(N_CTRL):
+        W[(R_P + P_K + r) * LANES + j] = K[i, r]
+    W[(R_P + P_LP0C) * LANES + j] = pendulum_length(Pc[i, I_HS0], Pc[i, I_RT])[0]
+    W[(R_P + P_W3) * LANES + j] = w3
+
+
+@njit(**KERNEL)
+def lanes_pad(W, nb):
+    """Fill lanes nb..LANES-1 with copies of lane 0."""
+    for r in range(R_S):
+        for j in range(nb, LANES):
+            W[r * LANES + j] = W[r * LANES]
+
+
+@njit(**INLINED)
+def lanes_reload(W, j, X, i, w3):
+    """Refresh lane j's state from env i (its constants already loaded) and set its held w3 [rad]."""
+    for r in range(N_STATE):
+        W[(R_X + r) * LANES + j] = X[i, r]
+    W[(R_P + P_W3) * LANES + j] = w3
+
+
+@njit(**INLINED)
+def lanes_copy(W_from, j_from, W_to, j_to):
+    """Copy a lane's state and constants to another lane."""
+    for r in range(R_S):
+        W_to[r * LANES + j_to] = W_from[r * LANES + j_from]
+
+
+@njit(**INLINED)
+def lanes_store(W, j, X, i):
+    """Write lane j's state back to env i."""
+    for r in range(N_STATE):
+        X[i, r] = W[(R_X + r) * LANES + j]
+
+
+@njit(**INLINED)
+def _lanes_stage_state(W, c, h):
+    """Vectorised: the stage's state x + c h k (k: the previous stage's rates), its trig and rim level."""
+    rk = R_K + K_PREV
+    for j in range(LANES):
+        q1 = W[(R_X + Q1) * LANES + j] + c * h * W[rk * LANES + j]
+        q2 = W[(R_X + Q2) * LANES + j] + c * h * W[(rk + 1) * LANES + j]
+        qt = W[(R_X + QT) * LANES + j] + c * h * W[(rk + 2) * LANES + j]
+        ql = W[(R_X + QL) * LANES + j] + c * h * W[(rk + 3) * LANES + j]
+        s1, c1 = sincos(q1)
+        s12, c12 = sincos(q1 + q2)
+        st, ct = sincos(qt)
+        sl, cl = sincos(ql)
+        rim, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, W[(R_P + I_RT) * LANES + j],
+                                               W[(R_P + I_HT) * LANES + j])
+        W[R_S * LANES + j] = q1
+        W[(R_S + 1) * LANES + j] = q2
+        W[(R_S + 2) * LANES + j] = qt
+        W[(R_S + 3) * LANES + j] = ql
+        W[(R_S + 4) * LANES + j] = W[(R_X + DQ1) * LANES + j] + c * h * W[(rk + 4) * LANES + j]
+        W[(R_S + 5) * LANES + j] = W[(R_X + DQ2) * LANES + j] + c * h * W[(rk + 5) * LANES + j]
+        W[(R_S + 6) * LANES + j] = W[(R_X + DQT) * LANES + j] + c * h * W[(rk + 6) * LANES + j]
+        W[(R_S + 7) * LANES + j] = W[(R_X + DQL) * LANES + j] + c * h * W[(rk + 7) * LANES + j]
+        W[(R_S + 8) * LANES + j] = W[(R_X + Z) * LANES + j] + c * h * W[(rk + 8) * LANES + j]
+        W[(R_S + S_TRIG) * LANES + j] = s1
+        W[(R_S + S_TRIG + 1) * LANES + j] = c1
+        W[(R_S + S_TRIG + 2) * LANES + j] = s12
+        W[(R_S + S_TRIG + 3) * LANES + j] = c12
+        W[(R_S + S_TRIG + 4) * LANES + j] = st
+        W[(R_S + S_TRIG + 5) * LANES + j] = ct
+        W[(R_S + S_TRIG + 6) * LANES + j] = sl
+        W[(R_S + S_TRIG + 7) * LANES + j] = cl
+        W[(R_S + S_RIM) * LANES + j] = rim
+        W[(R_S + S_RIM + 1) * LANES + j] = dh_deta
+        W[(R_S + S_RIM + 2) * LANES + j] = d2h_deta2
+
+
+@njit(**KERNEL)
+def _lanes_outflow(W):
+    """Lane by lane: the stage's outflow mode (a tanh for l_p(h_s) while the level drops)."""
+    for j in range(LANES):
+        pouring, h_s, lp, dlp_dh, d2lp_dh2 = _outflow_mode(
+            W[(R_S + 7) * LANES + j], W[(R_S + 6) * LANES + j], W[(R_S + S_RIM) * LANES + j],
+            W[(R_X + HS) * LANES + j], W[(R_P + I_RT) * LANES + j],
+            (W[(R_L + L_LPPREV) * LANES + j], W[(R_L + L_LPPREV + 1) * LANES + j],
+             W[(R_L + L_LPPREV + 2) * LANES + j]))
+        W[(R_L + L_HS) * LANES + j] = h_s
+        W[(R_L + L_LP) * LANES + j] = lp
+        W[(R_L + L_LP + 1) * LANES + j] = dlp_dh
+        W[(R_L + L_LP + 2) * LANES + j] = d2lp_dh2
+        W[(R_L + L_POUR) * LANES + j] = 1.0 if pouring else 0.0
+
+
+@njit(**INLINED)
+def _lanes_rates(W, control):
+    """Vectorised: the closed loop's rates at the stage."""
+    rk = R_K + K_CUR
+    L = LANES
+    for j in range(LANES):
+        o = R_S * L + j  # the stage's state (9 rows), then its trig (8 rows)
+        t = o + S_TRIG * L
+        r = _rhs_lanes(W[t], W[t + L], W[t + 2 * L], W[t + 3 * L], W[t + 4 * L], W[t + 5 * L], W[t + 6 * L],
+                       W[t + 7 * L], W[o], W[o + L], W[o + 2 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L],
+                       W[o + 7 * L], W[o + 8 * L],
+                       W[(R_L + L_HS) * L + j], W[(R_L + L_LP) * L + j], W[(R_L + L_LP + 1) * L + j],
+                       W[(R_L + L_LP + 2) * L + j], W[(R_L + L_POUR) * L + j] != 0.0,
+                       W[(R_S + S_RIM + 1) * L + j], W[(R_S + S_RIM + 2) * L + j],
+                       W[(R_P + P_W3) * L + j], control, _ctrl_at(W, R_P + P_K, j), _params_at(W, R_P, j),
+                       _params_at(W, R_P + P_PC, j), W[(R_P + P_LP0C) * L + j])
+        for q in range(10):
+            W[(rk + q) * LANES + j] = r[q]
+
+
+@njit(**KERNEL)
+def _lanes_finish(W, h):
+    """Lane by lane: the RK4 update and the ratchet (:func:`_rk4_finish`)."""
+    L = LANES
+    for j in range(LANES):
+        o = R_X * L + j
+        x = (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
+             W[o + 8 * L], W[o + 9 * L], W[o + 10 * L])
+        k = R_K + K_STAGES
+        y = _rk4_finish(x, _rates_at(W, k, j), _rates_at(W, k + 10, j), _rates_at(W, k + 20, j),
+                        _rates_at(W, k + 30, j), h, W[(R_P + I_RT) * L + j], W[(R_P + I_HT) * L + j])
+        for r in range(N_STATE):
+            W[o + r * L] = y[r]
+
+
+@njit(**KERNEL)
+def _lanes_keep_rates(W, m):
+    """The stage's rates become stage m's (m = 0..3) and the next stage's input."""
+    for r in range(10 * LANES):
+        v = W[(R_K + K_CUR) * LANES + r]
+        W[(R_K + K_STAGES + 10 * m) * LANES + r] = v
+        W[(R_K + K_PREV) * LANES + r] = v
+
+
+@njit(**KERNEL)
+def lanes_run(W, h, n, control):
+    """Advance every lane by n RK4 substeps of h [s] (the same numbers as :func:`_advance_one`)."""
+    for _ in range(n):
+        for j in range(LANES):
+            lp, dlp_dh, d2lp_dh2 = pendulum_length(W[(R_X + HS) * LANES + j], W[(R_P + I_RT) * LANES + j])
+            W[(R_L + L_LPPREV) * LANES + j] = lp
+            W[(R_L + L_LPPREV + 1) * LANES + j] = dlp_dh
+            W[(R_L + L_LPPREV + 2) * LANES + j] = d2lp_dh2
+        for r in range(10 * LANES):
+            W[(R_K + K_PREV) * LANES + r] = 0.0
+        for m in range(4):
+            _lanes_stage_state(W, 0.0 if m == 0 else (1.0 if m == 3 else 0.5), h)
+            _lanes_outflow(W)
+            _lanes_rates(W, control)
+            _lanes_keep_rates(W, m)
+        _lanes_finish(W, h)
+
+
+@njit(**KERNEL)
+def _advance_range(X, w3, control, K, P, Pc, dt, n_sub, lo, hi, lanes):
+    """Advance envs lo..hi-1 lane set by lane set (one at a time if they are fewer than LANES_MIN)."""
+    if hi - lo < LANES_MIN:
+        for i in range(lo, hi):
+            _advance_one(X, i, w3[i], control, K, P, Pc, dt, n_sub)
+        return
+    h = dt / n_sub
+    for b0 in range(lo, hi, LANES):
+        nb = min(LANES, hi - b0)
+        for j in range(nb):
+            lanes_load(lanes, j, X, b0 + j, w3[b0 + j], K, P, Pc)
+        lanes_pad(lanes, nb)
+        lanes_run(lanes, h, n_sub, control)
+        for j in range(nb):
+            lanes_store(lanes, j, X, b0 + j)
+
+
+@njit(**KERNEL)
 def advance(X, w3, control, K, P, Pc, dt, n_sub):
     """Advance every env (rows of X) by dt [s] in n_sub RK4 substeps, w3[i] [rad] held."""
-    for i in range(X.shape[0]):
-        _advance_one(X, i, w3[i], control, K, P, Pc, dt, n_sub)
+    _advance_range(X, w3, control, K, P, Pc, dt, n_sub, 0, X.shape[0], lanes_new())
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def advance_parallel(X, w3, control, K, P, Pc, dt, n_sub):
-    """:func:`advance` with the envs spread over threads."""
-    for i in prange(X.shape[0]):
-        _advance_one(X, i, w3[i], control, K, P, Pc, dt, n_sub)
+    """:func:`advance` with the envs spread over threads (the same numbers)."""
+    n = X.shape[0]
+    n_sets = (n + LANES - 1) // LANES
+    n_chunks = min(n_sets, MAX_CHUNKS)
+    for c in prange(n_chunks):
+        lo = min(n, (c * n_sets // n_chunks) * LANES)
+        hi = min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+        _advance_range(X, w3, control, K, P, Pc, dt, n_sub, lo, hi, lanes_new())
 
 
-@njit(cache=True)
+@njit(**INLINED)
 def pid_sample(X, i, K, w3_lo, w3_hi):
     """The PID (9) sampled from env i's state: (w3 clipped to [w3_lo, w3_hi] [rad], e = q_dt - q_t [rad])."""
-    Ki = K[i]
-    w3 = pid_w3(X[i, QT], X[i, DQT], X[i, Z], Ki[K_QDT], Ki[K_W3OP], Ki[K_F1], Ki[K_F2], Ki[K_F3])
-    return min(max(w3, w3_lo), w3_hi), Ki[K_QDT] - X[i, QT]
+    w3 = pid_w3(X[i, QT], X[i, DQT], X[i, Z], K[i, K_QDT], K[i, K_W3OP], K[i, K_F1], K[i, K_F2], K[i, K_F3])
+    return min(max(w3, w3_lo), w3_hi), K[i, K_QDT] - X[i, QT]
 
 
 @njit(cache=True)
@@ -155,7 +532,7 @@ def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
     forward-Euler update of the integrator, z += dt (q_dt - q_t)."""
     for i in range(X.shape[0]):
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
-        _advance_one(X, i, w3, HOLD_W3, K, P, Pc, dt, n_sub)
+        _advance_one(X, i, w3, HOLD, K, P, Pc, dt, n_sub)
         X[i, Z] += dt * e
 
 

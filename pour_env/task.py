@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit, prange, vectorize
 
-from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT
+from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT, INLINED, KERNEL
 from pour_env.params import critical_angle
 from pour_env.sim import (
     DQ1,
@@ -30,11 +30,15 @@ from pour_env.sim import (
     DQL,
     DQT,
     EFFORT,
-    HOLD_W3,
+    HOLD,
     HS,
     K_QD1,
     K_QD2,
     K_QDT,
+    LANES,
+    LANES_MIN,
+    MAX_CHUNKS,
+    N_ROWS,
     N_STATE,
     Q1,
     Q2,
@@ -42,6 +46,13 @@ from pour_env.sim import (
     QT,
     Z,
     _advance_one,
+    lanes_copy,
+    lanes_load,
+    lanes_new,
+    lanes_pad,
+    lanes_reload,
+    lanes_run,
+    lanes_store,
     pid_sample,
 )
 
@@ -54,6 +65,7 @@ RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 N_TERMS = 6
 R_MASS, R_EXCESS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE = range(N_TERMS)
 TERM_NAMES = ("mass", "excess", "slosh", "time", "success", "failure")
+assert N_TERMS == 6, "update _score, _put_terms, control_step, _track_step and step_w3_single"
 
 H_MIN_FRACTION = 0.02
 """The model's domain ends when less than this fraction of the initial level is left."""
@@ -61,26 +73,71 @@ QL_MAX = 1.2
 """... or the surface tilts by more than this [rad] (the pendulum model is a small-slosh model)."""
 
 
-@njit(cache=True)
-def in_domain(X, i, P):
-    """Whether env i's state lies where the model's formulas hold (docs/MODEL.md)."""
+@njit(**INLINED)
+def _in_domain(X, i, h_s0, R, h_t):
     for j in range(N_STATE):
         if not math.isfinite(X[i, j]):
             return False
     h = X[i, HS]
-    if h < H_MIN_FRACTION * P[I_HS0]:
+    if h < H_MIN_FRACTION * h_s0:
         return False
     eta = X[i, QL] - X[i, QT]
-    if eta >= 0.5 * math.pi - 1e-3 or eta <= -critical_angle(h, P[I_RT], P[I_HT]):
+    # critical_angle > 0, so only a back-tilted surface (eta < 0) can be over the back rim
+    if eta >= 0.5 * math.pi - 1e-3 or (eta < 0.0 and eta <= -critical_angle(h, R, h_t)):
         return False  # tank emptied sideways, or liquid over the back rim
     return abs(X[i, QL]) < QL_MAX and abs(X[i, DQT]) < 50.0 and abs(X[i, DQL]) < 200.0 \
         and abs(X[i, DQ1]) < 50.0 and abs(X[i, DQ2]) < 50.0
 
 
 @njit(cache=True)
+def in_domain(X, i, P):
+    """Whether env i's state lies where the model's formulas hold (docs/MODEL.md)."""
+    return _in_domain(X, i, P[I_HS0], P[I_RT], P[I_HT])
+
+
+@njit(cache=True)
 def poured_mass(X, i, P):
     """Liquid poured so far [kg], eq. (1): m_p0 - m_p(h_s)."""
     return P[I_MP0] * (1.0 - X[i, HS] / P[I_HS0])
+
+
+@njit(**INLINED)
+def _state_row(X, i):
+    """Env i's state as a tuple (on the stack: no allocation, no array view)."""
+    return (X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4], X[i, 5], X[i, 6], X[i, 7], X[i, 8], X[i, 9], X[i, 10])
+
+
+@njit(**INLINED)
+def _score(X, i, before, P, TASK):
+    """Score env i's agent step from its state ``before`` (a tuple) and after it (X[i]): returns the status and
+    the N_TERMS reward terms (R_MASS .. R_FAILURE). A state outside the model's domain is restored to ``before``."""
+    step_time = TASK[i, T_DT] * TASK[i, T_REPEAT]
+    if not _in_domain(X, i, P[i, I_HS0], P[i, I_RT], P[i, I_HT]):
+        for j in range(N_STATE):
+            X[i, j] = before[j]
+        return OUT_OF_DOMAIN, 0.0, 0.0, 0.0, 0.0, 0.0, -TASK[i, T_W_FAILURE]
+    target = TASK[i, T_TARGET]
+    err = P[i, I_MP0] * (1.0 - X[i, HS] / P[i, I_HS0]) - target
+    ql = X[i, QL] / TASK[i, T_QL_REF]
+    mass = -TASK[i, T_W_MASS] * abs(err) / target * step_time
+    excess = -TASK[i, T_W_EXCESS] * max(err, 0.0) / TASK[i, T_TOL] * step_time
+    slosh = -TASK[i, T_W_SLOSH] * ql * ql * step_time
+    time = -TASK[i, T_W_TIME] * step_time
+    if err > TASK[i, T_TOL]:
+        return OVERPOUR, mass, excess, slosh, time, 0.0, -TASK[i, T_W_FAILURE]
+    flow = P[i, I_MP0] / P[i, I_HS0] * (before[HS] - X[i, HS]) / step_time
+    tol = TASK[i, T_QL_TOL]
+    if (abs(err) <= TASK[i, T_TOL] and flow <= TASK[i, T_FLOW_TOL] and abs(X[i, DQT]) <= TASK[i, T_RATE_TOL]
+            and abs(X[i, QL]) <= tol and abs(X[i, DQL]) <= 5.0 * tol):
+        return SUCCESS, mass, excess, slosh, time, TASK[i, T_W_SUCCESS], 0.0
+    return RUNNING, mass, excess, slosh, time, 0.0, 0.0
+
+
+@njit(**INLINED)
+def _put_terms(terms, t, score):
+    """Write _score's N_TERMS reward terms into row t of the 2-D terms; returns the status."""
+    status, terms[t, 0], terms[t, 1], terms[t, 2], terms[t, 3], terms[t, 4], terms[t, 5] = score
+    return status
 
 
 @njit(cache=True)
@@ -91,34 +148,11 @@ def control_step(X, i, w3, K, P, Pc, TASK, terms):
     A state that leaves the model's domain is restored to the last good one
     (finite observation) and ends the episode.
     """
-    Ti = TASK[i]
-    step_time = Ti[T_DT] * Ti[T_REPEAT]
-    before = X[i].copy()
-    for _ in range(int(Ti[T_REPEAT])):
-        _advance_one(X, i, w3, HOLD_W3, K, P, Pc, Ti[T_DT], int(Ti[T_NSUB]))
-    Pi = P[i]
-    for j in range(N_TERMS):
-        terms[j] = 0.0
-    if not in_domain(X, i, Pi):
-        X[i, :] = before
-        terms[R_FAILURE] = -Ti[T_W_FAILURE]
-        return OUT_OF_DOMAIN
-    target = Ti[T_TARGET]
-    err = poured_mass(X, i, Pi) - target
-    ql = X[i, QL] / Ti[T_QL_REF]
-    terms[R_MASS] = -Ti[T_W_MASS] * abs(err) / target * step_time
-    terms[R_EXCESS] = -Ti[T_W_EXCESS] * max(err, 0.0) / Ti[T_TOL] * step_time
-    terms[R_SLOSH] = -Ti[T_W_SLOSH] * ql * ql * step_time
-    terms[R_TIME] = -Ti[T_W_TIME] * step_time
-    if err > Ti[T_TOL]:
-        terms[R_FAILURE] = -Ti[T_W_FAILURE]
-        return OVERPOUR
-    flow = Pi[I_MP0] / Pi[I_HS0] * (before[HS] - X[i, HS]) / step_time
-    if (abs(err) <= Ti[T_TOL] and flow <= Ti[T_FLOW_TOL] and abs(X[i, DQT]) <= Ti[T_RATE_TOL]
-            and abs(X[i, QL]) <= Ti[T_QL_TOL] and abs(X[i, DQL]) <= 5.0 * Ti[T_QL_TOL]):
-        terms[R_SUCCESS] = Ti[T_W_SUCCESS]
-        return SUCCESS
-    return RUNNING
+    before = _state_row(X, i)
+    for _ in range(int(TASK[i, T_REPEAT])):
+        _advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+    status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5] = _score(X, i, before, P, TASK)
+    return status
 
 
 @njit(cache=True)
@@ -131,60 +165,172 @@ def pid_step(X, i, K, P, Pc, TASK, terms, w3_lo, w3_hi):
     return status, w3
 
 
+@njit(**INLINED)
+def _same_timing(TASK, lo, hi):
+    """Whether envs lo..hi-1 share control period, substeps and frame skip (so they can share lanes)."""
+    for i in range(lo + 1, hi):
+        if TASK[i, T_DT] != TASK[lo, T_DT] or TASK[i, T_NSUB] != TASK[lo, T_NSUB] \
+                or TASK[i, T_REPEAT] != TASK[lo, T_REPEAT]:
+            return False
+    return True
+
+
+@njit(**KERNEL)
+def _advance_lanes(W, nb, TASK, i0):
+    """One agent step of the nb loaded lanes (timing of env i0): T_REPEAT control periods of T_NSUB substeps."""
+    n_sub = int(TASK[i0, T_NSUB])
+    lanes_pad(W, nb)
+    lanes_run(W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD)
+
+
 N_SUMMARY = 8 + N_TERMS
 S_RETURN, S_STATUS, S_STEPS, S_POURED, S_QL_MAX, S_EFFORT, S_INTERRUPTIONS, S_ETA_DOT_MIN, S_TERMS = range(9)
 """Summary row of a rollout; S_TERMS.. S_TERMS + N_TERMS - 1 hold each reward term's episode sum."""
+N_TRACK = 6
+ROLLOUT_CHUNKS = 8
+"""rollout_pid_batch splits the envs into at most this many chunks (threads take whole chunks): envs that end
+leave their lane to a running env of the same chunk, so bigger chunks waste fewer lanes (measured on 2 cores:
+4,000 episodes/s with 2-4 chunks, 3,800 with 8, 3,300 with 16)."""
+TR_TOTAL, TR_QL_MAX, TR_ETA_DOT_MIN, TR_FLOWING, TR_INTERRUPTIONS, TR_STEPS = range(N_TRACK)
 
 
-@njit(cache=True)
-def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out):
-    terms = np.zeros(N_TERMS)
-    total = 0.0
+@njit(**INLINED)
+def _track_start(X, i, tr, k):
+    """Row k of the rollout tracker for env i at the episode's start."""
+    tr[k, TR_TOTAL] = 0.0
+    tr[k, TR_QL_MAX] = abs(X[i, QL])
+    tr[k, TR_ETA_DOT_MIN] = X[i, DQL] - X[i, DQT]
+    tr[k, TR_FLOWING] = 1.0 if X[i, DQL] > X[i, DQT] else 0.0
+    tr[k, TR_INTERRUPTIONS] = 0.0
+    tr[k, TR_STEPS] = 0.0
+
+
+@njit(**INLINED)
+def _track_step(X, i, h_before, score, tr, k, out):
+    """Account one agent step of env i (tracker row k, summary row out[i]); returns the status."""
+    status, t0, t1, t2, t3, t4, t5 = score
+    tr[k, TR_TOTAL] += t0 + t1 + t2 + t3 + t4 + t5
+    out[i, S_TERMS] += t0
+    out[i, S_TERMS + 1] += t1
+    out[i, S_TERMS + 2] += t2
+    out[i, S_TERMS + 3] += t3
+    out[i, S_TERMS + 4] += t4
+    out[i, S_TERMS + 5] += t5
+    tr[k, TR_STEPS] += 1.0
+    tr[k, TR_QL_MAX] = max(tr[k, TR_QL_MAX], abs(X[i, QL]))
+    tr[k, TR_ETA_DOT_MIN] = min(tr[k, TR_ETA_DOT_MIN], X[i, DQL] - X[i, DQT])
+    now = X[i, HS] < h_before
+    if now and tr[k, TR_FLOWING] == 0.0 and tr[k, TR_STEPS] > 1.0:
+        tr[k, TR_INTERRUPTIONS] += 1.0
+    tr[k, TR_FLOWING] = 1.0 if now else 0.0
+    return status
+
+
+@njit(**INLINED)
+def _track_end(X, i, P, status, tr, k, out):
+    out[i, S_RETURN] = tr[k, TR_TOTAL]
+    out[i, S_STATUS] = status
+    out[i, S_STEPS] = tr[k, TR_STEPS]
+    out[i, S_POURED] = P[i, I_MP0] * (1.0 - X[i, HS] / P[i, I_HS0])
+    out[i, S_QL_MAX] = tr[k, TR_QL_MAX]
+    out[i, S_EFFORT] = X[i, EFFORT]
+    out[i, S_INTERRUPTIONS] = tr[k, TR_INTERRUPTIONS]
+    out[i, S_ETA_DOT_MIN] = tr[k, TR_ETA_DOT_MIN]
+
+
+@njit(**KERNEL)
+def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k):
+    """Env i's whole episode under the sampled PID (9), one env at a time (summary in out[i])."""
+    _track_start(X, i, tr, k)
     status = RUNNING
-    ql_max = abs(X[i, QL])
-    eta_dot_min = X[i, DQL] - X[i, DQT]
-    flowing = X[i, DQL] > X[i, DQT]
-    interruptions = 0
-    steps = 0
     for _ in range(n_steps):
         h = X[i, HS]
-        status, _ = pid_step(X, i, K, P, Pc, TASK, terms, w3_lo, w3_hi)
-        total += terms[0] + terms[1] + terms[2] + terms[3] + terms[4] + terms[5]
-        for j in range(N_TERMS):
-            out[S_TERMS + j] += terms[j]
-        steps += 1
-        ql_max = max(ql_max, abs(X[i, QL]))
-        eta_dot_min = min(eta_dot_min, X[i, DQL] - X[i, DQT])
-        now = X[i, HS] < h
-        if now and not flowing and steps > 1:
-            interruptions += 1
-        flowing = now
+        w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
+        before = _state_row(X, i)
+        for _ in range(int(TASK[i, T_REPEAT])):
+            _advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+        score = _score(X, i, before, P, TASK)
+        X[i, Z] += TASK[i, T_DT] * TASK[i, T_REPEAT] * e
+        status = _track_step(X, i, h, score, tr, k, out)
         if status != RUNNING:
             break
-    out[S_RETURN] = total
-    out[S_STATUS] = status
-    out[S_STEPS] = steps
-    out[S_POURED] = poured_mass(X, i, P[i])
-    out[S_QL_MAX] = ql_max
-    out[S_EFFORT] = X[i, EFFORT]
-    out[S_INTERRUPTIONS] = interruptions
-    out[S_ETA_DOT_MIN] = eta_dot_min
+    _track_end(X, i, P, status, tr, k, out)
+
+
+@njit(**KERNEL)
+def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
+    """The episodes of envs lo..hi-1 (sharing their timing) in lockstep, LANES envs per lane set: the
+    same numbers as :func:`_rollout_one`. Envs that end leave their lane to the last running env."""
+    n = hi - lo
+    n_sets = (n + LANES - 1) // LANES
+    W = np.zeros((n_sets, N_ROWS * LANES))
+    tr = np.empty((n, N_TRACK))
+    env = np.empty(n, dtype=np.int64)  # running envs, by position: lane set p // LANES, lane p % LANES
+    e = np.empty(n)
+    h = np.empty(n)
+    for p in range(n):
+        env[p] = lo + p
+        _track_start(X, lo + p, tr, p)
+        lanes_load(W[p // LANES], p % LANES, X, lo + p, 0.0, K, P, Pc)
+    running = n
+    for _ in range(n_steps):
+        if running == 0:
+            break
+        for p in range(running):  # the PID samples each env's state (the lane holds the same state)
+            i = env[p]
+            h[p] = X[i, HS]
+            w3, e[p] = pid_sample(X, i, K, w3_lo, w3_hi)
+            lanes_reload(W[p // LANES], p % LANES, X, i, w3)
+        for q in range((running + LANES - 1) // LANES):
+            _advance_lanes(W[q], min(LANES, running - q * LANES), TASK, lo)
+        p = 0
+        while p < running:
+            i = env[p]
+            Wp = W[p // LANES]
+            before = _state_row(X, i)
+            lanes_store(Wp, p % LANES, X, i)
+            score = _score(X, i, before, P, TASK)
+            X[i, Z] += TASK[i, T_DT] * TASK[i, T_REPEAT] * e[p]
+            status = _track_step(X, i, h[p], score, tr, i - lo, out)
+            if status == RUNNING:
+                p += 1
+                continue
+            _track_end(X, i, P, status, tr, i - lo, out)
+            running -= 1  # the last running env takes over position p (and is scored next)
+            if p < running:
+                env[p] = env[running]
+                h[p] = h[running]
+                e[p] = e[running]
+                lanes_copy(W[running // LANES], running % LANES, Wp, p % LANES)
+    for p in range(running):  # n_steps reached
+        _track_end(X, env[p], P, RUNNING, tr, env[p] - lo, out)
 
 
 @njit(cache=True)
 def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     """Run env 0 under the sampled PID (9) for up to n_steps agent steps; returns its summary row."""
-    out = np.zeros(N_SUMMARY)
-    _rollout_one(X, 0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out)
-    return out
+    out = np.zeros((1, N_SUMMARY))
+    _rollout_one(X, 0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), 0)
+    return out[0]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
-    """:func:`rollout_pid` for every row of X (a population of gains in K), spread over threads."""
-    out = np.zeros((X.shape[0], N_SUMMARY))
-    for i in prange(X.shape[0]):
-        _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out[i])
+    """:func:`rollout_pid` for every row of X (a population of gains in K), spread over threads: the same
+    numbers, computed LANES envs at a time (SIMD) where envs share their timing."""
+    n = X.shape[0]
+    out = np.zeros((n, N_SUMMARY))
+    n_sets = (n + LANES - 1) // LANES
+    n_chunks = min(n_sets, ROLLOUT_CHUNKS)
+    for c in prange(n_chunks):
+        lo = min(n, (c * n_sets // n_chunks) * LANES)
+        hi = min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+        if hi - lo >= LANES_MIN and _same_timing(TASK, lo, hi):
+            _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi)
+        else:
+            tr = np.empty((hi - lo, N_TRACK))
+            for i in range(lo, hi):
+                _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, i - lo)
     return out
 
 
@@ -213,40 +359,81 @@ def action_to_w3(action, w3_lo, w3_hi):
     return w3_lo + (action + 1.0) * 0.5 * (w3_hi - w3_lo)
 
 
+@njit(**INLINED)
+def _obs_value(obs, t, j, value, scale, low, high):
+    """obs[t, j] = the float32 value divided by scale[j], clipped to [low[j], high[j]]."""
+    obs[t, j] = min(max(np.float64(np.float32(value)) / scale[j], low[j]), high[j])
+
+
+@njit(**INLINED)
+def _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t):
+    _obs_value(obs, t, 0, TASK[i, T_TARGET] / P[i, I_MP0], scale, low, high)
+    _obs_value(obs, t, 1, P[i, I_HS0] / P[i, I_HT], scale, low, high)
+    _obs_value(obs, t, 2, P[i, I_C] / Pc[i, I_C] if Pc[i, I_C] > 0.0 else 1.0, scale, low, high)
+    _obs_value(obs, t, 3, P[i, I_MT] / Pc[i, I_MT], scale, low, high)
+    _obs_value(obs, t, 4, P[i, I_RT] / Pc[i, I_RT], scale, low, high)
+
+
+@njit(**INLINED)
+def _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t):
+    _obs_value(obs, t, 0, X[i, Q1] - K[i, K_QD1], scale, low, high)
+    _obs_value(obs, t, 1, X[i, Q2] - K[i, K_QD2], scale, low, high)
+    _obs_value(obs, t, 2, X[i, QT], scale, low, high)
+    _obs_value(obs, t, 3, X[i, DQ1], scale, low, high)
+    _obs_value(obs, t, 4, X[i, DQ2], scale, low, high)
+    _obs_value(obs, t, 5, X[i, DQT], scale, low, high)
+    _obs_value(obs, t, 6, K[i, K_QDT] - X[i, QT], scale, low, high)
+    _obs_value(obs, t, 7, TASK[i, T_TARGET] / Pc[i, I_MP0], scale, low, high)
+    _obs_value(obs, t, 8, E[i, E_TIME] / TASK[i, T_EPISODE_TIME], scale, low, high)
+    _obs_value(obs, t, 9, E[i, E_PREV_ACTION], scale, low, high)
+
+
+@njit(**INLINED)
+def _observe_load_cell(X, i, P, scale, low, high, obs, t):
+    _obs_value(obs, t, 10, P[i, I_MP0] * (1.0 - X[i, HS] / P[i, I_HS0]) / P[i, I_MP0], scale, low, high)
+
+
+@njit(**INLINED)
+def _observe_full(X, i, P, scale, low, high, obs, t):
+    _obs_value(obs, t, 11, X[i, QL], scale, low, high)
+    _obs_value(obs, t, 12, X[i, DQL], scale, low, high)
+    _obs_value(obs, t, 13, X[i, HS] / P[i, I_HS0], scale, low, high)
+
+
+@njit(**INLINED)
+def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
+    """:func:`observe` into row t of the 2-D float32 obs (no array views in the batched kernels)."""
+    if mode == OBS_SCENARIO:
+        _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t)
+        return
+    _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t)
+    if mode >= OBS_LOAD_CELL:
+        _observe_load_cell(X, i, P, scale, low, high, obs, t)
+    if mode == OBS_FULL:
+        _observe_full(X, i, P, scale, low, high, obs, t)
+
+
+@njit(**INLINED)
+def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
+    """:func:`_observe` of envs lo..hi-1 into their rows of obs, one branch-free loop per part."""
+    if mode == OBS_SCENARIO:
+        for i in range(lo, hi):
+            _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, i)
+        return
+    for i in range(lo, hi):
+        _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, i)
+    if mode >= OBS_LOAD_CELL:
+        for i in range(lo, hi):
+            _observe_load_cell(X, i, P, scale, low, high, obs, i)
+    if mode == OBS_FULL:
+        for i in range(lo, hi):
+            _observe_full(X, i, P, scale, low, high, obs, i)
+
+
 @njit(cache=True)
 def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
     """Write env i's observation (layout ``mode``; tables in PourEnv's docstring) into out (float32)."""
-    Pi, Pci = P[i], Pc[i]
-    n = 0
-    if mode == OBS_SCENARIO:
-        out[0] = TASK[i, T_TARGET] / Pi[I_MP0]
-        out[1] = Pi[I_HS0] / Pi[I_HT]
-        out[2] = Pi[I_C] / Pci[I_C] if Pci[I_C] > 0.0 else 1.0
-        out[3] = Pi[I_MT] / Pci[I_MT]
-        out[4] = Pi[I_RT] / Pci[I_RT]
-        n = 5
-    else:
-        out[0] = X[i, Q1] - K[i, K_QD1]
-        out[1] = X[i, Q2] - K[i, K_QD2]
-        out[2] = X[i, QT]
-        out[3] = X[i, DQ1]
-        out[4] = X[i, DQ2]
-        out[5] = X[i, DQT]
-        out[6] = K[i, K_QDT] - X[i, QT]
-        out[7] = TASK[i, T_TARGET] / Pci[I_MP0]
-        out[8] = E[i, E_TIME] / TASK[i, T_EPISODE_TIME]
-        out[9] = E[i, E_PREV_ACTION]
-        n = 10
-        if mode >= OBS_LOAD_CELL:
-            out[10] = poured_mass(X, i, Pi) / Pi[I_MP0]
-            n = 11
-        if mode == OBS_FULL:
-            out[11] = X[i, QL]
-            out[12] = X[i, DQL]
-            out[13] = X[i, HS] / Pi[I_HS0]
-            n = 14
-    for j in range(n):
-        out[j] = min(max(out[j] / scale[j], low[j]), high[j])
+    _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out.reshape((1, out.shape[0])), 0)
 
 
 @njit(cache=True)
@@ -259,24 +446,55 @@ def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     return status
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi)
-    observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs[i])
+    _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
+def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
+                   lo, hi, W):
+    """w3-mode agent step of envs lo..hi-1, LANES at a time where they share their timing (the same numbers
+    as one env at a time: :func:`act_w3` then :func:`observe`)."""
+    if hi - lo < LANES_MIN or not _same_timing(TASK, lo, hi):
+        for i in range(lo, hi):
+            _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi)
+        return
+    for b0 in range(lo, hi, LANES):
+        nb = min(LANES, hi - b0)
+        for j in range(nb):
+            a = min(max(actions[b0 + j], -1.0), 1.0)
+            lanes_load(W, j, X, b0 + j, action_to_w3(a, w3_lo, w3_hi), K, P, Pc)
+        _advance_lanes(W, nb, TASK, b0)
+        for j in range(nb):
+            i = b0 + j
+            before = _state_row(X, i)
+            lanes_store(W, j, X, i)
+            status[i] = _put_terms(terms, i, _score(X, i, before, P, TASK))
+            E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
+            E[i, E_PREV_ACTION] = min(max(actions[i], -1.0), 1.0)
+        _observe_rows(X, b0, b0 + nb, K, P, Pc, TASK, E, mode, scale, low, high, obs)
+
+
+@njit(**KERNEL)
 def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     """w3-mode agent step of every env (rows), writing status, reward terms and observations."""
-    for i in range(X.shape[0]):
-        _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi)
+    _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
+                   0, X.shape[0], lanes_new())
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
-    """:func:`step_w3_batch` spread over threads."""
-    for i in prange(X.shape[0]):
-        _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi)
+    """:func:`step_w3_batch` spread over threads (the same numbers)."""
+    n = X.shape[0]
+    n_sets = (n + LANES - 1) // LANES
+    n_chunks = min(n_sets, MAX_CHUNKS)
+    for c in prange(n_chunks):
+        lo = min(n, (c * n_sets // n_chunks) * LANES)
+        hi = min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+        _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
+                       lo, hi, lanes_new())
 
 
 @njit(cache=True)
@@ -285,8 +503,7 @@ def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, h
     h_s [m], eta [rad], q_l [rad], time [s], outflowing)."""
     h_before = X[0, HS]
     status = act_w3(X, 0, action, K, P, Pc, TASK, E, terms[0], w3_lo, w3_hi)
-    observe(X, 0, K, P, Pc, TASK, E, mode, scale, low, high, obs[0])
-    t = terms[0]
-    reward = t[0] + t[1] + t[2] + t[3] + t[4] + t[5]
+    _observe(X, 0, K, P, Pc, TASK, E, mode, scale, low, high, obs, 0)
+    reward = terms[0, 0] + terms[0, 1] + terms[0, 2] + terms[0, 3] + terms[0, 4] + terms[0, 5]
     return (status, reward, poured_mass(X, 0, P[0]), X[0, HS], X[0, QL] - X[0, QT], X[0, QL], E[0, E_TIME],
             X[0, HS] < h_before)
