@@ -300,7 +300,12 @@ class NormalizedPolicy:
             except Exception as e:
                 raise UserError(f"{vn}: cannot load ({type(e).__name__}: {e})") from None
             self.obs_rms, self.clip_obs, self.epsilon = v.obs_rms, v.clip_obs, v.epsilon
-        config = yaml.safe_load((run / "config.yml").read_text()) if (run / "config.yml").exists() else {}
+        try:
+            config = yaml.safe_load((run / "config.yml").read_text()) if (run / "config.yml").exists() else {}
+        except yaml.YAMLError as e:
+            raise UserError(f"{run / 'config.yml'}: not valid YAML ({str(e).splitlines()[0]})") from None
+        if not isinstance(config, dict):
+            raise UserError(f"{run / 'config.yml'}: not a mapping of hyperparameters")
         self.env_kwargs = dict(config.get("env_kwargs") or {})
         self.mode = self.env_kwargs.get("action_mode", "w3")
 

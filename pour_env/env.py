@@ -426,7 +426,7 @@ def _check_number(name, value, lo, hi):
 
 def _check_w3_action(action) -> float:
     """The w3-mode action as a float; ValueError if it is not one finite number (shape (1,) or scalar)."""
-    if type(action) is np.ndarray and action.shape == (1,):
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
         v = float(action[0])
     else:
         v = float(_check_action(action, (1,))[0])
@@ -436,6 +436,8 @@ def _check_w3_action(action) -> float:
 
 
 def _check_action(action, shape) -> np.ndarray:
+    if np.iscomplexobj(action):
+        raise ValueError(f"action {action!r} is complex; expected real numbers of shape {shape}")
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):

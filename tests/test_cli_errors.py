@@ -215,8 +215,6 @@ def test_evaluate_corrupt_checkpoint(run_dir, tmp_path, corrupt):
                       "cannot load")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: agents/train.py NormalizedPolicy reads config.yml with an unguarded "
-                   "yaml.safe_load -> traceback for a corrupt config.yml. Fix: catch yaml.YAMLError -> UserError")
 def test_evaluate_corrupt_config(run_dir, tmp_path):
     d = copy_run(run_dir, tmp_path, "config.yml", b"a: [\n")
     assert_user_error(pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", "config.yml")

@@ -630,9 +630,6 @@ def test_invalid_scenario_values_raise_value_error_naming_key_and_range(key, bad
         PourEnv().reset(seed=0, options={key: bad})
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (minor): PourEnv._check_w3_action / _check_action call float() / "
-                   "np.asarray(dtype=float64) on complex actions, which drops the imaginary part with a "
-                   "ComplexWarning instead of raising ValueError")
 def test_complex_actions_raise_value_error():
     import warnings
 
