@@ -358,9 +358,7 @@ class Batch:
     def load(self, i: int, s: scenarios.Scenario) -> None:
         """Start env i on scenario s."""
         self.X[i] = s.x0
-        self.P[i] = s.plant.as_array()
-        self.Pc[i] = s.nominal.as_array()
-        self.K[i] = sim.controller_row(s.nominal, s.q_dt, (0.0, 0.0, 0.0))
+        self.P[i], self.Pc[i], self.K[i] = s.rows
         self.T[i, task.T_TARGET] = s.target_mass
         self.targets[i] = s.target_mass
         self.E[i] = 0.0
