@@ -11,8 +11,8 @@ from pour_env.cli import UserError
 def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
     """Mean and std of every comparison metric over ``episodes`` scenarios (seeds 1000...)."""
     from agents.train import NormalizedPolicy
-    from benchmarks.compare import RUN_KWARGS
     from baselines.policy import GainScheduledPID
+    from benchmarks.compare import RUN_KWARGS
 
     policy = NormalizedPolicy(run, best=best)
     kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}

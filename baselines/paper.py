@@ -201,9 +201,8 @@ def add_command(sub) -> None:
 def main(args) -> int:
     import time
 
-    from pour_env.files import write_json
-
     from pour_env.cli import UserError
+    from pour_env.files import write_json
 
     if args.t_end > 3600:
         raise UserError(f"--t-end {args.t_end}: at most 3600 s")

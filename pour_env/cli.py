@@ -15,19 +15,6 @@ class UserError(Exception):
     """A problem with the command line or its inputs: printed as one line, exit status 2."""
 
 
-def positive(name):
-    """argparse type: a finite number > 0, the error naming the option."""
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not v > 0 or v != v or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
-        return v
-    return parse
-
-
 def finite(name):
     """argparse type: a finite number, the error naming the option."""
     def parse(text):
@@ -37,6 +24,18 @@ def finite(name):
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
         if v != v or v in (float("inf"), float("-inf")):
             raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
+        return v
+    return parse
+
+
+def positive(name):
+    """argparse type: a finite number > 0, the error naming the option."""
+    as_finite = finite(name)
+
+    def parse(text):
+        v = as_finite(text)
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
         return v
     return parse
 
