@@ -72,3 +72,14 @@ def test_gravity_vector_is_the_gradient_of_the_potential():
         grad = [(model.mechanical_energy(q + e * np.eye(4)[i], np.zeros(4), 0.12, p)[1]
                  - model.mechanical_energy(q - e * np.eye(4)[i], np.zeros(4), 0.12, p)[1]) / (2 * e) for i in range(4)]
         np.testing.assert_allclose(model.gravity_vector(q, 0.12, p), grad, rtol=1e-7, atol=1e-8)
+
+
+def test_controller_specialisation_equals_the_general_terms_at_level_liquid():
+    """controller_terms_sc (q_l = dq_l = 0, no outflow) is the general terms' 3x3 block and bias there."""
+    for q, dq, mp, lp, *_ , p in _random_states(20, seed=4):
+        P = p.as_array()
+        t = _generated.dynamics_terms(q[0], q[1], q[2], 0.0, dq[0], dq[1], dq[2], 0.0, mp, lp, 0.0, 0.0, P)
+        s1, c1, s12, c12, st, ct = (f(a) for a in (q[0], q[0] + q[1], q[2]) for f in (np.sin, np.cos))
+        c = _generated.controller_terms_sc(s1, c1, s12, c12, st, ct, dq[0], dq[1], dq[2], mp, lp, P)
+        general = [t[0], t[1], t[2], t[4], t[5], t[7], t[10], t[11], t[12]]  # M11 M12 M13 M22 M23 M33 n1 n2 n3
+        np.testing.assert_allclose(c, general, rtol=1e-11, atol=1e-11)
