@@ -207,6 +207,21 @@ def accelerations_sc_lanes(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql,
     return ddq1, ddq2, ddqt, ddql, dh
 
 
+@njit(**INLINED)
+def stage_geometry(q1, q2, qt, ql, h_s, pouring, P):
+    """From angles [rad] and level [m]: sin/cos of q1, q1 + q2, q_t, q_l; l_p and its two level
+    derivatives (eq. (3)); the rim level's two eta derivatives while pouring (else 0)."""
+    s1, c1 = sincos(q1)
+    s12, c12 = sincos(q1 + q2)
+    st, ct = sincos(qt)
+    sl, cl = sincos(ql)
+    lp, dlp_dh, d2lp_dh2 = pendulum_length(h_s, P[I_RT])
+    dh_deta = d2h_deta2 = 0.0
+    if pouring:
+        _, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
+    return s1, c1, s12, c12, st, ct, sl, cl, lp, dlp_dh, d2lp_dh2, dh_deta, d2h_deta2
+
+
 @njit(cache=True)
 def accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, P):
     """Eq. (7a) solved for the accelerations [rad/s^2], and the level rate dh_s/dt [m/s].
@@ -219,14 +234,8 @@ def accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, 
     The viscous torque -c l_p^2 cos^2(q_l) (dq_l - dq_t) acts on the pendulum
     and its reaction on the tank.
     """
-    s1, c1 = sincos(q1)
-    s12, c12 = sincos(q1 + q2)
-    st, ct = sincos(qt)
-    sl, cl = sincos(ql)
-    lp, dlp_dh, d2lp_dh2 = pendulum_length(h_s, P[I_RT])
-    dh_deta = d2h_deta2 = 0.0
-    if pouring:
-        _, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
+    s1, c1, s12, c12, st, ct, sl, cl, lp, dlp_dh, d2lp_dh2, dh_deta, d2h_deta2 = stage_geometry(
+        q1, q2, qt, ql, h_s, pouring, P)
     return accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
                             dh_deta, d2h_deta2, u1, u2, u3, P)
 

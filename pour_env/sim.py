@@ -45,6 +45,7 @@ from pour_env.model import (
     rim_level_sc,
     rim_level_tan,
     sincos,
+    stage_geometry,
 )
 from pour_env.params import PourParams, pendulum_length, rim_level
 
@@ -117,14 +118,8 @@ def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, control
 
     Returns the 8 state rates, dz/dt, u3^2 and the level rate dh_s/dt [m/s].
     """
-    s1, c1 = sincos(q1)
-    s12, c12 = sincos(q1 + q2)
-    st, ct = sincos(qt)
-    sl, cl = sincos(ql)
-    lp, dlp_dh, d2lp_dh2 = pendulum_length(h_s, P[I_RT])
-    dh_deta = d2h_deta2 = 0.0
-    if pouring:
-        _, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
+    s1, c1, s12, c12, st, ct, sl, cl, lp, dlp_dh, d2lp_dh2, dh_deta, d2h_deta2 = stage_geometry(
+        q1, q2, qt, ql, h_s, pouring, P)
     lp0c = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
     return _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
                    pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c)
