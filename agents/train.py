@@ -29,7 +29,7 @@ MODE_ENV_IDS = {"w3": ENV_ID, "pid_gains": GAINS_ENV_ID}
 PPO_KEYS = {"learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
             "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef", "max_grad_norm", "use_sde",
             "sde_sample_freq", "target_kl", "policy_kwargs"}
-ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs"}
+ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "frame_stack", "env_kwargs"}
 EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded apart from the training envs."""
 
@@ -100,18 +100,32 @@ def _new_run_dir(out: str, mode: str, seed: int) -> pathlib.Path:
             k += 1
 
 
-def make_envs(mode: str, n_envs: int, seed: int, env_kwargs: dict, normalize: bool, training: bool = True):
-    """The batched SB3 VecEnv (with VecMonitor and optionally VecNormalize) seeded at ``seed``."""
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+def make_envs(mode: str, n_envs: int, seed: int, env_kwargs: dict, normalize: bool, training: bool = True,
+              frame_stack: int = 1, stats: pathlib.Path | None = None):
+    """The batched SB3 VecEnv seeded at ``seed``, wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, or
+    loaded from ``stats``) if ``normalize``, then VecFrameStack if ``frame_stack`` > 1."""
+    from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
 
     from pour_env.sb3 import PourSB3VecEnv
 
     kwargs = {**env_kwargs, "action_mode": mode}  # max_episode_steps, if given, is the adapter's own
     venv = VecMonitor(PourSB3VecEnv(n_envs, **kwargs), info_keywords=("is_success",))
     venv.seed(seed)
-    if normalize:
+    if normalize and stats is not None:
+        venv = VecNormalize.load(str(stats), venv)
+        venv.training, venv.norm_reward = training, training  # the file keeps the flags it was saved with
+    elif normalize:
         venv = VecNormalize(venv, training=training, norm_obs=True, norm_reward=training, gamma=0.99)
+    if frame_stack > 1:
+        venv = VecFrameStack(venv, frame_stack)
     return venv
+
+
+def _frame_stack(hp: dict) -> int:
+    n = hp.get("frame_stack", 1)
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
+        raise UserError(f"frame_stack = {n!r}: must be an integer in [1, 64]")
+    return n
 
 
 def train(args: TrainArgs) -> pathlib.Path:
@@ -119,7 +133,6 @@ def train(args: TrainArgs) -> pathlib.Path:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
-    from stable_baselines3.common.vec_env import VecNormalize
 
     if args.resume:
         run = pathlib.Path(args.resume)
@@ -144,10 +157,11 @@ def train(args: TrainArgs) -> pathlib.Path:
         raise UserError(f"--n-envs {n_envs} and --timesteps {timesteps} must be >= 1")
     env_kwargs = dict(hp.get("env_kwargs") or {})
     normalize = bool(hp.get("normalize", True))
+    frame_stack = _frame_stack(hp)
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
-        env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize)
+        env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
         eval_env = make_envs(args.mode, min(args.eval_episodes, 16), args.seed + EVAL_SEED_OFFSET, env_kwargs,
-                             normalize, training=False)
+                             normalize, training=False, frame_stack=frame_stack)
     except (TypeError, ValueError) as e:
         raise UserError(f"env_kwargs {env_kwargs}: {e}") from None
     if not args.resume:
@@ -164,7 +178,8 @@ def train(args: TrainArgs) -> pathlib.Path:
         stats = _vecnormalize_path(latest)
         try:  # a missing, truncated or foreign file: say which, not a traceback
             if normalize:
-                env = VecNormalize.load(str(stats), env.venv)
+                env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack,
+                                stats=stats)
         except Exception as e:
             raise UserError(f"--resume {run}: cannot load {stats.name} ({type(e).__name__}: {e})") from None
         try:
@@ -276,7 +291,9 @@ def plot_learning_curve(run: pathlib.Path) -> pathlib.Path | None:
 
 
 class NormalizedPolicy:
-    """A trained run as a PolicyPredictor on raw observations (VecNormalize's statistics applied)."""
+    """A trained run as a PolicyPredictor on raw observations: VecNormalize's statistics applied, then the
+    last ``frame_stack`` observations stacked as VecFrameStack does (the stack is the ``state`` that
+    ``predict`` returns and takes back, zeroed where ``episode_start`` is set)."""
 
     def __init__(self, run: str | pathlib.Path, best: bool = False):
         import pickle
@@ -308,6 +325,7 @@ class NormalizedPolicy:
             raise UserError(f"{run / 'config.yml'}: not a mapping of hyperparameters")
         self.env_kwargs = dict(config.get("env_kwargs") or {})
         self.mode = self.env_kwargs.get("action_mode", "w3")
+        self.frame_stack = _frame_stack(config)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_rms is None:
@@ -316,8 +334,19 @@ class NormalizedPolicy:
                        -self.clip_obs, self.clip_obs).astype(np.float32)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        action, _ = self.model.predict(self.normalize(np.asarray(observation, dtype=np.float32)),
-                                       deterministic=deterministic)
+        obs = self.normalize(np.asarray(observation, dtype=np.float32))
+        if self.frame_stack > 1:
+            obs = np.atleast_2d(obs)
+            width = obs.shape[1]
+            if state is None:
+                state = np.zeros((obs.shape[0], self.frame_stack * width), dtype=np.float32)
+            else:
+                state = np.roll(state, -width, axis=1)
+            if episode_start is not None:
+                state[np.asarray(episode_start, dtype=bool).reshape(-1)] = 0.0
+            state[:, -width:] = obs
+            obs = state
+        action, _ = self.model.predict(obs, deterministic=deterministic)
         return action, state
 
 

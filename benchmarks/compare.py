@@ -67,18 +67,22 @@ def _tuned(method: str) -> Callable[[], Controller]:
     return make
 
 
-def _ppo(mode: str) -> Callable[[], Controller]:
+def _ppo(name: str) -> Callable[[], Controller]:
+    """The shipped checkpoint agents/pretrained/<name>, run as it was trained to act and observe."""
     def make() -> Controller:
         from agents.train import NormalizedPolicy
 
-        run = PRETRAINED / f"ppo_{mode}"
+        run = PRETRAINED / name
         policy = NormalizedPolicy(run)
         kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
-        if mode == "w3":
-            return Controller("ppo_w3", lambda: NormalizedPolicy(run), kwargs, "PPO setting w3 every step")
+        if policy.mode == "w3":
+            step_ms = 1000 * kwargs.get("control_period", 0.01) * kwargs.get("frame_skip", 1)
+            seen = kwargs.get("observation", "measured")
+            return Controller(name, lambda: NormalizedPolicy(run), kwargs,
+                              f"PPO setting w3 every {step_ms:g} ms, observation {seen!r}")
         from baselines.policy import GainScheduledPID
 
-        return Controller("ppo_pid_gains", lambda: GainScheduledPID(NormalizedPolicy(run)), kwargs,
+        return Controller(name, lambda: GainScheduledPID(NormalizedPolicy(run)), kwargs,
                           "PID with gains chosen per scenario by PPO")
     return make
 
@@ -87,8 +91,9 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "paper_pid": lambda: _pid("paper_pid", (1.8566, 2.4191, 0.5634), "the paper's ID+PID, its gains"),
     "metaheuristic_pid": _tuned("metaheuristic"),
     "cmaes_pid": _tuned("cmaes"),
-    "ppo_w3": _ppo("w3"),
-    "ppo_pid_gains": _ppo("pid_gains"),
+    "ppo_w3": _ppo("ppo_w3"),
+    "ppo_w3_measured": _ppo("ppo_w3_measured"),
+    "ppo_pid_gains": _ppo("ppo_pid_gains"),
 }
 """Controller factories by name (``pour compare --controllers``)."""
 

@@ -49,7 +49,7 @@ class PourEnv(gym.Env):
     law (8) always runs inside the env as the inner torque loop; it holds the arm
     and drives the tank towards the auxiliary input w3. The agent replaces the
     paper's PID (9) (``action_mode="w3"``), or picks the PID's gains for a whole
-    episode (``action_mode="pid_gains"``). The liquid's motion is not measured.
+    episode (``action_mode="pid_gains"``). By default the liquid's motion is not measured.
 
     ## Action Space
     ``action_mode="w3"``: ``Box(-1, 1, (1,), float32)`` mapped affinely onto
@@ -92,7 +92,8 @@ class PourEnv(gym.Env):
     |-----|---------|-------|-----|-----|
     | 10  | poured_mass / m_p0 [-] | 1 | 0 | 1 |
 
-    ``observation="full"`` (privileged) appends to that:
+    ``observation="full"`` appends the liquid's state, what surface sensors on the tank (level probes
+    on both walls: level and surface tilt) would measure and the paper's controller does not have:
 
     | Num | meaning | scale | min | max |
     |-----|---------|-------|-----|-----|

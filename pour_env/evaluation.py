@@ -51,13 +51,21 @@ class EpisodeBatch:
     traj: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observation_space) -> np.ndarray:
-    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the measured joints (obs entries 0-6)."""
+SENSED_ANGLES = ("q1 - q_d1 [rad]", "q2 - q_d2 [rad]", "q_t [rad]", "dq1 [rad/s]", "dq2 [rad/s]", "dq_t [rad/s]",
+                 "e_t = q_dt - q_t [rad]", "q_l [rad]", "dq_l [rad/s]")
+"""Observation entries that come from angle and rate sensors (the joints, and the liquid's in ``"full"``)."""
+
+
+def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observation_space,
+                   observation: str = "measured") -> np.ndarray:
+    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the angle and rate entries of ``observation``'s layout."""
     from pour_env.env import OBSERVATION_LAYOUTS
 
-    scale = np.array([s for _, s, _, _ in OBSERVATION_LAYOUTS["measured"][:7]])
+    layout = OBSERVATION_LAYOUTS[observation]
+    idx = [j for j, (name, _, _, _) in enumerate(layout) if name in SENSED_ANGLES]
+    scale = np.array([layout[j][1] for j in idx])
     noisy = obs.copy()
-    noisy[:, :7] += (rng.normal(0.0, std, (obs.shape[0], 7)) / scale).astype(np.float32)
+    noisy[:, idx] += (rng.normal(0.0, std, (obs.shape[0], len(idx))) / scale).astype(np.float32)
     return np.clip(noisy, observation_space.low, observation_space.high)
 
 
@@ -92,7 +100,8 @@ def run_episodes(controller: PolicyPredictor, seeds, env_kwargs: dict | None = N
     state = None
     episode_start = np.ones(n, dtype=bool)
     for _ in range(max_episode_steps):
-        seen = measured_noise(obs, obs_noise, rng, venv.single_observation_space) if obs_noise > 0 else obs
+        seen = (measured_noise(obs, obs_noise, rng, venv.single_observation_space, venv.env.observation_mode)
+                if obs_noise > 0 else obs)
         actions, state = controller.predict(seen, state=state, episode_start=episode_start, deterministic=True)
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)

@@ -157,7 +157,7 @@ SUITE = {s.name: s for s in [
     Suite("tank_mass", "plant tank mass +-20% (unknown to the controller)", {"randomize": {"m_t_scale": (0.8, 1.2)}}),
     Suite("tank_width", "plant tank width +-10% (changes the rim geometry; unknown to the controller)",
           {"randomize": {"R_scale": (0.9, 1.1)}}),
-    Suite("sensor_noise", "the default distribution with 0.005 rad (rad/s) Gaussian noise on the measured joints",
+    Suite("sensor_noise", "the default distribution with 0.005 rad (rad/s) Gaussian noise on every angle and rate sensor",
           {"randomize": "default"}, obs_noise=0.005),
     Suite("default", "the default randomisation (the agents' training distribution)", {"randomize": "default"}),
 ]}

@@ -84,6 +84,42 @@ def test_config_reaches_the_model(tmp_path):
     assert m.policy.mlp_extractor.policy_net[0].out_features == 7
 
 
+def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
+    """rl-zoo3's frame_stack: training stacks normalised observations (VecFrameStack over VecNormalize);
+    NormalizedPolicy, fed raw observations, must give the same actions, across episode ends."""
+    from agents.train import NormalizedPolicy, make_envs
+    from pour_env.env import OBSERVATION_LAYOUTS
+
+    cfg = tmp_path / "ppo.yml"
+    data = yaml.safe_load(HYPERPARAMS.read_text())
+    data["Pour-v0"]["frame_stack"] = 3
+    data["Pour-v0"]["env_kwargs"]["max_episode_steps"] = 7
+    cfg.write_text(yaml.safe_dump(data))
+    run = train(_args(tmp_path, config=str(cfg), timesteps=512))
+    policy = NormalizedPolicy(run)
+    assert policy.frame_stack == 3
+    venv = make_envs("w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3,
+                     stats=run / "vecnormalize.pkl")
+    width = len(OBSERVATION_LAYOUTS[data["Pour-v0"]["env_kwargs"].get("observation", "measured")])
+    assert venv.observation_space.shape == policy.model.observation_space.shape == (3 * width,)
+    stacked = venv.reset()
+    state, start, ends = None, np.ones(3, dtype=bool), 0
+    for _ in range(20):
+        expected, _ = policy.model.predict(stacked, deterministic=True)
+        actions, state = policy.predict(venv.venv.get_original_obs(), state, start)
+        np.testing.assert_array_equal(actions, expected)
+        stacked, _, start, _ = venv.step(expected)
+        ends += start.sum()
+    assert ends >= 3
+    bad = tmp_path / "bad.yml"
+    data["Pour-v0"]["frame_stack"] = 0
+    bad.write_text(yaml.safe_dump(data))
+    from pour_env.cli import UserError
+
+    with pytest.raises(UserError, match="frame_stack"):
+        train(_args(tmp_path, config=str(bad), timesteps=512))
+
+
 def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path):
     pytest.importorskip("rl_zoo3")
     out = subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "Pour-v0",
@@ -94,9 +130,9 @@ def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path):
     assert list(tmp_path.glob("ppo/Pour-v0_*/Pour-v0.zip"))
 
 
-@pytest.mark.parametrize("mode", ["w3", "pid_gains"])
-def test_shipped_checkpoint_loads_and_evaluates(mode):
-    run = PRETRAINED / f"ppo_{mode}"
+@pytest.mark.parametrize("name, mode", [("ppo_w3", "w3"), ("ppo_w3_measured", "w3"), ("ppo_pid_gains", "pid_gains")])
+def test_shipped_checkpoint_loads_and_evaluates(name, mode):
+    run = PRETRAINED / name
     if not run.exists():
         pytest.fail(f"{run} is not shipped")
     res = evaluate_run(run, episodes=4)
