@@ -138,3 +138,27 @@ def test_shipped_checkpoint_loads_and_evaluates(name, mode):
     res = evaluate_run(run, episodes=4)
     assert res["mode"] == mode
     assert 0.0 <= res["success"]["mean"] <= 1.0 and np.isfinite(res["episode_return"]["mean"])
+
+
+def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
+    import argparse
+    import json
+
+    from agents import evaluate
+
+    runs = [str(PRETRAINED / "ppo_w3_measured"), str(PRETRAINED / "ppo_pid_gains")]
+    out = tmp_path / "e.json"
+    assert evaluate.main(argparse.Namespace(model=runs, episodes=3, best=False, paper=True, json=str(out))) == 0
+    res = json.loads(out.read_text())
+    assert [r["run"] for r in res["runs"]] == runs and res["paper"]["episodes"] == 3
+    for k in ("success", "q_l_abs_max", "pouring_time_s"):
+        means = [r[k]["mean"] for r in res["runs"]]
+        assert res["across_runs"][k]["mean"] == pytest.approx(np.mean(means))
+        assert res["across_runs"][k]["std"] == pytest.approx(np.std(means))
+    # the paper's controller is scored on the evaluation seeds of the runs
+    from baselines.policy import IDPIDPolicy
+    from pour_env import evaluation
+
+    direct = evaluation.run_episodes(IDPIDPolicy(), range(evaluate.FIRST_SEED, evaluate.FIRST_SEED + 3),
+                                     {"randomize": "default"})
+    assert res["paper"]["q_l_abs_max"]["mean"] == pytest.approx(direct.metrics["q_l_abs_max"].mean(), rel=1e-12)
