@@ -25,7 +25,7 @@ Pour-v0:
     randomize: default
     frame_skip: 5
     observation: full
-    w_slosh: 10.0
+    w_slosh: 20.0
     max_episode_steps: 300  # 15 s at 5 x 10 ms (a gym.make argument; rl-zoo3 passes env_kwargs to gym.make)
 
 PourGains-v0:
