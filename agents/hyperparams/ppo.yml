@@ -1,8 +1,8 @@
 # PPO hyperparameters for Pour-v0, in rl-baselines3-zoo's format (keyed by env id).
 # PourGains-v0 is Pour-v0 with action_mode="pid_gains" (one decision per episode).
-# The w3 agent observes the liquid ("full": surface tilt, its rate, level) and trains with a heavier
-# sloshing weight than the env's default: with the measured joints alone PPO cannot damp the
-# liquid's initial free sloshing (agents/pretrained/README.md; ppo_measured.yml is that agent).
+# The w3 agent observes the liquid ("full": poured mass, surface tilt, its rate, level) and
+# trains with a heavier sloshing weight than the env's default: with the measured joints alone
+# PPO cannot damp the liquid's initial free sloshing (README, Agents; ppo_measured.yml is that agent).
 Pour-v0:
   n_envs: 32
   n_timesteps: !!float 4e6

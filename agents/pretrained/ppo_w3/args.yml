@@ -1,0 +1,11 @@
+checkpoint_freq: 100000
+config: /work/main/agents/hyperparams/ppo.yml
+eval_episodes: 16
+eval_freq: 20000
+mode: w3
+n_envs: null
+out: /tmp/runs/ship
+progress: false
+resume: null
+seed: 0
+timesteps: null
