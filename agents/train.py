@@ -177,7 +177,8 @@ def train(args: TrainArgs) -> pathlib.Path:
         latest = _latest_checkpoint(run)
         stats = _vecnormalize_path(latest)
         try:  # a missing, truncated or foreign file: say which, not a traceback
-            if normalize:
+            if normalize:  # the same envs with the checkpoint's statistics
+                env.close()
                 env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack,
                                 stats=stats)
         except Exception as e:
