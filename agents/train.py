@@ -337,7 +337,9 @@ class NormalizedPolicy:
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = self.normalize(np.asarray(observation, dtype=np.float32))
         if self.frame_stack > 1:
-            obs = np.atleast_2d(obs)
+            if obs.ndim == 1:  # one observation, not a batch: SB3's predict answers with one action
+                action, state = self.predict(obs[None], state, episode_start, deterministic)
+                return action[0], state
             width = obs.shape[1]
             if state is None:
                 state = np.zeros((obs.shape[0], self.frame_stack * width), dtype=np.float32)
