@@ -2,6 +2,8 @@
 
 Several runs (e.g. training seeds) are scored on the same scenarios; the summary gives the mean
 and standard deviation of each run's episode mean, next to the paper's ID+PID on those scenarios.
+``--json`` writes one run's metrics as they are, or, for several runs or with ``--paper``,
+``{"runs": [...], "across_runs": {...}, "paper": {...}}`` (the keys that apply).
 """
 
 from __future__ import annotations
@@ -19,16 +21,15 @@ FIRST_SEED = 1000
 
 def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
     """Mean and std of every comparison metric over ``episodes`` scenarios (seeds 1000...)."""
-    from agents.train import NormalizedPolicy
     from baselines.policy import GainScheduledPID
-    from benchmarks.compare import RUN_KWARGS
+    from benchmarks.compare import ppo_controller
 
-    policy = NormalizedPolicy(run, best=best)
-    kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
-    kwargs["randomize"] = randomize
-    controller = GainScheduledPID(policy) if policy.mode == "pid_gains" else policy
-    batch = evaluation.run_episodes(controller, range(FIRST_SEED, FIRST_SEED + episodes), kwargs)
-    return {"run": str(run), "mode": policy.mode, "episodes": episodes, **evaluation.summarize(batch.metrics)}
+    ctrl = ppo_controller(run, best=best)
+    policy = ctrl.make_policy()
+    batch = evaluation.run_episodes(policy, range(FIRST_SEED, FIRST_SEED + episodes),
+                                    {**ctrl.env_kwargs, "randomize": randomize})
+    mode = "pid_gains" if isinstance(policy, GainScheduledPID) else "w3"
+    return {"run": str(run), "mode": mode, "episodes": episodes, **evaluation.summarize(batch.metrics)}
 
 
 def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
@@ -40,7 +41,7 @@ def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
 
 
 def across_runs(results: list[dict]) -> dict:
-    """Mean and std over runs of each run's episode mean (the spread between training seeds)."""
+    """Mean and std (numpy's, ddof 0) over runs of each run's episode mean: the spread between training seeds."""
     return {k: {"mean": float(np.mean([r[k]["mean"] for r in results])),
                 "std": float(np.std([r[k]["mean"] for r in results]))} for k in evaluation.METRICS}
 

@@ -121,10 +121,11 @@ def make_envs(mode: str, n_envs: int, seed: int, env_kwargs: dict, normalize: bo
     return venv
 
 
-def _frame_stack(hp: dict) -> int:
+def _frame_stack(hp: dict, where) -> int:
+    """rl-zoo3's frame_stack of the hyperparameters ``hp`` read from ``where`` (1: no stacking)."""
     n = hp.get("frame_stack", 1)
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
-        raise UserError(f"frame_stack = {n!r}: must be an integer in [1, 64]")
+        raise UserError(f"{where}: frame_stack = {n!r} must be an integer in [1, 64]")
     return n
 
 
@@ -157,7 +158,7 @@ def train(args: TrainArgs) -> pathlib.Path:
         raise UserError(f"--n-envs {n_envs} and --timesteps {timesteps} must be >= 1")
     env_kwargs = dict(hp.get("env_kwargs") or {})
     normalize = bool(hp.get("normalize", True))
-    frame_stack = _frame_stack(hp)
+    frame_stack = _frame_stack(hp, run / "config.yml" if args.resume else args.config)
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
         env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
         eval_env = make_envs(args.mode, min(args.eval_episodes, 16), args.seed + EVAL_SEED_OFFSET, env_kwargs,
@@ -326,7 +327,7 @@ class NormalizedPolicy:
             raise UserError(f"{run / 'config.yml'}: not a mapping of hyperparameters")
         self.env_kwargs = dict(config.get("env_kwargs") or {})
         self.mode = self.env_kwargs.get("action_mode", "w3")
-        self.frame_stack = _frame_stack(config)
+        self.frame_stack = _frame_stack(config, run / "config.yml")
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_rms is None:
@@ -335,11 +336,12 @@ class NormalizedPolicy:
                        -self.clip_obs, self.clip_obs).astype(np.float32)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        obs = self.normalize(np.asarray(observation, dtype=np.float32))
+        observation = np.asarray(observation, dtype=np.float32)
+        if self.frame_stack > 1 and observation.ndim == 1:  # one observation: SB3's predict gives one action
+            action, state = self.predict(observation[None], state, episode_start, deterministic)
+            return action[0], state
+        obs = self.normalize(observation)
         if self.frame_stack > 1:
-            if obs.ndim == 1:  # one observation, not a batch: SB3's predict answers with one action
-                action, state = self.predict(obs[None], state, episode_start, deterministic)
-                return action[0], state
             width = obs.shape[1]
             if state is None:
                 state = np.zeros((obs.shape[0], self.frame_stack * width), dtype=np.float32)

@@ -67,24 +67,26 @@ def _tuned(method: str) -> Callable[[], Controller]:
     return make
 
 
+def ppo_controller(run, name: str | None = None, best: bool = False) -> Controller:
+    """A ``pour train`` run folder as a Controller, run as it was trained to act and observe (RUN_KWARGS)."""
+    from agents.train import NormalizedPolicy
+
+    run = pathlib.Path(run)
+    policy = NormalizedPolicy(run, best=best)
+    kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
+    how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
+    if policy.mode == "w3":
+        return Controller(name or run.name, lambda: NormalizedPolicy(run, best=best), kwargs,
+                          f"PPO setting w3 ({how})")
+    from baselines.policy import GainScheduledPID
+
+    return Controller(name or run.name, lambda: GainScheduledPID(NormalizedPolicy(run, best=best)), kwargs,
+                      "PID with gains chosen per scenario by PPO")
+
+
 def _ppo(name: str) -> Callable[[], Controller]:
-    """The shipped checkpoint agents/pretrained/<name>, run as it was trained to act and observe."""
-    def make() -> Controller:
-        from agents.train import NormalizedPolicy
-
-        run = PRETRAINED / name
-        policy = NormalizedPolicy(run)
-        kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
-        if policy.mode == "w3":
-            step_ms = 1000 * kwargs.get("control_period", 0.01) * kwargs.get("frame_skip", 1)
-            seen = kwargs.get("observation", "measured")
-            return Controller(name, lambda: NormalizedPolicy(run), kwargs,
-                              f"PPO setting w3 every {step_ms:g} ms, observation {seen!r}")
-        from baselines.policy import GainScheduledPID
-
-        return Controller(name, lambda: GainScheduledPID(NormalizedPolicy(run)), kwargs,
-                          "PID with gains chosen per scenario by PPO")
-    return make
+    """The shipped checkpoint agents/pretrained/<name>."""
+    return lambda: ppo_controller(PRETRAINED / name, name)
 
 
 REGISTRY: dict[str, Callable[[], Controller]] = {

@@ -138,8 +138,8 @@ def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams
 
 @dataclass(frozen=True)
 class Suite:
-    """A named family of scenarios for the comparison: env arguments, and sensor noise on the
-    measured joints [rad, rad/s] (standard deviation)."""
+    """A named family of scenarios for the comparison: env arguments, and sensor noise on every angle
+    and rate the controller observes [rad, rad/s] (standard deviation; ``evaluation.measured_noise``)."""
 
     name: str
     description: str

@@ -111,8 +111,12 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
         stacked, _, start, _ = venv.step(expected)
         ends += start.sum()
     assert ends >= 3
-    one, one_state = policy.predict(venv.venv.get_original_obs()[0])  # unbatched, as SB3's predict takes it
+    raw = venv.venv.get_original_obs()
+    batched, batched_state = policy.predict(raw)
+    one, one_state = policy.predict(raw[0])  # unbatched, as SB3's predict takes it
     assert one.shape == (1,) and one_state.shape == (1, 3 * width)
+    np.testing.assert_array_equal(one_state[0], batched_state[0])
+    np.testing.assert_allclose(one, batched[0], rtol=1e-5)  # torch rounds a batch of 1 and of 3 differently
     bad = tmp_path / "bad.yml"
     data["Pour-v0"]["frame_stack"] = 0
     bad.write_text(yaml.safe_dump(data))

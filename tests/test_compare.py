@@ -41,8 +41,9 @@ def test_unknown_controller_is_a_user_error(capsys):
 
 def test_sensor_noise_reaches_every_angle_and_rate_sensor_and_nothing_else():
     from pour_env.env import OBSERVATION_LAYOUTS, PourEnv
-    from pour_env.evaluation import measured_noise
+    from pour_env.evaluation import SENSED_ANGLES, measured_noise
 
+    assert set(SENSED_ANGLES) <= {name for name, _, _, _ in OBSERVATION_LAYOUTS["full"]}  # no label is stale
     for observation, noisy in [("measured", range(7)), ("load_cell", range(7)), ("full", [*range(7), 11, 12])]:
         space = PourEnv(observation=observation).observation_space
         obs = np.zeros((4000, space.shape[0]), dtype=np.float32)
