@@ -502,15 +502,26 @@ def advance(X, w3, control, K, P, Pc, dt, n_sub):
     _advance_range(X, w3, control, K, P, Pc, dt, n_sub, 0, X.shape[0], lanes_new())
 
 
+@njit(**INLINED)
+def lane_chunks(n, max_chunks):
+    """How many thread chunks n envs are split into: whole sets of LANES, at most max_chunks."""
+    return min((n + LANES - 1) // LANES, max_chunks)
+
+
+@njit(**INLINED)
+def lane_chunk(n, c, n_chunks):
+    """Envs [lo, hi) of thread chunk c of n_chunks: whole sets of LANES (only the last set may be short)."""
+    n_sets = (n + LANES - 1) // LANES
+    return min(n, (c * n_sets // n_chunks) * LANES), min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def advance_parallel(X, w3, control, K, P, Pc, dt, n_sub):
     """:func:`advance` with the envs spread over threads (the same numbers)."""
     n = X.shape[0]
-    n_sets = (n + LANES - 1) // LANES
-    n_chunks = min(n_sets, MAX_CHUNKS)
+    n_chunks = lane_chunks(n, MAX_CHUNKS)
     for c in prange(n_chunks):
-        lo = min(n, (c * n_sets // n_chunks) * LANES)
-        hi = min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+        lo, hi = lane_chunk(n, c, n_chunks)
         _advance_range(X, w3, control, K, P, Pc, dt, n_sub, lo, hi, lanes_new())
 
 

@@ -46,6 +46,8 @@ from pour_env.sim import (
     QT,
     Z,
     _advance_one,
+    lane_chunk,
+    lane_chunks,
     lanes_copy,
     lanes_load,
     lanes_new,
@@ -320,11 +322,9 @@ def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     numbers, computed LANES envs at a time (SIMD) where envs share their timing."""
     n = X.shape[0]
     out = np.zeros((n, N_SUMMARY))
-    n_sets = (n + LANES - 1) // LANES
-    n_chunks = min(n_sets, ROLLOUT_CHUNKS)
+    n_chunks = lane_chunks(n, ROLLOUT_CHUNKS)
     for c in prange(n_chunks):
-        lo = min(n, (c * n_sets // n_chunks) * LANES)
-        hi = min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+        lo, hi = lane_chunk(n, c, n_chunks)
         if hi - lo >= LANES_MIN and _same_timing(TASK, lo, hi):
             _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi)
         else:
@@ -488,11 +488,9 @@ def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale
 def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     """:func:`step_w3_batch` spread over threads (the same numbers)."""
     n = X.shape[0]
-    n_sets = (n + LANES - 1) // LANES
-    n_chunks = min(n_sets, MAX_CHUNKS)
+    n_chunks = lane_chunks(n, MAX_CHUNKS)
     for c in prange(n_chunks):
-        lo = min(n, (c * n_sets // n_chunks) * LANES)
-        hi = min(n, ((c + 1) * n_sets // n_chunks) * LANES)
+        lo, hi = lane_chunk(n, c, n_chunks)
         _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
                        lo, hi, lanes_new())
 

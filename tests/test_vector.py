@@ -120,3 +120,38 @@ def test_ppo_trains_identically_through_the_adapter_and_make_vec_env():
         m.learn(2048)
         models.append(m)
     np.testing.assert_array_equal(_params(models[0]), _params(models[1]))
+
+
+def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
+    """100 envs: 4 lane sets (the last short), one thread chunk each; the threaded step, the threaded
+    RK4 advance and the batched PID rollouts must give the serial numbers exactly."""
+    from pour_env import sim
+    from pour_env.vector import PARALLEL_MIN_ENVS
+
+    n = 100
+    assert n >= PARALLEL_MIN_ENVS and n % sim.LANES
+    threaded, serial = (PourVectorEnv(n, randomize="default") for _ in range(2))
+    assert threaded._parallel
+    serial._parallel = False
+    threaded.reset(seed=11)
+    serial.reset(seed=11)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        a = rng.uniform(-1, 1, (n, 1))
+        r1, t1, _ = threaded.step_raw(a)
+        r2, t2, _ = serial.step_raw(a)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(t1, t2)
+        np.testing.assert_array_equal(threaded.batch.X, serial.batch.X)
+    b = threaded.batch
+    w3 = rng.uniform(-1.0, 0.0, n)
+    X1, X2 = b.X.copy(), b.X.copy()
+    sim.advance_parallel(X1, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
+    sim.advance(X2, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
+    np.testing.assert_array_equal(X1, X2)
+    X0 = b.X.copy()
+    batch = task.rollout_pid_batch(X0.copy(), b.K, b.P, b.Pc, b.T, 200, -1.5, 0.1)
+    for i in (0, 31, 32, 63, 96, 99):  # lane and chunk edges
+        one = task.rollout_pid(X0[i:i + 1].copy(), b.K[i:i + 1], b.P[i:i + 1], b.Pc[i:i + 1], b.T[i:i + 1], 200,
+                               -1.5, 0.1)
+        np.testing.assert_array_equal(batch[i], one)
