@@ -26,8 +26,9 @@ def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default
 
     ctrl = ppo_controller(run, best=best)
     policy = ctrl.make_policy()
-    batch = evaluation.run_episodes(policy, range(FIRST_SEED, FIRST_SEED + episodes),
-                                    {**ctrl.env_kwargs, "randomize": randomize})
+    batch = evaluation.run_episodes(
+        policy, range(FIRST_SEED, FIRST_SEED + episodes), {**ctrl.env_kwargs, "randomize": randomize}
+    )
     mode = "pid_gains" if isinstance(policy, GainScheduledPID) else "w3"
     return {"run": str(run), "mode": mode, "episodes": episodes, **evaluation.summarize(batch.metrics)}
 
@@ -42,14 +43,24 @@ def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
 
 def across_runs(results: list[dict]) -> dict:
     """Mean and std (numpy's, ddof 0) over runs of each run's episode mean: the spread between training seeds."""
-    return {k: {"mean": float(np.mean([r[k]["mean"] for r in results])),
-                "std": float(np.std([r[k]["mean"] for r in results]))} for k in evaluation.METRICS}
+    return {
+        k: {
+            "mean": float(np.mean([r[k]["mean"] for r in results])),
+            "std": float(np.std([r[k]["mean"] for r in results])),
+        }
+        for k in evaluation.METRICS
+    }
 
 
 def add_command(sub) -> None:
     p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.pkl) on the default scenarios")
-    p.add_argument("--model", required=True, nargs="+", metavar="RUN_DIR",
-                   help="run folder(s) written by pour train; several are summarised as mean ± std over runs")
+    p.add_argument(
+        "--model",
+        required=True,
+        nargs="+",
+        metavar="RUN_DIR",
+        help="run folder(s) written by pour train; several are summarised as mean ± std over runs",
+    )
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--best", action="store_true", help="use the EvalCallback's best model instead of the final one")
     p.add_argument("--paper", action="store_true", help="also score the paper's ID+PID on the same scenarios")

@@ -26,9 +26,24 @@ from pour_env.files import atomic_write, write_text
 
 HYPERPARAMS = pathlib.Path(__file__).with_name("hyperparams") / "ppo.yml"
 MODE_ENV_IDS = {"w3": ENV_ID, "pid_gains": GAINS_ENV_ID}
-PPO_KEYS = {"learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
-            "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef", "max_grad_norm", "use_sde",
-            "sde_sample_freq", "target_kl", "policy_kwargs"}
+PPO_KEYS = {
+    "learning_rate",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "clip_range_vf",
+    "normalize_advantage",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+    "use_sde",
+    "sde_sample_freq",
+    "target_kl",
+    "policy_kwargs",
+}
 ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "frame_stack", "env_kwargs"}
 EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded apart from the training envs."""
@@ -67,8 +82,9 @@ def load_hyperparams(path: str | pathlib.Path, env_id: str) -> dict:
     hp = dict(data[env_id])
     unknown = sorted(set(hp) - PPO_KEYS - ZOO_KEYS)
     if unknown:
-        raise TypeError(f"{path}: unknown hyperparameter(s) {unknown} for {env_id}; allowed: "
-                        f"{sorted(PPO_KEYS | ZOO_KEYS)}")
+        raise TypeError(
+            f"{path}: unknown hyperparameter(s) {unknown} for {env_id}; allowed: {sorted(PPO_KEYS | ZOO_KEYS)}"
+        )
     if isinstance(hp.get("policy_kwargs"), str):
         raise TypeError(f"{path}: policy_kwargs must be a mapping, not a string (configs are never evaluated)")
     return hp
@@ -100,8 +116,16 @@ def _new_run_dir(out: str, mode: str, seed: int) -> pathlib.Path:
             k += 1
 
 
-def make_envs(mode: str, n_envs: int, seed: int, env_kwargs: dict, normalize: bool, training: bool = True,
-              frame_stack: int = 1, stats: pathlib.Path | None = None):
+def make_envs(
+    mode: str,
+    n_envs: int,
+    seed: int,
+    env_kwargs: dict,
+    normalize: bool,
+    training: bool = True,
+    frame_stack: int = 1,
+    stats: pathlib.Path | None = None,
+):
     """The batched SB3 VecEnv seeded at ``seed``, wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, or
     loaded from ``stats``) if ``normalize``, then VecFrameStack if ``frame_stack`` > 1."""
     from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
@@ -141,7 +165,9 @@ def train(args: TrainArgs) -> pathlib.Path:
             hp = yaml.safe_load((run / "config.yml").read_text())
             saved = yaml.safe_load((run / "args.yml").read_text()) if (run / "args.yml").exists() else {}
         except (OSError, yaml.YAMLError) as e:
-            raise UserError(f"--resume {run}: not a run folder (config.yml / args.yml: {type(e).__name__}: {e})") from None
+            raise UserError(
+                f"--resume {run}: not a run folder (config.yml / args.yml: {type(e).__name__}: {e})"
+            ) from None
         if not isinstance(hp, dict) or not isinstance(saved, dict):
             raise UserError(f"--resume {run}: not a run folder (config.yml / args.yml are not mappings)")
         # the run's mode and seed, not the command line's
@@ -161,8 +187,15 @@ def train(args: TrainArgs) -> pathlib.Path:
     frame_stack = _frame_stack(hp, run / "config.yml" if args.resume else args.config)
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
         env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
-        eval_env = make_envs(args.mode, min(args.eval_episodes, 16), args.seed + EVAL_SEED_OFFSET, env_kwargs,
-                             normalize, training=False, frame_stack=frame_stack)
+        eval_env = make_envs(
+            args.mode,
+            min(args.eval_episodes, 16),
+            args.seed + EVAL_SEED_OFFSET,
+            env_kwargs,
+            normalize,
+            training=False,
+            frame_stack=frame_stack,
+        )
     except (TypeError, ValueError) as e:
         raise UserError(f"env_kwargs {env_kwargs}: {e}") from None
     if not args.resume:
@@ -171,8 +204,15 @@ def train(args: TrainArgs) -> pathlib.Path:
     if not args.resume:
         write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
         write_text(run / "args.yml", yaml.safe_dump(dataclasses.asdict(args)))
-        model = PPO(hp.get("policy", "MlpPolicy"), env, seed=args.seed, device="cpu", verbose=0,
-                    tensorboard_log=str(run / "tb"), **ppo_kwargs)
+        model = PPO(
+            hp.get("policy", "MlpPolicy"),
+            env,
+            seed=args.seed,
+            device="cpu",
+            verbose=0,
+            tensorboard_log=str(run / "tb"),
+            **ppo_kwargs,
+        )
         done = 0
     else:
         latest = _latest_checkpoint(run)
@@ -180,8 +220,9 @@ def train(args: TrainArgs) -> pathlib.Path:
         try:  # a missing, truncated or foreign file: say which, not a traceback
             if normalize:  # the same envs with the checkpoint's statistics
                 env.close()
-                env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack,
-                                stats=stats)
+                env = make_envs(
+                    args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, stats=stats
+                )
         except Exception as e:
             raise UserError(f"--resume {run}: cannot load {stats.name} ({type(e).__name__}: {e})") from None
         try:
@@ -189,15 +230,29 @@ def train(args: TrainArgs) -> pathlib.Path:
         except Exception as e:
             raise UserError(f"--resume {run}: cannot load {latest.name} ({type(e).__name__}: {e})") from None
         done = model.num_timesteps
-    callbacks = CallbackList([
-        _checkpoint_callback()(max(args.checkpoint_freq // n_envs, 1), run, normalize),
-        EvalCallback(eval_env, n_eval_episodes=args.eval_episodes, eval_freq=max(args.eval_freq // n_envs, 1),
-                     log_path=str(run), best_model_save_path=str(run / "best"), deterministic=True, verbose=0),
-    ])
+    callbacks = CallbackList(
+        [
+            _checkpoint_callback()(max(args.checkpoint_freq // n_envs, 1), run, normalize),
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=args.eval_episodes,
+                eval_freq=max(args.eval_freq // n_envs, 1),
+                log_path=str(run),
+                best_model_save_path=str(run / "best"),
+                deterministic=True,
+                verbose=0,
+            ),
+        ]
+    )
     t0 = time.perf_counter()
     try:
-        model.learn(total_timesteps=max(timesteps - done, 0), callback=callbacks, progress_bar=args.progress,
-                    reset_num_timesteps=not args.resume, tb_log_name="ppo")
+        model.learn(
+            total_timesteps=max(timesteps - done, 0),
+            callback=callbacks,
+            progress_bar=args.progress,
+            reset_num_timesteps=not args.resume,
+            tb_log_name="ppo",
+        )
     except KeyboardInterrupt:
         _save_checkpoint(model, run, normalize)
         print(f"interrupted at {model.num_timesteps} steps; checkpoint saved, continue with --resume {run}")
@@ -206,9 +261,17 @@ def train(args: TrainArgs) -> pathlib.Path:
     _save_final(model, run, normalize)
     _save_checkpoint(model, run, normalize)
     prev = yaml.safe_load((run / "train.yml").read_text()) if (run / "train.yml").exists() else {}
-    write_text(run / "train.yml", yaml.safe_dump({"timesteps": int(model.num_timesteps),
-                                                  "wall_time_s": float(prev.get("wall_time_s", 0.0)) + wall,
-                                                  "seed": args.seed, "mode": args.mode}))
+    write_text(
+        run / "train.yml",
+        yaml.safe_dump(
+            {
+                "timesteps": int(model.num_timesteps),
+                "wall_time_s": float(prev.get("wall_time_s", 0.0)) + wall,
+                "seed": args.seed,
+                "mode": args.mode,
+            }
+        ),
+    )
     plot_learning_curve(run)
     return run
 
@@ -225,8 +288,10 @@ def _save_checkpoint(model, run: pathlib.Path, normalize: bool) -> None:
     ckpt = run / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
     if normalize:
-        atomic_write(ckpt / f"ppo_vecnormalize_{model.num_timesteps}_steps.pkl",
-                     lambda tmp: model.get_vec_normalize_env().save(tmp))
+        atomic_write(
+            ckpt / f"ppo_vecnormalize_{model.num_timesteps}_steps.pkl",
+            lambda tmp: model.get_vec_normalize_env().save(tmp),
+        )
     atomic_write(ckpt / f"ppo_{model.num_timesteps}_steps.zip", lambda tmp: model.save(tmp))
 
 
@@ -332,8 +397,9 @@ class NormalizedPolicy:
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_rms is None:
             return obs
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
-                       -self.clip_obs, self.clip_obs).astype(np.float32)
+        return np.clip(
+            (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon), -self.clip_obs, self.clip_obs
+        ).astype(np.float32)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         observation = np.asarray(observation, dtype=np.float32)
@@ -374,9 +440,18 @@ def add_command(sub) -> None:
 
 
 def main(args) -> int:
-    targs = TrainArgs(mode=args.mode, timesteps=args.timesteps, seed=args.seed, n_envs=args.n_envs,
-                      config=args.config, out=args.out, resume=args.resume, eval_freq=args.eval_freq,
-                      checkpoint_freq=args.checkpoint_freq, progress=args.progress)
+    targs = TrainArgs(
+        mode=args.mode,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        n_envs=args.n_envs,
+        config=args.config,
+        out=args.out,
+        resume=args.resume,
+        eval_freq=args.eval_freq,
+        checkpoint_freq=args.checkpoint_freq,
+        progress=args.progress,
+    )
     try:
         run = train(targs)
     except KeyboardInterrupt:

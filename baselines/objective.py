@@ -112,8 +112,9 @@ UNSETTLED_VIOLATION = 1.0
 UNSTABLE_VIOLATION = 10.0
 
 N_METRICS = 9
-(M_OK, M_SETTLE, M_ETA_MAX, M_FLOW_DOT_MIN, M_INTERRUPTIONS, M_QL_MAX, M_ETA_END, M_ETA_DOT_MIN,
- M_RESTARTS) = range(N_METRICS)
+(M_OK, M_SETTLE, M_ETA_MAX, M_FLOW_DOT_MIN, M_INTERRUPTIONS, M_QL_MAX, M_ETA_END, M_ETA_DOT_MIN, M_RESTARTS) = range(
+    N_METRICS
+)
 """Columns of the kernels' metric rows: in domain (1/0), settling time [s], max eta [rad], outflow eta_dot min
 [rad/s], interruptions, max abs(q_l) [rad], final eta [rad], min eta_dot over all samples [rad/s], restarts."""
 
@@ -291,7 +292,7 @@ def _expm(M):
     s = 0
     if norm > 0.25:
         s = int(math.ceil(math.log2(norm / 0.25)))
-    X = M / (2.0 ** s)
+    X = M / (2.0**s)
     E = np.eye(n)
     term = np.eye(n)
     tmp = np.empty((n, n))
@@ -341,15 +342,23 @@ class Scores:
             v = float(v)
             return v if math.isfinite(v) else None
 
-        return {"gains": [float(g) for g in self.gains[i]], "cost": float(self.cost[i]),
-                "feasible": bool(self.feasible[i]), "violation": float(self.violation[i]),
-                "settling_time": num(m[M_SETTLE]), "overshoot": num(m[M_ETA_MAX] - self.eta_target),
-                "outflow_eta_dot_min": num(m[M_FLOW_DOT_MIN]), "outflow_interruptions": int(m[M_INTERRUPTIONS]),
-                "outflow_restarts": int(m[M_RESTARTS]),
-                "eta_dot_min": num(m[M_ETA_DOT_MIN]), "q_l_abs_max": num(m[M_QL_MAX]),
-                "eta_final": num(m[M_ETA_END]), "in_domain": bool(m[M_OK]),
-                "max_real_eigenvalue": num(self.max_real_eigenvalue[i]),
-                "stable": bool(m[M_OK]) and bool(self.max_real_eigenvalue[i] < 0.0)}
+        return {
+            "gains": [float(g) for g in self.gains[i]],
+            "cost": float(self.cost[i]),
+            "feasible": bool(self.feasible[i]),
+            "violation": float(self.violation[i]),
+            "settling_time": num(m[M_SETTLE]),
+            "overshoot": num(m[M_ETA_MAX] - self.eta_target),
+            "outflow_eta_dot_min": num(m[M_FLOW_DOT_MIN]),
+            "outflow_interruptions": int(m[M_INTERRUPTIONS]),
+            "outflow_restarts": int(m[M_RESTARTS]),
+            "eta_dot_min": num(m[M_ETA_DOT_MIN]),
+            "q_l_abs_max": num(m[M_QL_MAX]),
+            "eta_final": num(m[M_ETA_END]),
+            "in_domain": bool(m[M_OK]),
+            "max_real_eigenvalue": num(self.max_real_eigenvalue[i]),
+            "stable": bool(m[M_OK]) and bool(self.max_real_eigenvalue[i] < 0.0),
+        }
 
 
 class PourObjective:
@@ -359,16 +368,28 @@ class PourObjective:
     ``pour_env.scenarios.Scenario``) overrides it. ``evaluations`` counts the candidates scored.
     """
 
-    def __init__(self, model: str = "nonlinear", target_mass: float | None = None,
-                 scenario: scenarios.Scenario | None = None, horizon: float = HORIZON,
-                 control_period: float = CONTROL_PERIOD, q_l_bound: float = Q_L_BOUND,
-                 overshoot_tol: float = OVERSHOOT_TOL, band: float = SETTLING_BAND, linear_start: str = "rest"):
+    def __init__(
+        self,
+        model: str = "nonlinear",
+        target_mass: float | None = None,
+        scenario: scenarios.Scenario | None = None,
+        horizon: float = HORIZON,
+        control_period: float = CONTROL_PERIOD,
+        q_l_bound: float = Q_L_BOUND,
+        overshoot_tol: float = OVERSHOOT_TOL,
+        band: float = SETTLING_BAND,
+        linear_start: str = "rest",
+    ):
         if model not in MODELS:
             raise ValueError(f"model = {model!r}: must be one of {list(MODELS)}")
         if scenario is None:
             scenario = scenarios.build({} if target_mass is None else {"target_mass": float(target_mass)})
-        for name, v in [("horizon", horizon), ("control_period", control_period), ("q_l_bound", q_l_bound),
-                        ("band", band)]:
+        for name, v in [
+            ("horizon", horizon),
+            ("control_period", control_period),
+            ("q_l_bound", q_l_bound),
+            ("band", band),
+        ]:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: must be a finite number > 0")
         if linear_start not in LINEAR_STARTS:
@@ -421,12 +442,13 @@ class PourObjective:
     def _nonlinear(self, G):
         s, n = self.scenario, len(G)
         K = np.tile(sim.controller_row(s.nominal, s.q_dt, (0.0, 0.0, 0.0)), (n, 1))
-        K[:, sim.K_F1:sim.K_F3 + 1] = G
+        K[:, sim.K_F1 : sim.K_F3 + 1] = G
         X = np.tile(s.x0, (n, 1))
         P = np.tile(s.plant.as_array(), (n, 1))
         Pc = np.tile(s.nominal.as_array(), (n, 1))
-        return _nonlinear_metrics(X, K, P, Pc, self.control_period, 1, self.n_steps, self.eta_target, self.band,
-                                  *W3_RANGE)
+        return _nonlinear_metrics(
+            X, K, P, Pc, self.control_period, 1, self.n_steps, self.eta_target, self.band, *W3_RANGE
+        )
 
     def _linear(self, G):
         A, B = self.linear_models(G)
@@ -439,8 +461,18 @@ class PourObjective:
             x0 = np.append(self.scenario.x0[:8], self.scenario.x0[Z]) - lin0.x_op
             pouring = bool(x0[_LDQL] > x0[_LDQT])
         kernel = _linear_metrics_parallel if len(G) >= LINEAR_PARALLEL_MIN else _linear_metrics_serial
-        return kernel(np.ascontiguousarray(A), np.ascontiguousarray(B), du, x0, pouring, eta_op, self.n_steps,
-                      self.control_period, self.eta_target, self.band)
+        return kernel(
+            np.ascontiguousarray(A),
+            np.ascontiguousarray(B),
+            du,
+            x0,
+            pouring,
+            eta_op,
+            self.n_steps,
+            self.control_period,
+            self.eta_target,
+            self.band,
+        )
 
     def _cost(self, m, lam):
         with np.errstate(invalid="ignore"):
@@ -459,13 +491,24 @@ class PourObjective:
 
     def describe(self) -> dict:
         """The problem's definition and constants (for JSON reports)."""
-        return {"model": self.model, "linear_start": self.linear_start, "target_mass": self.scenario.target_mass, "q_dt": self.q_dt,
-                "eta_target": self.eta_target, "horizon": self.horizon, "control_period": self.control_period,
-                "settling_band": self.band, "overshoot_tol": self.overshoot_tol, "eta_dot_tol": ETA_DOT_TOL,
-                "q_l_bound": self.q_l_bound, "infeasible_cost": INFEASIBLE_COST, "violation_cap": VIOLATION_CAP,
-                "search_box": {"low": GAIN_LOW.tolist(), "high": GAIN_HIGH.tolist()},
-                "cost": "settling time of eta in the band [s] if feasible, else infeasible_cost + sum of "
-                        "normalised violations"}
+        return {
+            "model": self.model,
+            "linear_start": self.linear_start,
+            "target_mass": self.scenario.target_mass,
+            "q_dt": self.q_dt,
+            "eta_target": self.eta_target,
+            "horizon": self.horizon,
+            "control_period": self.control_period,
+            "settling_band": self.band,
+            "overshoot_tol": self.overshoot_tol,
+            "eta_dot_tol": ETA_DOT_TOL,
+            "q_l_bound": self.q_l_bound,
+            "infeasible_cost": INFEASIBLE_COST,
+            "violation_cap": VIOLATION_CAP,
+            "search_box": {"low": GAIN_LOW.tolist(), "high": GAIN_HIGH.tolist()},
+            "cost": "settling time of eta in the band [s] if feasible, else infeasible_cost + sum of "
+            "normalised violations",
+        }
 
 
 def _population(gains) -> np.ndarray:

@@ -35,8 +35,7 @@ def paper_controller_row(p: PourParams = PAPER, gains=PAPER_GAINS) -> np.ndarray
     return sim.controller_row(p, -1.5 * p.eta_c0, gains)
 
 
-def run(gains=PAPER_GAINS, t_end: float = 30.0, control_period: float | None = None,
-        p: PourParams = PAPER) -> PaperRun:
+def run(gains=PAPER_GAINS, t_end: float = 30.0, control_period: float | None = None, p: PourParams = PAPER) -> PaperRun:
     """Simulate Section 4 (continuous PID at 1 ms RK4 steps, or sampled every ``control_period`` [s])."""
     K = paper_controller_row(p, tuple(gains))
     x0 = sim.initial_state(p)
@@ -55,22 +54,31 @@ def signals(run: PaperRun) -> dict[str, np.ndarray]:
     P = p.as_array()
     # sampled PID: w3[k] is the value held over the period that starts at t[k]
     w3 = np.array([pid_w3(x[sim.QT], x[sim.DQT], x[sim.Z], K[sim.K_QDT], K[sim.K_W3OP], *run.gains) for x in X])
-    u3 = np.array([inverse_dynamics(x[0], x[1], x[2], x[4], x[5], x[6],
-                                    *_v(x, K, w), P)[2] for x, w in zip(X, w3)])
+    u3 = np.array([inverse_dynamics(x[0], x[1], x[2], x[4], x[5], x[6], *_v(x, K, w), P)[2] for x, w in zip(X, w3)])
     h = X[:, sim.HS]
     return {
-        "t": run.traj.t, "q1": X[:, sim.Q1], "q2": X[:, sim.Q2], "q_t": X[:, sim.QT], "q_l": X[:, sim.QL],
-        "eta": X[:, sim.QL] - X[:, sim.QT], "eta_dot": X[:, sim.DQL] - X[:, sim.DQT], "h_s": h,
-        "m_p": p.m_p0 * h / p.h_s0, "l_p": np.array([p.pendulum_length(v) for v in h]),
-        "poured_mass": p.m_p0 * (1 - h / p.h_s0), "w3": w3, "u3": u3,
+        "t": run.traj.t,
+        "q1": X[:, sim.Q1],
+        "q2": X[:, sim.Q2],
+        "q_t": X[:, sim.QT],
+        "q_l": X[:, sim.QL],
+        "eta": X[:, sim.QL] - X[:, sim.QT],
+        "eta_dot": X[:, sim.DQL] - X[:, sim.DQT],
+        "h_s": h,
+        "m_p": p.m_p0 * h / p.h_s0,
+        "l_p": np.array([p.pendulum_length(v) for v in h]),
+        "poured_mass": p.m_p0 * (1 - h / p.h_s0),
+        "w3": w3,
+        "u3": u3,
     }
 
 
 def _v(x, K, w3):
     from pour_env.control import commanded_accelerations
 
-    return commanded_accelerations(x[0], x[1], x[2], x[4], x[5], x[6], K[sim.K_QD1], K[sim.K_QD2], w3,
-                                   K[sim.K_K1], K[sim.K_K2])
+    return commanded_accelerations(
+        x[0], x[1], x[2], x[4], x[5], x[6], K[sim.K_QD1], K[sim.K_QD2], w3, K[sim.K_K1], K[sim.K_K2]
+    )
 
 
 def count_interruptions(h_s: np.ndarray) -> int:
@@ -113,9 +121,15 @@ def summary(run: PaperRun) -> dict:
 
 
 FIGURES = [  # (paper figure, signal, label)
-    (3, "q1", "q1 [rad]"), (4, "q2", "q2 [rad]"), (5, "q_t", "q_t [rad]"), (6, "q_l", "q_l [rad]"),
-    (7, "eta", "eta [rad]"), (8, "eta_dot", "deta/dt [rad/s]"), (10, "h_s", "h_s [m]"),
-    (11, "m_p", "m_p [kg]"), (12, "l_p", "l_p [m]"),
+    (3, "q1", "q1 [rad]"),
+    (4, "q2", "q2 [rad]"),
+    (5, "q_t", "q_t [rad]"),
+    (6, "q_l", "q_l [rad]"),
+    (7, "eta", "eta [rad]"),
+    (8, "eta_dot", "deta/dt [rad/s]"),
+    (10, "h_s", "h_s [m]"),
+    (11, "m_p", "m_p [kg]"),
+    (12, "l_p", "l_p [m]"),
 ]
 
 
@@ -156,8 +170,9 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
     return paths
 
 
-def write_animation(run: PaperRun, path: pathlib.Path, seconds: float = 6.0, fps: int = 15,
-                    size=(400, 300)) -> pathlib.Path:
+def write_animation(
+    run: PaperRun, path: pathlib.Path, seconds: float = 6.0, fps: int = 15, size=(400, 300)
+) -> pathlib.Path:
     """An animated GIF of the run, drawn by Pour-v0's renderer (needs the ``render`` extra)."""
     import os
 
@@ -178,8 +193,12 @@ def write_animation(run: PaperRun, path: pathlib.Path, seconds: float = 6.0, fps
         img = r.draw(x, PAPER_TARGET_MASS, p.m_p0 * (1 - x[sim.HS] / p.h_s0), bool(flowing), float(t[k]))
         frames.append(Image.fromarray(img).quantize(colors=64))
     r.close()
-    return atomic_write(path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
-                                                        duration=int(1000 / fps), loop=0, optimize=True))
+    return atomic_write(
+        path,
+        lambda tmp: frames[0].save(
+            tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0, optimize=True
+        ),
+    )
 
 
 def add_command(sub) -> None:
@@ -189,11 +208,23 @@ def add_command(sub) -> None:
     p = sub.add_parser("paper", help="reproduce the paper's Section 4 (Figures 3-12 and a JSON summary)")
     p.add_argument("--out", default="out/paper", help="folder for the figures (default: out/paper)")
     p.add_argument("--json", help="path of the JSON summary (default: OUT/paper.json)")
-    p.add_argument("--t-end", type=positive("--t-end"), default=30.0, help="simulated time [s] (default 30, at most 3600)")
-    p.add_argument("--gains", type=finite("--gains"), nargs=3, metavar=("F1", "F2", "F3"), default=PAPER_GAINS,
-                   help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)")
-    p.add_argument("--control-period", type=positive("--control-period"), default=None,
-                   help="sample the PID every this many seconds (1 ms to 0.1 s), as Pour-v0 does (default: continuous PID)")
+    p.add_argument(
+        "--t-end", type=positive("--t-end"), default=30.0, help="simulated time [s] (default 30, at most 3600)"
+    )
+    p.add_argument(
+        "--gains",
+        type=finite("--gains"),
+        nargs=3,
+        metavar=("F1", "F2", "F3"),
+        default=PAPER_GAINS,
+        help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)",
+    )
+    p.add_argument(
+        "--control-period",
+        type=positive("--control-period"),
+        default=None,
+        help="sample the PID every this many seconds (1 ms to 0.1 s), as Pour-v0 does (default: continuous PID)",
+    )
     p.add_argument("--gif", metavar="PATH", help="also write an animated GIF of the first 6 s (render extra)")
     p.set_defaults(func=main)
 
@@ -213,8 +244,10 @@ def main(args) -> int:
     result = run(gains=args.gains, t_end=args.t_end, control_period=args.control_period)
     bad = ~np.all(np.isfinite(result.traj.X), axis=1)
     if bad.any():
-        raise UserError(f"the closed loop with gains {list(args.gains)} diverged (non-finite state at "
-                        f"t = {result.traj.t[np.argmax(bad)]:.3g} s); nothing written")
+        raise UserError(
+            f"the closed loop with gains {list(args.gains)} diverged (non-finite state at "
+            f"t = {result.traj.t[np.argmax(bad)]:.3g} s); nothing written"
+        )
     wall = time.perf_counter() - t0
     s = summary(result)
     s["wall_time_s"] = wall
@@ -223,8 +256,15 @@ def main(args) -> int:
     write_json(json_path, s)
     if args.gif:
         write_animation(result, pathlib.Path(args.gif))
-    for k in ("h_s_final", "m_p_final", "eta_dot_min", "q_l_abs_max", "arm_deviation_max",
-              "q_t_settling_time", "outflow_interruptions"):
+    for k in (
+        "h_s_final",
+        "m_p_final",
+        "eta_dot_min",
+        "q_l_abs_max",
+        "arm_deviation_max",
+        "q_t_settling_time",
+        "outflow_interruptions",
+    ):
         print(f"{k:22s} {s[k]}")
     rep = s["paper_reported"]
     print(f"paper reports h_s_final {rep['h_s_final']} m, m_p_final {rep['m_p_final']} kg")

@@ -49,8 +49,9 @@ _DQ_T = "dq_t [rad/s]"
 class IDPIDPolicy:
     """The paper's PID (9) with ``gains`` (f1 [-], f2 [s], f3 [1/s]) as a Pour-v0 w3-mode policy."""
 
-    def __init__(self, gains=PAPER_GAINS, step_time: float = 0.01, observation: str = "measured",
-                 w3_op: float | None = None):
+    def __init__(
+        self, gains=PAPER_GAINS, step_time: float = 0.01, observation: str = "measured", w3_op: float | None = None
+    ):
         g = np.asarray(gains, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f"gains = {gains!r}: must be three finite numbers (f1, f2, f3)")
@@ -66,8 +67,9 @@ class IDPIDPolicy:
         self._z: np.ndarray | None = None
 
     @classmethod
-    def for_scenario(cls, scenario, gains=PAPER_GAINS, step_time: float = 0.01,
-                     observation: str = "measured") -> IDPIDPolicy:
+    def for_scenario(
+        cls, scenario, gains=PAPER_GAINS, step_time: float = 0.01, observation: str = "measured"
+    ) -> IDPIDPolicy:
         """The policy with the env's operating point for ``scenario`` (w3_op = -eta_c0 of its nominal model)."""
         return cls(gains, step_time, observation, w3_op=-scenario.nominal.eta_c0)
 
@@ -186,5 +188,8 @@ class GainScheduledPID:
         if len(self._pids) != len(obs):
             raise RuntimeError("GainScheduledPID.begin(venv) must see the scenarios before predict()")
         starts = np.zeros(len(obs), bool) if episode_start is None else np.asarray(episode_start, bool)
-        out = [pid.predict(o[None], episode_start=starts[i:i + 1])[0][0] for i, (pid, o) in enumerate(zip(self._pids, obs))]
+        out = [
+            pid.predict(o[None], episode_start=starts[i : i + 1])[0][0]
+            for i, (pid, o) in enumerate(zip(self._pids, obs))
+        ]
         return np.array(out, dtype=np.float32), state

@@ -22,13 +22,23 @@ from baselines.objective import LINEAR_STARTS, MODELS, PourObjective, paper_scor
 from baselines.tuners import DEFAULT_BUDGET, METHODS, tune
 
 DEFAULT_MODEL = {"metaheuristic": "linear", "cmaes": "nonlinear", "de": "nonlinear"}
-RESCORE = [("linear", "linear", "rest"), ("linear_scenario_start", "linear", "scenario"),
-           ("nonlinear", "nonlinear", "rest")]
+RESCORE = [
+    ("linear", "linear", "rest"),
+    ("linear_scenario_start", "linear", "scenario"),
+    ("nonlinear", "nonlinear", "rest"),
+]
 """(name, model, linear_start) of the models every result is re-scored on (all but the one tuned on)."""
 
 
-def run(method: str, model: str | None = None, budget: int = DEFAULT_BUDGET, seed: int = 0,
-        target_mass: float | None = None, progress: bool = False, linear_start: str = "rest") -> dict:
+def run(
+    method: str,
+    model: str | None = None,
+    budget: int = DEFAULT_BUDGET,
+    seed: int = 0,
+    target_mass: float | None = None,
+    progress: bool = False,
+    linear_start: str = "rest",
+) -> dict:
     """Tune, then score the result and the paper's gains on every model; returns the JSON report."""
     model = model or DEFAULT_MODEL[method]
     obj = PourObjective(model, target_mass=target_mass, linear_start=linear_start)
@@ -42,12 +52,22 @@ def run(method: str, model: str | None = None, budget: int = DEFAULT_BUDGET, see
         o = PourObjective(m, scenario=obj.scenario, linear_start=start)
         rescored[name] = {"gains": o.evaluate(res.gains).row(0), "paper_gains": paper_scores(o)}
     return {
-        "method": method, "model": model, "linear_start": linear_start, "seed": seed, "budget": budget,
-        "gains": [float(g) for g in res.gains], "cost": float(res.cost), "feasible": tuned["feasible"],
-        "evaluations": int(res.evaluations), "iterations": int(res.iterations),
+        "method": method,
+        "model": model,
+        "linear_start": linear_start,
+        "seed": seed,
+        "budget": budget,
+        "gains": [float(g) for g in res.gains],
+        "cost": float(res.cost),
+        "feasible": tuned["feasible"],
+        "evaluations": int(res.evaluations),
+        "iterations": int(res.iterations),
         "wall_time_s": float(res.wall_time_s),
-        "paper_gains_cost": paper["cost"], "paper_gains_feasible": paper["feasible"],
-        "scores": tuned, "paper_gains_scores": paper, "rescored": rescored,
+        "paper_gains_cost": paper["cost"],
+        "paper_gains_feasible": paper["feasible"],
+        "scores": tuned,
+        "paper_gains_scores": paper,
+        "rescored": rescored,
         "objective": obj.describe(),
         "history": [float(c) for c in res.history],
         "paper_command": "pour paper --gains " + " ".join(repr(float(g)) for g in res.gains),
@@ -58,20 +78,37 @@ def add_command(sub) -> None:
     """``pour tune``."""
     from pour_env.cli import positive
 
-    p = sub.add_parser("tune", help="tune the PID gains (paper's metaheuristic, CMA-ES or DE)",
-                       description="Tune the PID gains (f1, f2, f3) of eq. (9): minimise the pouring time subject to no excess outpouring, uninterrupted outflow, bounded sloshing and stability (baselines/objective.py).")
-    p.add_argument("--method", choices=METHODS, default="metaheuristic",
-                   help="tuner (default: metaheuristic, the paper's)")
-    p.add_argument("--model", choices=MODELS, default=None,
-                   help="model that scores candidates (default: linear for metaheuristic, nonlinear otherwise)")
-    p.add_argument("--linear-start", choices=LINEAR_STARTS, default="rest",
-                   help="linear model's initial state: rest at the operating point (the paper's) or the "
-                        "scenario's initial rates (default: rest)")
-    p.add_argument("--budget", type=_budget, default=DEFAULT_BUDGET,
-                   help=f"candidates to score (default {DEFAULT_BUDGET})")
+    p = sub.add_parser(
+        "tune",
+        help="tune the PID gains (paper's metaheuristic, CMA-ES or DE)",
+        description="Tune the PID gains (f1, f2, f3) of eq. (9): minimise the pouring time subject to no excess outpouring, uninterrupted outflow, bounded sloshing and stability (baselines/objective.py).",
+    )
+    p.add_argument(
+        "--method", choices=METHODS, default="metaheuristic", help="tuner (default: metaheuristic, the paper's)"
+    )
+    p.add_argument(
+        "--model",
+        choices=MODELS,
+        default=None,
+        help="model that scores candidates (default: linear for metaheuristic, nonlinear otherwise)",
+    )
+    p.add_argument(
+        "--linear-start",
+        choices=LINEAR_STARTS,
+        default="rest",
+        help="linear model's initial state: rest at the operating point (the paper's) or the "
+        "scenario's initial rates (default: rest)",
+    )
+    p.add_argument(
+        "--budget", type=_budget, default=DEFAULT_BUDGET, help=f"candidates to score (default {DEFAULT_BUDGET})"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--target-mass", type=positive("--target-mass"), default=None,
-                   help="liquid to pour [kg] (default: the paper's 0.3655)")
+    p.add_argument(
+        "--target-mass",
+        type=positive("--target-mass"),
+        default=None,
+        help="liquid to pour [kg] (default: the paper's 0.3655)",
+    )
     p.add_argument("--json", help="write the report (gains, cost, feasible, ...) to this JSON file")
     p.add_argument("--gains-out", help="write 'f1 f2 f3' to this text file (for pour paper --gains $(cat FILE))")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -96,15 +133,17 @@ def main(args) -> int:
 
     t0 = time.perf_counter()
     try:
-        report = run(args.method, args.model, args.budget, args.seed, args.target_mass, not args.no_progress,
-                     args.linear_start)
+        report = run(
+            args.method, args.model, args.budget, args.seed, args.target_mass, not args.no_progress, args.linear_start
+        )
     except ValueError as e:
         raise UserError(str(e)) from None
     report["total_wall_time_s"] = time.perf_counter() - t0
     s, ps = report["scores"], report["paper_gains_scores"]
     g = " ".join(f"{v:.4f}" for v in report["gains"])
-    model = report["model"] + (" (scenario start)" if report["model"] == "linear" and
-                               report["linear_start"] == "scenario" else "")
+    model = report["model"] + (
+        " (scenario start)" if report["model"] == "linear" and report["linear_start"] == "scenario" else ""
+    )
     print(f"method {report['method']} on the {model} model, seed {report['seed']}")
     print(f"gains                 {g}")
     print(f"cost                  {report['cost']:.4f}  feasible {report['feasible']}")
@@ -128,8 +167,9 @@ def _line(row: dict) -> str:
     def f(v, spec):
         return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
 
-    return (f"cost {f(row['cost'], '.4f')}  t_s {f(row['settling_time'], '.3f')} s  "
-            f"overshoot {f(row['overshoot'], '.2e')} rad  outflow eta_dot min {f(row['outflow_eta_dot_min'], '.3g')} "
-            f"rad/s ({row['outflow_interruptions']} interruptions)  |q_l| max {f(row['q_l_abs_max'], '.4f')} rad  "
-            f"{'stable' if row['stable'] else 'UNSTABLE'}")
-
+    return (
+        f"cost {f(row['cost'], '.4f')}  t_s {f(row['settling_time'], '.3f')} s  "
+        f"overshoot {f(row['overshoot'], '.2e')} rad  outflow eta_dot min {f(row['outflow_eta_dot_min'], '.3g')} "
+        f"rad/s ({row['outflow_interruptions']} interruptions)  |q_l| max {f(row['q_l_abs_max'], '.4f')} rad  "
+        f"{'stable' if row['stable'] else 'UNSTABLE'}"
+    )

@@ -92,13 +92,29 @@ class _Tracker:
     def result(self) -> TuneResult:
         if self.bar is not None:
             self.bar.close()
-        return TuneResult(self.method, self.best_x.copy(), self.best_cost, self.evaluations, self.iterations,
-                          time.perf_counter() - self.t0, list(self.history))
+        return TuneResult(
+            self.method,
+            self.best_x.copy(),
+            self.best_cost,
+            self.evaluations,
+            self.iterations,
+            time.perf_counter() - self.t0,
+            list(self.history),
+        )
 
 
-def metaheuristic(objective: Callable[[np.ndarray], np.ndarray], budget: int = DEFAULT_BUDGET, seed: int = 0,
-                  samples: int = 20, shrink: float = 0.7, min_size: float = 1e-2, x0=None,
-                  low=GAIN_LOW, high=GAIN_HIGH, progress: bool = False) -> TuneResult:
+def metaheuristic(
+    objective: Callable[[np.ndarray], np.ndarray],
+    budget: int = DEFAULT_BUDGET,
+    seed: int = 0,
+    samples: int = 20,
+    shrink: float = 0.7,
+    min_size: float = 1e-2,
+    x0=None,
+    low=GAIN_LOW,
+    high=GAIN_HIGH,
+    progress: bool = False,
+) -> TuneResult:
     """The paper's repeated random search in a shrinking, re-centred hyperrectangle (module docstring).
 
     The first rectangle is the whole box (centre ``x0``, default the box's centre, half-widths
@@ -128,9 +144,17 @@ def metaheuristic(objective: Callable[[np.ndarray], np.ndarray], budget: int = D
     return f.result()
 
 
-def cmaes(objective: Callable[[np.ndarray], np.ndarray], budget: int = DEFAULT_BUDGET, seed: int = 0,
-          popsize: int = 24, sigma0: float = 0.3, x0=None, low=GAIN_LOW, high=GAIN_HIGH,
-          progress: bool = False) -> TuneResult:
+def cmaes(
+    objective: Callable[[np.ndarray], np.ndarray],
+    budget: int = DEFAULT_BUDGET,
+    seed: int = 0,
+    popsize: int = 24,
+    sigma0: float = 0.3,
+    x0=None,
+    low=GAIN_LOW,
+    high=GAIN_HIGH,
+    progress: bool = False,
+) -> TuneResult:
     """CMA-ES (``cma``) on the gains normalised to [0, 1]^3, one objective call per generation.
 
     Starts at ``x0`` (default the box's centre) with step ``sigma0`` (a fraction of the box);
@@ -145,8 +169,14 @@ def cmaes(objective: Callable[[np.ndarray], np.ndarray], budget: int = DEFAULT_B
     rng = np.random.default_rng(seed)
     start = np.full(3, 0.5) if x0 is None else (np.asarray(x0, dtype=np.float64) - f.low) / span
     while f.remaining > 0:
-        opts = {"bounds": [0.0, 1.0], "popsize": popsize, "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
-                "tolfun": 1e-9, "tolx": 1e-7}
+        opts = {
+            "bounds": [0.0, 1.0],
+            "popsize": popsize,
+            "seed": int(rng.integers(1, 2**31 - 1)),
+            "verbose": -9,
+            "tolfun": 1e-9,
+            "tolx": 1e-7,
+        }
         es = cma.CMAEvolutionStrategy(np.clip(start, 0.0, 1.0).tolist(), sigma0, opts)
         while not es.stop() and f.remaining > 0:
             n = min(popsize, f.remaining)  # the last generation may be cut short by the budget
@@ -159,9 +189,18 @@ def cmaes(objective: Callable[[np.ndarray], np.ndarray], budget: int = DEFAULT_B
     return f.result()
 
 
-def de(objective: Callable[[np.ndarray], np.ndarray], budget: int = DEFAULT_BUDGET, seed: int = 0,
-       popsize: int = 15, mutation=(0.5, 1.0), recombination: float = 0.7, strategy: str = "best1bin",
-       low=GAIN_LOW, high=GAIN_HIGH, progress: bool = False) -> TuneResult:
+def de(
+    objective: Callable[[np.ndarray], np.ndarray],
+    budget: int = DEFAULT_BUDGET,
+    seed: int = 0,
+    popsize: int = 15,
+    mutation=(0.5, 1.0),
+    recombination: float = 0.7,
+    strategy: str = "best1bin",
+    low=GAIN_LOW,
+    high=GAIN_HIGH,
+    progress: bool = False,
+) -> TuneResult:
     """Differential evolution (scipy, ``vectorized=True``): ``popsize * 3`` members per generation and as
     many generations as the budget allows, so it scores ``popsize * 3 * (generations + 1)`` <= budget
     candidates (but at least two generations, 90 candidates with the default popsize)."""
@@ -174,17 +213,31 @@ def de(objective: Callable[[np.ndarray], np.ndarray], budget: int = DEFAULT_BUDG
     def fun(x):  # vectorized: x has shape (3, S)
         return f(np.asarray(x).T)
 
-    differential_evolution(fun, list(zip(f.low, f.high)), strategy=strategy, maxiter=maxiter, popsize=popsize,
-                           tol=0.0, atol=0.0, mutation=mutation, recombination=recombination, rng=seed,
-                           polish=False, init="latinhypercube", updating="deferred", vectorized=True)
+    differential_evolution(
+        fun,
+        list(zip(f.low, f.high)),
+        strategy=strategy,
+        maxiter=maxiter,
+        popsize=popsize,
+        tol=0.0,
+        atol=0.0,
+        mutation=mutation,
+        recombination=recombination,
+        rng=seed,
+        polish=False,
+        init="latinhypercube",
+        updating="deferred",
+        vectorized=True,
+    )
     return f.result()
 
 
 TUNERS = {"metaheuristic": metaheuristic, "cmaes": cmaes, "de": de}
 
 
-def tune(method: str, objective, budget: int = DEFAULT_BUDGET, seed: int = 0, progress: bool = False,
-         **kwargs) -> TuneResult:
+def tune(
+    method: str, objective, budget: int = DEFAULT_BUDGET, seed: int = 0, progress: bool = False, **kwargs
+) -> TuneResult:
     """Run the tuner ``method`` (one of METHODS)."""
     if method not in TUNERS:
         raise ValueError(f"method = {method!r}: must be one of {list(METHODS)}")

@@ -55,9 +55,11 @@ def _rss_mb() -> float:
 
 
 def _cold_start() -> dict:
-    code = ("import time; t0 = time.perf_counter(); import gymnasium as gym, numpy as np, pour_env; "
-            "env = gym.make('Pour-v0'); env.reset(seed=0); t1 = time.perf_counter(); "
-            "env.step(np.zeros(1, np.float32)); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)")
+    code = (
+        "import time; t0 = time.perf_counter(); import gymnasium as gym, numpy as np, pour_env; "
+        "env = gym.make('Pour-v0'); env.reset(seed=0); t1 = time.perf_counter(); "
+        "env.step(np.zeros(1, np.float32)); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ)
     import_s, first_step_s = (float(v) for v in out.stdout.split())
     return {"import_and_reset_s": import_s, "first_step_s": first_step_s, "total_s": import_s + first_step_s}
@@ -142,8 +144,10 @@ def report(res: dict) -> str:
     ]
     for n, v in res["vector_steps_per_s"].items():
         c = res["cartpole_vector_steps_per_s"][n]
-        lines.append(f"PourVectorEnv N={n:>5}: {v:>12,.0f} env-steps/s ({v * 0.01:,.0f} sim s/s)   "
-                     f"CartPoleVectorEnv {c:>12,.0f}   ratio {v / c:.3f}x")
+        lines.append(
+            f"PourVectorEnv N={n:>5}: {v:>12,.0f} env-steps/s ({v * 0.01:,.0f} sim s/s)   "
+            f"CartPoleVectorEnv {c:>12,.0f}   ratio {v / c:.3f}x"
+        )
     lines += [
         f"pid_gains rollouts (batched, 15 s episodes): {res['rollouts_per_s']:,.0f} episodes/s "
         f"({res['rollout_steps_per_s']:,.0f} control steps/s)",

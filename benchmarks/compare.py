@@ -36,8 +36,18 @@ RUN_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation")
 """A trained agent's env arguments the comparison keeps (how it acts and what it sees); its training
 reward weights are not kept, so every controller's return is on the env's default reward."""
 JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
-TABLE_METRICS = ("success", "mass_error_kg", "mass_error_pct", "overpour_kg", "q_l_abs_max", "residual_slosh",
-                 "pouring_time_s", "outflow_interruptions", "control_effort", "episode_return")
+TABLE_METRICS = (
+    "success",
+    "mass_error_kg",
+    "mass_error_pct",
+    "overpour_kg",
+    "q_l_abs_max",
+    "residual_slosh",
+    "pouring_time_s",
+    "outflow_interruptions",
+    "control_effort",
+    "episode_return",
+)
 
 
 @dataclass
@@ -64,6 +74,7 @@ def _tuned(method: str) -> Callable[[], Controller]:
             raise UserError(f"{path} is missing (pour tune --method {method} --json {path} writes it)")
         gains = json.loads(path.read_text())["gains"]
         return _pid(f"{method}_pid", gains, f"PID with {method}-tuned gains {np.round(gains, 4).tolist()}")
+
     return make
 
 
@@ -76,12 +87,15 @@ def ppo_controller(run, name: str | None = None, best: bool = False) -> Controll
     kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
     how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
     if policy.mode == "w3":
-        return Controller(name or run.name, lambda: NormalizedPolicy(run, best=best), kwargs,
-                          f"PPO setting w3 ({how})")
+        return Controller(name or run.name, lambda: NormalizedPolicy(run, best=best), kwargs, f"PPO setting w3 ({how})")
     from baselines.policy import GainScheduledPID
 
-    return Controller(name or run.name, lambda: GainScheduledPID(NormalizedPolicy(run, best=best)), kwargs,
-                      "PID with gains chosen per scenario by PPO")
+    return Controller(
+        name or run.name,
+        lambda: GainScheduledPID(NormalizedPolicy(run, best=best)),
+        kwargs,
+        "PID with gains chosen per scenario by PPO",
+    )
 
 
 def _ppo(name: str) -> Callable[[], Controller]:
@@ -140,18 +154,25 @@ def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int
                 bar.update(job, description=f"{c.name} on {s.name}")
                 kwargs = {**s.env_kwargs, **c.env_kwargs}
                 n = 1 if s.env_kwargs.get("randomize") is None and s.obs_noise == 0 else seeds
-                batch = evaluation.run_episodes(c.make_policy(), range(1000, 1000 + n), kwargs,
-                                                obs_noise=s.obs_noise, record=s.name == "paper")
+                batch = evaluation.run_episodes(
+                    c.make_policy(), range(1000, 1000 + n), kwargs, obs_noise=s.obs_noise, record=s.name == "paper"
+                )
                 if s.name == "paper":
-                    paper_traj[c.name] = {"t": batch.t, **{k: v[:, 0] for k, v in batch.traj.items()
-                                                           if k != "target_mass"}}
+                    paper_traj[c.name] = {
+                        "t": batch.t,
+                        **{k: v[:, 0] for k, v in batch.traj.items() if k != "target_mass"},
+                    }
                 per[s.name] = {"episodes": n, **evaluation.summarize(batch.metrics)}
                 for k, v in batch.metrics.items():
                     all_metrics[k].extend(v.tolist())
                 bar.advance(job)
             overall = evaluation.as_row({k: np.array(v) for k, v in all_metrics.items()})
-            results["controllers"][c.name] = {"description": c.description, "env_kwargs": c.env_kwargs,
-                                              **overall, "by_scenario": per}
+            results["controllers"][c.name] = {
+                "description": c.description,
+                "env_kwargs": c.env_kwargs,
+                **overall,
+                "by_scenario": per,
+            }
     results["_paper_trajectories"] = paper_traj
     return results
 
@@ -166,11 +187,19 @@ def markdown(results: dict) -> str:
     for n in names:
         r = results["controllers"][n]
         lines.append(f"| {n} | " + " | ".join(f"{r[k]:.4g}" for k in JSON_METRICS) + " |")
-    lines += ["", f"Means over all scenarios; each randomised scenario has {results['seeds']} episodes "
-              "(seeds 1000...), the paper's scenario is a single deterministic run.", ""]
+    lines += [
+        "",
+        f"Means over all scenarios; each randomised scenario has {results['seeds']} episodes "
+        "(seeds 1000...), the paper's scenario is a single deterministic run.",
+        "",
+    ]
     for s, desc in results["scenarios"].items():
-        lines += [f"### {s}: {desc}", "", "| controller | " + " | ".join(TABLE_METRICS) + " |",
-                  "|---" * (len(TABLE_METRICS) + 1) + "|"]
+        lines += [
+            f"### {s}: {desc}",
+            "",
+            "| controller | " + " | ".join(TABLE_METRICS) + " |",
+            "|---" * (len(TABLE_METRICS) + 1) + "|",
+        ]
         for n in names:
             m = results["controllers"][n]["by_scenario"][s]
             lines.append(f"| {n} | " + " | ".join(_fmt(m, k) for k in TABLE_METRICS) + " |")
@@ -181,11 +210,14 @@ def markdown(results: dict) -> str:
 def csv_text(results: dict) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["controller", "scenario", "episodes", *[f"{k}_{s}" for k in evaluation.METRICS for s in ("mean", "std")]])
+    w.writerow(
+        ["controller", "scenario", "episodes", *[f"{k}_{s}" for k in evaluation.METRICS for s in ("mean", "std")]]
+    )
     for n, r in results["controllers"].items():
         for s, m in r["by_scenario"].items():
-            w.writerow([n, s, m["episodes"], *[f"{m[k][stat]:.6g}" for k in evaluation.METRICS
-                                              for stat in ("mean", "std")]])
+            w.writerow(
+                [n, s, m["episodes"], *[f"{m[k][stat]:.6g}" for k in evaluation.METRICS for stat in ("mean", "std")]]
+            )
     return buf.getvalue()
 
 
@@ -218,8 +250,9 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
     traj = results.get("_paper_trajectories") or {}
     if traj:
         fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), layout="constrained", sharex=True)
-        for (ax, key, label) in zip(axes.flat, ("q_t", "q_l", "poured_mass", "w3"),
-                                    ("q_t [rad]", "q_l [rad]", "poured mass [kg]", "w3 [rad]")):
+        for ax, key, label in zip(
+            axes.flat, ("q_t", "q_l", "poured_mass", "w3"), ("q_t [rad]", "q_l [rad]", "poured mass [kg]", "w3 [rad]")
+        ):
             for n, tr in traj.items():
                 ax.plot(tr["t"], tr[key], lw=1.1, label=n)
             ax.set(ylabel=label)
@@ -285,6 +318,8 @@ def main(args) -> int:
     write_text(out / "compare.csv", csv_text(results))
     write_json(pathlib.Path(args.json) if args.json else out / "compare.json", results)
     print_table(results)
-    print(f"{len(controllers)} controllers x {len(suite_names)} scenarios in {results['wall_time_s']:.1f} s; "
-          f"wrote {out}/compare.md, .csv, .json and figures")
+    print(
+        f"{len(controllers)} controllers x {len(suite_names)} scenarios in {results['wall_time_s']:.1f} s; "
+        f"wrote {out}/compare.md, .csv, .json and figures"
+    )
     return 0

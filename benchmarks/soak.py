@@ -32,8 +32,15 @@ import time
 
 import numpy as np
 
-SOAK_RANGES = {"target_mass": (0.15, 0.8), "h_s0": (0.12, 0.15), "c_scale": (0.5, 2.0), "m_t_scale": (0.8, 1.2),
-               "R_scale": (0.8, 1.25), "dq_t0": (-1.0, 1.0), "dq_l0": (-1.0, 1.0)}
+SOAK_RANGES = {
+    "target_mass": (0.15, 0.8),
+    "h_s0": (0.12, 0.15),
+    "c_scale": (0.5, 2.0),
+    "m_t_scale": (0.8, 1.2),
+    "R_scale": (0.8, 1.25),
+    "dq_t0": (-1.0, 1.0),
+    "dq_l0": (-1.0, 1.0),
+}
 """The default randomisation, widened: tank width and initial rates (feasible: the smallest tank,
 h_s0 = 0.12 m and R x 0.8, holds 1.88 kg, above the largest target)."""
 WARMUP_CALLS = 50
@@ -49,8 +56,14 @@ class SoakError(AssertionError):
     pass
 
 
-def run(steps: int = 1_000_000, num_envs: int = 256, seed: int = 0, max_episode_steps: int = 1500,
-        samples: int = 10, progress: bool = False) -> dict:
+def run(
+    steps: int = 1_000_000,
+    num_envs: int = 256,
+    seed: int = 0,
+    max_episode_steps: int = 1500,
+    samples: int = 10,
+    progress: bool = False,
+) -> dict:
     """Step a PourVectorEnv ``ceil(steps / num_envs)`` times; returns the figures (raises SoakError on a
     violated invariant)."""
     import gc
@@ -100,7 +113,9 @@ def run(steps: int = 1_000_000, num_envs: int = 256, seed: int = 0, max_episode_
             bad = np.flatnonzero(~(np.isfinite(obs) & (obs >= low) & (obs <= high)).all(axis=1))
             raise SoakError(f"call {k}: observation of envs {bad[:10].tolist()} non-finite or outside the space")
         if not np.isfinite(rewards).all():
-            raise SoakError(f"call {k}: non-finite rewards at envs {np.flatnonzero(~np.isfinite(rewards))[:10].tolist()}")
+            raise SoakError(
+                f"call {k}: non-finite rewards at envs {np.flatnonzero(~np.isfinite(rewards))[:10].tolist()}"
+            )
         terms = sum(infos["reward_terms"][t] for t in task.TERM_NAMES)
         if not np.allclose(rewards, terms, rtol=1e-12, atol=1e-12):
             raise SoakError(f"call {k}: rewards differ from the sum of their terms")
@@ -108,8 +123,10 @@ def run(steps: int = 1_000_000, num_envs: int = 256, seed: int = 0, max_episode_
         h0 = venv.batch.P[:, I_HS0]  # the plant's initial level, per env
         rising = ~done_prev & (h > h_prev)
         if rising.any() or (h < 0).any() or (h > h0).any():
-            raise SoakError(f"call {k}: level rose or left [0, h_s0] at envs "
-                            f"{np.flatnonzero(rising | (h < 0) | (h > h0))[:10].tolist()}")
+            raise SoakError(
+                f"call {k}: level rose or left [0, h_s0] at envs "
+                f"{np.flatnonzero(rising | (h < 0) | (h > h0))[:10].tolist()}"
+            )
         ended = (terminated | truncated) & ~done_prev
         stats["episodes"] += int(ended.sum())
         stats["success"] += int((infos["is_success"] & ended).sum())
@@ -136,28 +153,40 @@ def run(steps: int = 1_000_000, num_envs: int = 256, seed: int = 0, max_episode_
     slope = float(np.polyfit(xs, ys, 1)[0] * 1e6) if len(trace) >= 3 else 0.0
     steady = (calls - min(WARMUP_CALLS, calls)) * n
     return {
-        "steps": calls * n, "num_envs": n, "calls": calls, "seed": seed, "max_episode_steps": max_episode_steps,
-        "wall_time_s": wall, "steps_per_s": calls * n / wall,
+        "steps": calls * n,
+        "num_envs": n,
+        "calls": calls,
+        "seed": seed,
+        "max_episode_steps": max_episode_steps,
+        "wall_time_s": wall,
+        "steps_per_s": calls * n / wall,
         "steady_steps_per_s": steady / (time.perf_counter() - t_warm) if steady and t_warm else None,
-        "rss_start_mb": rss_start, "rss_after_warmup_mb": rss_warm, "rss_end_mb": rss_end,
-        "rss_growth_mb": rss_end - rss_warm, "rss_growth_total_mb": rss_end - rss_start,
-        "rss_slope_mb_per_1e6_steps": slope, "rss_trace": trace, **stats,
+        "rss_start_mb": rss_start,
+        "rss_after_warmup_mb": rss_warm,
+        "rss_end_mb": rss_end,
+        "rss_growth_mb": rss_end - rss_warm,
+        "rss_growth_total_mb": rss_end - rss_start,
+        "rss_slope_mb_per_1e6_steps": slope,
+        "rss_trace": trace,
+        **stats,
         "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
     }
 
 
 def report(res: dict) -> str:
-    return "\n".join([
-        f"steps            {res['steps']:,d} ({res['num_envs']} envs x {res['calls']:,d} calls)",
-        f"wall time        {res['wall_time_s']:.1f} s ({res['steps_per_s']:,.0f} env-steps/s)",
-        f"episodes         {res['episodes']:,d}: success {res['success']:,d}, over-pour {res['overpour']:,d}, "
-        f"out of domain {res['out_of_domain']:,d}, truncated {res['truncated']:,d}",
-        f"RSS start        {res['rss_start_mb']:.1f} MB",
-        f"RSS after warmup {res['rss_after_warmup_mb']:.1f} MB",
-        f"RSS end          {res['rss_end_mb']:.1f} MB",
-        f"RSS growth       {res['rss_growth_mb']:+.2f} MB after warm-up ({res['rss_growth_total_mb']:+.2f} MB in all); "
-        f"slope {res['rss_slope_mb_per_1e6_steps']:+.2f} MB per 10^6 steps",
-    ])
+    return "\n".join(
+        [
+            f"steps            {res['steps']:,d} ({res['num_envs']} envs x {res['calls']:,d} calls)",
+            f"wall time        {res['wall_time_s']:.1f} s ({res['steps_per_s']:,.0f} env-steps/s)",
+            f"episodes         {res['episodes']:,d}: success {res['success']:,d}, over-pour {res['overpour']:,d}, "
+            f"out of domain {res['out_of_domain']:,d}, truncated {res['truncated']:,d}",
+            f"RSS start        {res['rss_start_mb']:.1f} MB",
+            f"RSS after warmup {res['rss_after_warmup_mb']:.1f} MB",
+            f"RSS end          {res['rss_end_mb']:.1f} MB",
+            f"RSS growth       {res['rss_growth_mb']:+.2f} MB after warm-up ({res['rss_growth_total_mb']:+.2f} MB in all); "
+            f"slope {res['rss_slope_mb_per_1e6_steps']:+.2f} MB per 10^6 steps",
+        ]
+    )
 
 
 def add_command(sub) -> None:

@@ -20,10 +20,18 @@ GAINS_ENV_ID = "PourGains-v0"
 """Pour-v0 with action_mode="pid_gains" (one decision per episode), for configs keyed by env id."""
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point="pour_env.env:PourEnv", vector_entry_point="pour_env.vector:PourVectorEnv",
-             max_episode_steps=MAX_EPISODE_STEPS)
+    register(
+        id=ENV_ID,
+        entry_point="pour_env.env:PourEnv",
+        vector_entry_point="pour_env.vector:PourVectorEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )
 if GAINS_ENV_ID not in registry:
-    register(id=GAINS_ENV_ID, entry_point="pour_env.env:PourEnv", vector_entry_point="pour_env.vector:PourVectorEnv",
-             kwargs={"action_mode": "pid_gains"})
+    register(
+        id=GAINS_ENV_ID,
+        entry_point="pour_env.env:PourEnv",
+        vector_entry_point="pour_env.vector:PourVectorEnv",
+        kwargs={"action_mode": "pid_gains"},
+    )
 
 __all__ = ["ENV_ID", "GAINS_ENV_ID", "PAPER", "PourParams", "__version__"]

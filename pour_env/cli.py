@@ -17,6 +17,7 @@ class UserError(Exception):
 
 def finite(name):
     """argparse type: a finite number, the error naming the option."""
+
     def parse(text):
         try:
             v = float(text)
@@ -25,6 +26,7 @@ def finite(name):
         if v != v or v in (float("inf"), float("-inf")):
             raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
         return v
+
     return parse
 
 
@@ -37,11 +39,19 @@ def positive(name):
         if not v > 0:
             raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
         return v
+
     return parse
 
 
-COMMANDS = ["baselines.paper", "baselines.tune", "agents.train", "agents.evaluate", "benchmarks.compare",
-            "benchmarks.bench", "benchmarks.soak"]
+COMMANDS = [
+    "baselines.paper",
+    "baselines.tune",
+    "agents.train",
+    "agents.evaluate",
+    "benchmarks.compare",
+    "benchmarks.bench",
+    "benchmarks.soak",
+]
 """Modules that each define ``add_command(subparsers)``: one per subcommand, in help order."""
 
 

@@ -28,7 +28,9 @@ PAPER_GAINS = (1.8566, 2.4191, 0.5634)
 def inverse_dynamics_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, mp0, lp0, Pc):
     """:func:`inverse_dynamics` from the sines and cosines of q1, q1 + q2, q_t (``_generated``'s ``*_sc``
     convention) and the controller's liquid mass m_p0 [kg] and pendulum length l_p(h_s0) [m]."""
-    M11, M12, M13, M22, M23, M33, n1, n2, n3 = controller_terms_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, mp0, lp0, Pc)
+    M11, M12, M13, M22, M23, M33, n1, n2, n3 = controller_terms_sc(
+        s1, c1, s12, c12, st, ct, dq1, dq2, dqt, mp0, lp0, Pc
+    )
     return (
         n1 + M11 * v1 + M12 * v2 + M13 * v3,
         n2 + M12 * v1 + M22 * v2 + M23 * v3,
@@ -45,8 +47,9 @@ def inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc):
     s1, c1 = sincos(q1)
     s12, c12 = sincos(q1 + q2)
     st, ct = sincos(qt)
-    return inverse_dynamics_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, Pc[I_MP0],
-                               pendulum_length(Pc[I_HS0], Pc[I_RT])[0], Pc)
+    return inverse_dynamics_sc(
+        s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, Pc[I_MP0], pendulum_length(Pc[I_HS0], Pc[I_RT])[0], Pc
+    )
 
 
 @njit(**INLINED)

@@ -22,21 +22,39 @@ GAIN_HIGH = np.array([4.0, 4.0, 4.0])
 """Gain hyperrectangle of action_mode="pid_gains": f1 in [0, 4], f2 in [0, 4] s, f3 in [0, 4] 1/s
 (contains the paper's 1.8566, 2.4191, 0.5634)."""
 
-_STATUS = {task.RUNNING: "running", task.SUCCESS: "success", task.OVERPOUR: "overpour",
-           task.OUT_OF_DOMAIN: "out_of_domain"}
+_STATUS = {
+    task.RUNNING: "running",
+    task.SUCCESS: "success",
+    task.OVERPOUR: "overpour",
+    task.OUT_OF_DOMAIN: "out_of_domain",
+}
 # (name, scale, low, high) of the measured observation: value = physical / scale, clipped to [low, high]
 _MEASURED = [
-    ("q1 - q_d1 [rad]", 0.05, -20.0, 20.0), ("q2 - q_d2 [rad]", 0.05, -20.0, 20.0), ("q_t [rad]", 1.0, -3.0, 3.0),
-    ("dq1 [rad/s]", 0.5, -100.0, 100.0), ("dq2 [rad/s]", 0.5, -100.0, 100.0), ("dq_t [rad/s]", 1.0, -50.0, 50.0),
-    ("e_t = q_dt - q_t [rad]", 0.5, -10.0, 10.0), ("target_mass / m_p0 [-]", 1.0, 0.0, 1.0),
-    ("time / episode_time [-]", 1.0, 0.0, 10.0), ("previous action [-]", 1.0, -1.0, 1.0),
+    ("q1 - q_d1 [rad]", 0.05, -20.0, 20.0),
+    ("q2 - q_d2 [rad]", 0.05, -20.0, 20.0),
+    ("q_t [rad]", 1.0, -3.0, 3.0),
+    ("dq1 [rad/s]", 0.5, -100.0, 100.0),
+    ("dq2 [rad/s]", 0.5, -100.0, 100.0),
+    ("dq_t [rad/s]", 1.0, -50.0, 50.0),
+    ("e_t = q_dt - q_t [rad]", 0.5, -10.0, 10.0),
+    ("target_mass / m_p0 [-]", 1.0, 0.0, 1.0),
+    ("time / episode_time [-]", 1.0, 0.0, 10.0),
+    ("previous action [-]", 1.0, -1.0, 1.0),
 ]
 _LOAD_CELL = [("poured_mass / m_p0 [-]", 1.0, 0.0, 1.0)]
 _FULL = [("q_l [rad]", 0.05, -24.0, 24.0), ("dq_l [rad/s]", 0.5, -400.0, 400.0), ("h_s / h_s0 [-]", 1.0, 0.0, 1.0)]
-OBSERVATION_LAYOUTS = {"measured": _MEASURED, "load_cell": _MEASURED + _LOAD_CELL,
-                       "full": _MEASURED + _LOAD_CELL + _FULL}
-SCENARIO_OBS = [("target_mass / m_p0 [-]", 1.0, 0.0, 1.0), ("h_s0 / h_t [-]", 1.0, 0.0, 1.0),
-                ("c_scale [-]", 1.0, 0.0, 10.0), ("m_t_scale [-]", 1.0, 0.0, 10.0), ("R_scale [-]", 1.0, 0.0, 10.0)]
+OBSERVATION_LAYOUTS = {
+    "measured": _MEASURED,
+    "load_cell": _MEASURED + _LOAD_CELL,
+    "full": _MEASURED + _LOAD_CELL + _FULL,
+}
+SCENARIO_OBS = [
+    ("target_mass / m_p0 [-]", 1.0, 0.0, 1.0),
+    ("h_s0 / h_t [-]", 1.0, 0.0, 1.0),
+    ("c_scale [-]", 1.0, 0.0, 10.0),
+    ("m_t_scale [-]", 1.0, 0.0, 10.0),
+    ("R_scale [-]", 1.0, 0.0, 10.0),
+]
 
 
 class PourEnv(gym.Env):
@@ -166,13 +184,27 @@ class PourEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
-    def __init__(self, action_mode: str = "w3", observation: str = "measured", target_mass: float | None = None,
-                 params: PourParams | dict | None = None, randomize: str | dict | None = None,
-                 control_period: float = 0.01, n_substeps: int = 1, frame_skip: int = 1,
-                 episode_time: float = 15.0, mass_tolerance: float = 0.005, w_mass: float = 1.0,
-                 w_excess: float = 1.0, w_slosh: float = 4.0, w_time: float = 0.5, w_success: float = 10.0,
-                 w_failure: float = 40.0,
-                 q_l_ref: float = 0.02, render_mode: str | None = None):
+    def __init__(
+        self,
+        action_mode: str = "w3",
+        observation: str = "measured",
+        target_mass: float | None = None,
+        params: PourParams | dict | None = None,
+        randomize: str | dict | None = None,
+        control_period: float = 0.01,
+        n_substeps: int = 1,
+        frame_skip: int = 1,
+        episode_time: float = 15.0,
+        mass_tolerance: float = 0.005,
+        w_mass: float = 1.0,
+        w_excess: float = 1.0,
+        w_slosh: float = 4.0,
+        w_time: float = 0.5,
+        w_success: float = 10.0,
+        w_failure: float = 40.0,
+        q_l_ref: float = 0.02,
+        render_mode: str | None = None,
+    ):
         if action_mode not in ("w3", "pid_gains"):
             raise ValueError(f"action_mode = {action_mode!r}: must be 'w3' or 'pid_gains'")
         if observation not in OBSERVATION_LAYOUTS:
@@ -187,11 +219,21 @@ class PourEnv(gym.Env):
             scenarios.check_values({"target_mass": target_mass}, "target_mass")
             scenarios.build({"target_mass": target_mass}, self.base_params)  # feasible in this tank?
             self.fixed_values["target_mass"] = float(target_mass)
-        for name, value, lo, hi in [("control_period", control_period, 1e-4, 0.1), ("episode_time", episode_time, 0.01, 1e4),
-                                    ("mass_tolerance", mass_tolerance, 1e-6, 1.0), ("q_l_ref", q_l_ref, 1e-4, 1.0)]:
+        for name, value, lo, hi in [
+            ("control_period", control_period, 1e-4, 0.1),
+            ("episode_time", episode_time, 0.01, 1e4),
+            ("mass_tolerance", mass_tolerance, 1e-6, 1.0),
+            ("q_l_ref", q_l_ref, 1e-4, 1.0),
+        ]:
             _check_number(name, value, lo, hi)
-        for name, value in [("w_mass", w_mass), ("w_excess", w_excess), ("w_slosh", w_slosh), ("w_time", w_time), ("w_success", w_success),
-                            ("w_failure", w_failure)]:
+        for name, value in [
+            ("w_mass", w_mass),
+            ("w_excess", w_excess),
+            ("w_slosh", w_slosh),
+            ("w_time", w_time),
+            ("w_success", w_success),
+            ("w_failure", w_failure),
+        ]:
             _check_number(name, value, 0.0, 1e6)
         for name, value, hi in [("n_substeps", n_substeps, 1000), ("frame_skip", frame_skip, 10000)]:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= hi:
@@ -204,15 +246,46 @@ class PourEnv(gym.Env):
         evaluation use."""
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.step_time}
         self._task_row = np.zeros(task.N_TASK)
-        self._task_row[[task.T_TOL, task.T_W_MASS, task.T_W_SLOSH, task.T_W_TIME, task.T_W_SUCCESS, task.T_W_FAILURE,
-                        task.T_QL_REF, task.T_FLOW_TOL, task.T_RATE_TOL, task.T_QL_TOL, task.T_DT, task.T_NSUB,
-                        task.T_REPEAT, task.T_EPISODE_TIME, task.T_W_EXCESS]] = [
-            mass_tolerance, w_mass, w_slosh, w_time, w_success, w_failure, q_l_ref, 1e-3, 0.02, 0.01,
-            self.control_period, self.n_substeps, self.frame_skip, self.episode_time, w_excess]
+        self._task_row[
+            [
+                task.T_TOL,
+                task.T_W_MASS,
+                task.T_W_SLOSH,
+                task.T_W_TIME,
+                task.T_W_SUCCESS,
+                task.T_W_FAILURE,
+                task.T_QL_REF,
+                task.T_FLOW_TOL,
+                task.T_RATE_TOL,
+                task.T_QL_TOL,
+                task.T_DT,
+                task.T_NSUB,
+                task.T_REPEAT,
+                task.T_EPISODE_TIME,
+                task.T_W_EXCESS,
+            ]
+        ] = [
+            mass_tolerance,
+            w_mass,
+            w_slosh,
+            w_time,
+            w_success,
+            w_failure,
+            q_l_ref,
+            1e-3,
+            0.02,
+            0.01,
+            self.control_period,
+            self.n_substeps,
+            self.frame_skip,
+            self.episode_time,
+            w_excess,
+        ]
         if action_mode == "w3":
             self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-            self._obs_code = {"measured": task.OBS_MEASURED, "load_cell": task.OBS_LOAD_CELL,
-                              "full": task.OBS_FULL}[observation]
+            self._obs_code = {"measured": task.OBS_MEASURED, "load_cell": task.OBS_LOAD_CELL, "full": task.OBS_FULL}[
+                observation
+            ]
             layout = OBSERVATION_LAYOUTS[observation]
         else:
             self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -221,8 +294,9 @@ class PourEnv(gym.Env):
         self._obs_scale = np.array([s for _, s, _, _ in layout])
         self._obs_low = np.array([lo for *_, lo, _ in layout])
         self._obs_high = np.array([hi for *_, hi in layout])
-        self.observation_space = spaces.Box(self._obs_low.astype(np.float32), self._obs_high.astype(np.float32),
-                                            dtype=np.float32)
+        self.observation_space = spaces.Box(
+            self._obs_low.astype(np.float32), self._obs_high.astype(np.float32), dtype=np.float32
+        )
         self._renderer = None
         self._fixed_scenario: scenarios.Scenario | None = None
         self.scenario: scenarios.Scenario | None = None
@@ -292,21 +366,49 @@ class PourEnv(gym.Env):
         b = self._b
         if self.action_mode == "w3":
             (status, reward, poured, h_s, eta, q_l, time, flowing) = task.step_w3_single(
-                _check_w3_action(action), b.X, b.K, b.P, b.Pc, b.T, b.E, b.terms, b.obs, self._obs_code,
-                self._obs_scale, self._obs_low, self._obs_high, *W3_RANGE)
+                _check_w3_action(action),
+                b.X,
+                b.K,
+                b.P,
+                b.Pc,
+                b.T,
+                b.E,
+                b.terms,
+                b.obs,
+                self._obs_code,
+                self._obs_scale,
+                self._obs_low,
+                self._obs_high,
+                *W3_RANGE,
+            )
             b.status[0], b.outflowing[0] = status, flowing
             t = b.terms[0]
-            info = {"poured_mass": poured, "target_mass": float(b.targets[0]), "h_s": h_s, "eta": eta, "q_l": q_l,
-                    "outflowing": flowing, "time": time, "status": _STATUS[status], "is_success": status == task.SUCCESS,
-                    "out_of_domain": status == task.OUT_OF_DOMAIN,
-                    "reward_terms": {"mass": t[0], "excess": t[1], "slosh": t[2], "time": t[3], "success": t[4],
-                                     "failure": t[5]}}
+            info = {
+                "poured_mass": poured,
+                "target_mass": float(b.targets[0]),
+                "h_s": h_s,
+                "eta": eta,
+                "q_l": q_l,
+                "outflowing": flowing,
+                "time": time,
+                "status": _STATUS[status],
+                "is_success": status == task.SUCCESS,
+                "out_of_domain": status == task.OUT_OF_DOMAIN,
+                "reward_terms": {
+                    "mass": t[0],
+                    "excess": t[1],
+                    "slosh": t[2],
+                    "time": t[3],
+                    "success": t[4],
+                    "failure": t[5],
+                },
+            }
         else:
             a = _check_action(action, self.action_space.shape)
             summary = b.rollout_gains(0, self.action_to_gains(np.clip(a, -1.0, 1.0)))
             info = b.info(0)
             info.update(task.summary_dict(summary, self.step_time))
-            info["gains"] = b.K[0, sim.K_F1:sim.K_F3 + 1].copy()
+            info["gains"] = b.K[0, sim.K_F1 : sim.K_F3 + 1].copy()
             reward = float(summary[task.S_RETURN])
         terminated = b.status[0] != task.RUNNING or self.action_mode == "pid_gains"
         if self.render_mode == "human":
@@ -330,8 +432,9 @@ class PourEnv(gym.Env):
             self._renderer = PourRenderer(self.scenario.plant, self.render_mode, self.metadata["render_fps"])
         self._renderer.params = self.scenario.plant
         b = self._b
-        return self._renderer.draw(b.X[0], self.scenario.target_mass, b.poured(0), bool(b.outflowing[0]),
-                                   float(b.E[0, task.E_TIME]))
+        return self._renderer.draw(
+            b.X[0], self.scenario.target_mass, b.poured(0), bool(b.outflowing[0]), float(b.E[0, task.E_TIME])
+        )
 
     def close(self):
         if self._renderer is not None:
@@ -369,8 +472,20 @@ class Batch:
 
     def observe(self, i: int) -> None:
         env = self.env
-        task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, env._obs_code, env._obs_scale,
-                     env._obs_low, env._obs_high, self.obs[i])
+        task.observe(
+            self.X,
+            i,
+            self.K,
+            self.P,
+            self.Pc,
+            self.T,
+            self.E,
+            env._obs_code,
+            env._obs_scale,
+            env._obs_low,
+            env._obs_high,
+            self.obs[i],
+        )
 
     def poured(self, i: int) -> float:
         return float(task.poured_mass(self.X, i, self.P[i]))
@@ -382,13 +497,13 @@ class Batch:
     def rollout_gains(self, i: int, gains) -> np.ndarray:
         """Run env i's whole episode under the sampled PID with ``gains``; returns the summary row."""
         env = self.env
-        self.K[i, sim.K_F1:sim.K_F3 + 1] = gains
+        self.K[i, sim.K_F1 : sim.K_F3 + 1] = gains
         n_steps = env.episode_steps
         r = slice(i, i + 1)  # views: the rollout writes env i's final state in place
         summary = task.rollout_pid(self.X[r], self.K[r], self.P[r], self.Pc[r], self.T[r], n_steps, *W3_RANGE)
         self.status[i] = int(summary[task.S_STATUS])
         self.E[i, task.E_TIME] = summary[task.S_STEPS] * env.step_time
-        self.terms[i] = summary[task.S_TERMS:task.S_TERMS + task.N_TERMS]
+        self.terms[i] = summary[task.S_TERMS : task.S_TERMS + task.N_TERMS]
         self.outflowing[i] = False
         self.observe(i)
         return summary
@@ -397,9 +512,15 @@ class Batch:
         x = self.X[i]
         status = int(self.status[i])
         return {
-            "poured_mass": self.poured(i), "target_mass": float(self.targets[i]), "h_s": float(x[sim.HS]),
-            "eta": float(x[sim.QL] - x[sim.QT]), "q_l": float(x[sim.QL]), "outflowing": bool(self.outflowing[i]),
-            "time": float(self.E[i, task.E_TIME]), "status": _STATUS[status], "is_success": status == task.SUCCESS,
+            "poured_mass": self.poured(i),
+            "target_mass": float(self.targets[i]),
+            "h_s": float(x[sim.HS]),
+            "eta": float(x[sim.QL] - x[sim.QT]),
+            "q_l": float(x[sim.QL]),
+            "outflowing": bool(self.outflowing[i]),
+            "time": float(self.E[i, task.E_TIME]),
+            "status": _STATUS[status],
+            "is_success": status == task.SUCCESS,
             "out_of_domain": status == task.OUT_OF_DOMAIN,
             "reward_terms": dict(zip(task.TERM_NAMES, self.terms[i].tolist())),  # pid_gains: episode sums
         }
@@ -418,8 +539,12 @@ def decode_observation(obs, observation: str = "measured") -> dict[str, np.ndarr
 
 
 def _check_number(name, value, lo, hi):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(value) or not lo <= value <= hi:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not math.isfinite(value)
+        or not lo <= value <= hi
+    ):
         raise ValueError(f"{name} = {value!r}: must be a finite number in [{lo}, {hi}]")
 
 
@@ -469,7 +594,9 @@ def _as_ranges(randomize) -> dict:
         return dict(scenarios.DEFAULT_RANGES)
     if isinstance(randomize, dict):
         return scenarios.check_ranges(randomize)
-    raise TypeError(f"randomize must be None, 'default' or a dict of (low, high) ranges, got {type(randomize).__name__}")
+    raise TypeError(
+        f"randomize must be None, 'default' or a dict of (low, high) ranges, got {type(randomize).__name__}"
+    )
 
 
 __all__ = ["PourEnv", "W3_RANGE", "GAIN_LOW", "GAIN_HIGH", "PAPER_GAINS"]

@@ -34,8 +34,19 @@ import numpy as np
 from pour_env import sim, task
 from pour_env.vector import PourVectorEnv
 
-METRICS = ("success", "mass_error_kg", "mass_error_pct", "overpour_kg", "q_l_abs_max", "residual_slosh",
-           "pouring_time_s", "outflow_interruptions", "control_effort", "episode_return", "episode_time_s")
+METRICS = (
+    "success",
+    "mass_error_kg",
+    "mass_error_pct",
+    "overpour_kg",
+    "q_l_abs_max",
+    "residual_slosh",
+    "pouring_time_s",
+    "outflow_interruptions",
+    "control_effort",
+    "episode_return",
+    "episode_time_s",
+)
 
 
 class PolicyPredictor(Protocol):
@@ -51,13 +62,23 @@ class EpisodeBatch:
     traj: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-SENSED_ANGLES = ("q1 - q_d1 [rad]", "q2 - q_d2 [rad]", "q_t [rad]", "dq1 [rad/s]", "dq2 [rad/s]", "dq_t [rad/s]",
-                 "e_t = q_dt - q_t [rad]", "q_l [rad]", "dq_l [rad/s]")
+SENSED_ANGLES = (
+    "q1 - q_d1 [rad]",
+    "q2 - q_d2 [rad]",
+    "q_t [rad]",
+    "dq1 [rad/s]",
+    "dq2 [rad/s]",
+    "dq_t [rad/s]",
+    "e_t = q_dt - q_t [rad]",
+    "q_l [rad]",
+    "dq_l [rad/s]",
+)
 """Observation entries that come from angle and rate sensors (the joints, and the liquid's in ``"full"``)."""
 
 
-def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observation_space,
-                   observation: str = "measured") -> np.ndarray:
+def measured_noise(
+    obs: np.ndarray, std: float, rng: np.random.Generator, observation_space, observation: str = "measured"
+) -> np.ndarray:
     """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the angle and rate entries of ``observation``'s layout."""
     from pour_env.env import OBSERVATION_LAYOUTS
 
@@ -69,8 +90,14 @@ def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observ
     return np.clip(noisy, observation_space.low, observation_space.high)
 
 
-def run_episodes(controller: PolicyPredictor, seeds, env_kwargs: dict | None = None, options: list | None = None,
-                 obs_noise: float = 0.0, record: bool = False) -> EpisodeBatch:
+def run_episodes(
+    controller: PolicyPredictor,
+    seeds,
+    env_kwargs: dict | None = None,
+    options: list | None = None,
+    obs_noise: float = 0.0,
+    record: bool = False,
+) -> EpisodeBatch:
     """Run one episode per seed (scenario drawn by the env from that seed, or set by ``options[i]``),
     each at most the env's ``episode_time`` long."""
     env_kwargs = {**(env_kwargs or {}), "action_mode": "w3"}
@@ -100,8 +127,11 @@ def run_episodes(controller: PolicyPredictor, seeds, env_kwargs: dict | None = N
     state = None
     episode_start = np.ones(n, dtype=bool)
     for _ in range(max_episode_steps):
-        seen = (measured_noise(obs, obs_noise, rng, venv.single_observation_space, venv.env.observation_mode)
-                if obs_noise > 0 else obs)
+        seen = (
+            measured_noise(obs, obs_noise, rng, venv.single_observation_space, venv.env.observation_mode)
+            if obs_noise > 0
+            else obs
+        )
         actions, state = controller.predict(seen, state=state, episode_start=episode_start, deterministic=True)
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)
@@ -132,17 +162,27 @@ def run_episodes(controller: PolicyPredictor, seeds, env_kwargs: dict | None = N
     poured_before = np.cumsum(falling, axis=0) > 0
     restarts = (falling[1:] & ~falling[:-1] & poured_before[:-1]).sum(axis=0)  # the first start is no restart
     metrics = {
-        "success": success.astype(float), "mass_error_kg": np.abs(err), "mass_error_pct": 100 * np.abs(err) / target,
-        "overpour_kg": np.maximum(err, 0.0), "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
-        "residual_slosh": np.array([np.nanmax(np.abs(np.where(tail[:, i], q_l[:, i], np.nan)))
-                                    for i in range(n)]),
-        "pouring_time_s": (last_out + 1) * step_time, "outflow_interruptions": restarts.astype(float),
-        "control_effort": effort, "episode_return": returns, "episode_time_s": length * step_time,
+        "success": success.astype(float),
+        "mass_error_kg": np.abs(err),
+        "mass_error_pct": 100 * np.abs(err) / target,
+        "overpour_kg": np.maximum(err, 0.0),
+        "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
+        "residual_slosh": np.array([np.nanmax(np.abs(np.where(tail[:, i], q_l[:, i], np.nan))) for i in range(n)]),
+        "pouring_time_s": (last_out + 1) * step_time,
+        "outflow_interruptions": restarts.astype(float),
+        "control_effort": effort,
+        "episode_return": returns,
+        "episode_time_s": length * step_time,
     }
     traj = {}
     if record:
-        traj = {"poured_mass": poured, "q_l": q_l, "q_t": np.array(qts), "w3": np.array(w3s + [w3s[-1]]),
-                "target_mass": target}
+        traj = {
+            "poured_mass": poured,
+            "q_l": q_l,
+            "q_t": np.array(qts),
+            "w3": np.array(w3s + [w3s[-1]]),
+            "target_mass": target,
+        }
     venv.close()
     return EpisodeBatch(metrics, t, traj)
 

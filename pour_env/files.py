@@ -33,6 +33,7 @@ def write_text(path, text: str) -> pathlib.Path:
     def w(tmp):
         with open(tmp, "w") as f:
             f.write(text)
+
     return atomic_write(path, w)
 
 

@@ -52,12 +52,15 @@ def operating_point(p: PourParams = PAPER) -> np.ndarray:
 def closed_loop_field(x9: np.ndarray, q_dt: float, gains, p: PourParams, p_ctrl: PourParams | None = None):
     """dx/dt of the 9-state closed loop with the continuous PID, level frozen at h_s0."""
     K = sim.controller_row(p_ctrl or p, q_dt, gains)
-    r = sim.closed_loop_rhs(*x9[:8], x9[8], p.h_s0, 0.0, sim.CONTINUOUS_PID, False, K, p.as_array(), (p_ctrl or p).as_array())
+    r = sim.closed_loop_rhs(
+        *x9[:8], x9[8], p.h_s0, 0.0, sim.CONTINUOUS_PID, False, K, p.as_array(), (p_ctrl or p).as_array()
+    )
     return np.array(r[:9])
 
 
-def linearize(gains=PAPER_GAINS, p: PourParams = PAPER, p_ctrl: PourParams | None = None,
-              eps: float = 1e-6) -> LinearModel:
+def linearize(
+    gains=PAPER_GAINS, p: PourParams = PAPER, p_ctrl: PourParams | None = None, eps: float = 1e-6
+) -> LinearModel:
     """A, B, C, D of the closed loop (8)+(9) around :func:`operating_point`."""
     x0 = operating_point(p)
     u0 = -p.eta_c0
@@ -66,9 +69,13 @@ def linearize(gains=PAPER_GAINS, p: PourParams = PAPER, p_ctrl: PourParams | Non
     for j in range(n):
         dx = np.zeros(n)
         dx[j] = eps
-        A[:, j] = (closed_loop_field(x0 + dx, u0, gains, p, p_ctrl) - closed_loop_field(x0 - dx, u0, gains, p, p_ctrl)) / (2 * eps)
-    B = ((closed_loop_field(x0, u0 + eps, gains, p, p_ctrl) - closed_loop_field(x0, u0 - eps, gains, p, p_ctrl))
-         / (2 * eps))[:, None]
+        A[:, j] = (
+            closed_loop_field(x0 + dx, u0, gains, p, p_ctrl) - closed_loop_field(x0 - dx, u0, gains, p, p_ctrl)
+        ) / (2 * eps)
+    B = (
+        (closed_loop_field(x0, u0 + eps, gains, p, p_ctrl) - closed_loop_field(x0, u0 - eps, gains, p, p_ctrl))
+        / (2 * eps)
+    )[:, None]
     C = np.zeros((3, n))
     C[0, 2] = 1.0
     C[1, 3] = 1.0

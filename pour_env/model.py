@@ -43,9 +43,9 @@ I_RT, I_HT, I_HS0, I_MP0, I_C, I_MT = _IDX["R"], _IDX["h_t"], _IDX["h_s0"], _IDX
 # kernels take sin/cos of the four absolute angles once per RK stage and expand every other angle
 # through them (``_generated``'s ``*_sc`` functions).
 _INV_PIO2 = 6.36619772367581382433e-01
-_PIO2_1 = 1.57079632673412561417e+00   # first 33 bits of pi/2
-_PIO2_2 = 6.07710050630396597660e-11   # next 33 bits
-_PIO2_3 = 2.02226624879595063154e-21   # pi/2 - _PIO2_1 - _PIO2_2
+_PIO2_1 = 1.57079632673412561417e00  # first 33 bits of pi/2
+_PIO2_2 = 6.07710050630396597660e-11  # next 33 bits
+_PIO2_3 = 2.02226624879595063154e-21  # pi/2 - _PIO2_1 - _PIO2_2
 _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
 _S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
 _C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
@@ -150,13 +150,40 @@ def _solve_rank1_select(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2
     z1, z2, z3, z4 = _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, b1, b2, b3, b4)
     s = beta * (x4 - x3) / (1.0 + beta * (z4 - z3))
     frozen = beta == 0.0
-    return (x1 if frozen else x1 - s * z1, x2 if frozen else x2 - s * z2,
-            x3 if frozen else x3 - s * z3, x4 if frozen else x4 - s * z4)
+    return (
+        x1 if frozen else x1 - s * z1,
+        x2 if frozen else x2 - s * z2,
+        x3 if frozen else x3 - s * z3,
+        x4 if frozen else x4 - s * z4,
+    )
 
 
 @njit(**INLINED)
-def _system(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
-            dh_deta, d2h_deta2, u1, u2, u3, P):
+def _system(
+    s1,
+    c1,
+    s12,
+    c12,
+    st,
+    ct,
+    sl,
+    cl,
+    dq1,
+    dq2,
+    dqt,
+    dql,
+    h_s,
+    lp,
+    dlp_dh,
+    d2lp_dh2,
+    pouring,
+    dh_deta,
+    d2h_deta2,
+    u1,
+    u2,
+    u3,
+    P,
+):
     """The implicit system of eq. (7a): D's upper triangle, b, beta, the right-hand side, and dh_s/dt."""
     rho = P[I_MP0] / P[I_HS0]
     mp = rho * h_s
@@ -167,43 +194,152 @@ def _system(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_d
         dh_deta = 0.0
         d2h_deta2 = 0.0
         dh = 0.0
-    (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44,
-     n1, n2, n3, n4, b1, b2, b3, b4) = dynamics_terms_sc(
-        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, mp, lp, rho * dh, dlp_dh * dh, P)
+    (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, n1, n2, n3, n4, b1, b2, b3, b4) = dynamics_terms_sc(
+        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, mp, lp, rho * dh, dlp_dh * dh, P
+    )
     # ddl_p = d2lp_dh2 dh^2 + dlp_dh ddh, ddh = dh_deta (ddq_l - ddq_t) + d2h_deta2 deta^2
     ddlp_known = d2lp_dh2 * dh * dh + dlp_dh * d2h_deta2 * deta * deta
     beta = dlp_dh * dh_deta
     tau = -P[I_C] * lp * lp * cl * cl * deta
-    return (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta,
-            u1 - n1 - b1 * ddlp_known,
-            u2 - n2 - b2 * ddlp_known,
-            u3 - tau - n3 - b3 * ddlp_known,
-            tau - n4 - b4 * ddlp_known, dh)
+    return (
+        M11,
+        M12,
+        M13,
+        M14,
+        M22,
+        M23,
+        M24,
+        M33,
+        M34,
+        M44,
+        b1,
+        b2,
+        b3,
+        b4,
+        beta,
+        u1 - n1 - b1 * ddlp_known,
+        u2 - n2 - b2 * ddlp_known,
+        u3 - tau - n3 - b3 * ddlp_known,
+        tau - n4 - b4 * ddlp_known,
+        dh,
+    )
 
 
 @njit(**INLINED)
-def accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
-                     dh_deta, d2h_deta2, u1, u2, u3, P):
+def accelerations_sc(
+    s1,
+    c1,
+    s12,
+    c12,
+    st,
+    ct,
+    sl,
+    cl,
+    dq1,
+    dq2,
+    dqt,
+    dql,
+    h_s,
+    lp,
+    dlp_dh,
+    d2lp_dh2,
+    pouring,
+    dh_deta,
+    d2h_deta2,
+    u1,
+    u2,
+    u3,
+    P,
+):
     """:func:`accelerations` from the sines and cosines of q1, q1 + q2, q_t, q_l (``_generated``'s
     ``*_sc`` convention), l_p(h_s) and its derivatives (``pendulum_length``) and, while ``pouring``,
     dh/deta and d2h/deta2 at the rim (:func:`rim_level_sc`). The simulator's hot path."""
     (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4, dh) = _system(
-        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
-        dh_deta, d2h_deta2, u1, u2, u3, P)
-    ddq1, ddq2, ddqt, ddql = _solve_rank1(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta,
-                                          r1, r2, r3, r4)
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        u1,
+        u2,
+        u3,
+        P,
+    )
+    ddq1, ddq2, ddqt, ddql = _solve_rank1(
+        M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4
+    )
     return ddq1, ddq2, ddqt, ddql, dh
 
 
 @njit(**INLINED)
-def accelerations_sc_lanes(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
-                           dh_deta, d2h_deta2, u1, u2, u3, P):
+def accelerations_sc_lanes(
+    s1,
+    c1,
+    s12,
+    c12,
+    st,
+    ct,
+    sl,
+    cl,
+    dq1,
+    dq2,
+    dqt,
+    dql,
+    h_s,
+    lp,
+    dlp_dh,
+    d2lp_dh2,
+    pouring,
+    dh_deta,
+    d2h_deta2,
+    u1,
+    u2,
+    u3,
+    P,
+):
     """:func:`accelerations_sc` (the same numbers) with the branch-free solve, for loops over envs."""
     (M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4, dh) = _system(
-        s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
-        dh_deta, d2h_deta2, u1, u2, u3, P)
-    ddq1, ddq2, ddqt, ddql = _solve_rank1_select(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4,
-                                                 beta, r1, r2, r3, r4)
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        u1,
+        u2,
+        u3,
+        P,
+    )
+    ddq1, ddq2, ddqt, ddql = _solve_rank1_select(
+        M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4
+    )
     return ddq1, ddq2, ddqt, ddql, dh
 
 
@@ -235,9 +371,33 @@ def accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, 
     and its reaction on the tank.
     """
     s1, c1, s12, c12, st, ct, sl, cl, lp, dlp_dh, d2lp_dh2, dh_deta, d2h_deta2 = stage_geometry(
-        q1, q2, qt, ql, h_s, pouring, P)
-    return accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh, d2lp_dh2, pouring,
-                            dh_deta, d2h_deta2, u1, u2, u3, P)
+        q1, q2, qt, ql, h_s, pouring, P
+    )
+    return accelerations_sc(
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        u1,
+        u2,
+        u3,
+        P,
+    )
 
 
 @njit(cache=True)

@@ -47,7 +47,9 @@ class PourParams:
     h_t: float = _f(0.17, "height of the tank [m]")
     h_s0: float = _f(0.14, "initial liquid level [m]")
     m_p0: float = _f(2.744, "initial liquid (pendulum) mass [kg]")
-    l_p0: float = _f(0.0442, "initial pendulum length as printed in Table 1 [m]; the model uses l_p(h_s0) of eq. (3), 0.0447 m")
+    l_p0: float = _f(
+        0.0442, "initial pendulum length as printed in Table 1 [m]; the model uses l_p(h_s0) of eq. (3), 0.0447 m"
+    )
     c: float = _f(1.88, "liquid's equivalent viscosity coefficient [N s/m]", lo_open=False)
     g: float = _f(9.81, "gravitational acceleration [m/s^2]")
 
@@ -110,8 +112,9 @@ class PourParams:
         return float(critical_angle(h_s, self.R, self.h_t))
 
 
-_FIELDS = tuple((f.name, f.metadata["lo"], f.metadata["lo_open"], f.metadata["doc"])
-                for f in dataclasses.fields(PourParams))
+_FIELDS = tuple(
+    (f.name, f.metadata["lo"], f.metadata["lo_open"], f.metadata["doc"]) for f in dataclasses.fields(PourParams)
+)
 """(name, lower bound, bound open, doc) of every field, once (validation runs at every scenario reset)."""
 
 

@@ -77,5 +77,7 @@ def _info_dicts(v: PourVectorEnv) -> list[dict]:
     keys = [k for k in infos if not k.startswith("_") and k != "reward_terms"]
     terms = infos["reward_terms"]
     names = [k for k in terms if not k.startswith("_")]
-    return [{**{k: infos[k][i].item() for k in keys}, "reward_terms": {n: float(terms[n][i]) for n in names}}
-            for i in range(v.num_envs)]
+    return [
+        {**{k: infos[k][i].item() for k in keys}, "reward_terms": {n: float(terms[n][i]) for n in names}}
+        for i in range(v.num_envs)
+    ]

@@ -37,18 +37,38 @@ from pour_env.params import PAPER, PourParams
 PAPER_TARGET_MASS = PAPER.m_p0 - PAPER.m_p0 / PAPER.h_s0 * PAPER.rim_level(1.5 * PAPER.eta_c0)
 """The outflow of the paper's command q_dt = -1.5 eta_c0: 0.3655 kg."""
 
-PAPER_VALUES = {"target_mass": PAPER_TARGET_MASS, "h_s0": PAPER.h_s0, "c_scale": 1.0, "m_t_scale": 1.0,
-                "R_scale": 1.0, "dq_t0": -math.pi / 12, "dq_l0": -math.pi / 16}
+PAPER_VALUES = {
+    "target_mass": PAPER_TARGET_MASS,
+    "h_s0": PAPER.h_s0,
+    "c_scale": 1.0,
+    "m_t_scale": 1.0,
+    "R_scale": 1.0,
+    "dq_t0": -math.pi / 12,
+    "dq_l0": -math.pi / 16,
+}
 """The paper's Section 4 scenario in scenario keys."""
 
-DEFAULT_RANGES = {"target_mass": (0.15, 0.8), "h_s0": (0.12, 0.15), "c_scale": (0.5, 2.0),
-                  "m_t_scale": (0.8, 1.2), "dq_t0": (-math.pi / 8, 0.0), "dq_l0": (-math.pi / 8, math.pi / 8)}
+DEFAULT_RANGES = {
+    "target_mass": (0.15, 0.8),
+    "h_s0": (0.12, 0.15),
+    "c_scale": (0.5, 2.0),
+    "m_t_scale": (0.8, 1.2),
+    "dq_t0": (-math.pi / 8, 0.0),
+    "dq_l0": (-math.pi / 8, math.pi / 8),
+}
 """The default randomisation. The tank width is left out: it changes the rim geometry, hence the
 angle that pours a given mass, and without a load cell no controller can tell (the width
 mismatch scenarios of the comparison measure that on purpose)."""
 KEYS = ("target_mass", "h_s0", "c_scale", "m_t_scale", "R_scale", "dq_t0", "dq_l0")
-VALID = {"target_mass": (1e-3, math.inf), "h_s0": (1e-3, math.inf), "c_scale": (0.0, math.inf),
-         "m_t_scale": (1e-3, math.inf), "R_scale": (1e-3, math.inf), "dq_t0": (-5.0, 5.0), "dq_l0": (-5.0, 5.0)}
+VALID = {
+    "target_mass": (1e-3, math.inf),
+    "h_s0": (1e-3, math.inf),
+    "c_scale": (0.0, math.inf),
+    "m_t_scale": (1e-3, math.inf),
+    "R_scale": (1e-3, math.inf),
+    "dq_t0": (-5.0, 5.0),
+    "dq_l0": (-5.0, 5.0),
+}
 """Allowed values of each key (a target must also be less than the liquid in the tank)."""
 
 
@@ -112,13 +132,16 @@ def build(values: dict, base: PourParams = PAPER) -> Scenario:
     m_p0 = base.m_p0 if v["h_s0"] == base.h_s0 else base.m_p0 * v["h_s0"] / base.h_s0  # same liquid, its level
     try:
         nominal = base.replace(h_s0=v["h_s0"], m_p0=m_p0)
-        plant = nominal.replace(c=base.c * v["c_scale"], m_t=base.m_t * v["m_t_scale"], R=base.R * v["R_scale"],
-                                m_p0=m_p0 * v["R_scale"])
+        plant = nominal.replace(
+            c=base.c * v["c_scale"], m_t=base.m_t * v["m_t_scale"], R=base.R * v["R_scale"], m_p0=m_p0 * v["R_scale"]
+        )
     except ValueError as e:
         raise ValueError(f"scenario {values}: {e}") from None
     if not v["target_mass"] < 0.95 * min(nominal.m_p0, plant.m_p0):
-        raise ValueError(f"scenario: target_mass = {v['target_mass']!r} kg must be below 95% of the liquid in the "
-                         f"tank ({0.95 * min(nominal.m_p0, plant.m_p0):.4g} kg)")
+        raise ValueError(
+            f"scenario: target_mass = {v['target_mass']!r} kg must be below 95% of the liquid in the "
+            f"tank ({0.95 * min(nominal.m_p0, plant.m_p0):.4g} kg)"
+        )
     q_dt = tank_angle_for_mass(v["target_mass"], nominal)
     x0 = sim.initial_state(plant, dq=(0.0, 0.0, v["dq_t0"], v["dq_l0"]))
     rows = (plant.as_array(), nominal.as_array(), sim.controller_row(nominal, q_dt, (0.0, 0.0, 0.0)))
@@ -147,18 +170,36 @@ class Suite:
     obs_noise: float = 0.0
 
 
-SUITE = {s.name: s for s in [
-    Suite("paper", "the paper's Section 4 scenario (deterministic)", {"randomize": None}),
-    Suite("targets", "poured-mass targets 0.15-0.8 kg, otherwise the paper's plant",
-          {"randomize": {"target_mass": (0.15, 0.8)}}),
-    Suite("viscosity", "plant viscosity c x0.5-x2 (controllers designed on the nominal c)",
-          {"randomize": {"c_scale": (0.5, 2.0)}}),
-    Suite("level", "initial level 0.12-0.15 m (known to the controller)", {"randomize": {"h_s0": (0.12, 0.15)}}),
-    Suite("tank_mass", "plant tank mass +-20% (unknown to the controller)", {"randomize": {"m_t_scale": (0.8, 1.2)}}),
-    Suite("tank_width", "plant tank width +-10% (changes the rim geometry; unknown to the controller)",
-          {"randomize": {"R_scale": (0.9, 1.1)}}),
-    Suite("sensor_noise", "the default distribution with 0.005 rad (rad/s) Gaussian noise on every angle and rate sensor",
-          {"randomize": "default"}, obs_noise=0.005),
-    Suite("default", "the default randomisation (the agents' training distribution)", {"randomize": "default"}),
-]}
+SUITE = {
+    s.name: s
+    for s in [
+        Suite("paper", "the paper's Section 4 scenario (deterministic)", {"randomize": None}),
+        Suite(
+            "targets",
+            "poured-mass targets 0.15-0.8 kg, otherwise the paper's plant",
+            {"randomize": {"target_mass": (0.15, 0.8)}},
+        ),
+        Suite(
+            "viscosity",
+            "plant viscosity c x0.5-x2 (controllers designed on the nominal c)",
+            {"randomize": {"c_scale": (0.5, 2.0)}},
+        ),
+        Suite("level", "initial level 0.12-0.15 m (known to the controller)", {"randomize": {"h_s0": (0.12, 0.15)}}),
+        Suite(
+            "tank_mass", "plant tank mass +-20% (unknown to the controller)", {"randomize": {"m_t_scale": (0.8, 1.2)}}
+        ),
+        Suite(
+            "tank_width",
+            "plant tank width +-10% (changes the rim geometry; unknown to the controller)",
+            {"randomize": {"R_scale": (0.9, 1.1)}},
+        ),
+        Suite(
+            "sensor_noise",
+            "the default distribution with 0.005 rad (rad/s) Gaussian noise on every angle and rate sensor",
+            {"randomize": "default"},
+            obs_noise=0.005,
+        ),
+        Suite("default", "the default randomisation (the agents' training distribution)", {"randomize": "default"}),
+    ]
+}
 """The comparison's scenario suite (``pour compare --scenarios``)."""

@@ -88,26 +88,132 @@ def _control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_h
 
 
 @njit(**INLINED)
-def _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
-            pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c):
+def _rhs_sc(
+    s1,
+    c1,
+    s12,
+    c12,
+    st,
+    ct,
+    sl,
+    cl,
+    q1,
+    q2,
+    qt,
+    dq1,
+    dq2,
+    dqt,
+    dql,
+    z,
+    h_s,
+    lp,
+    dlp_dh,
+    d2lp_dh2,
+    pouring,
+    dh_deta,
+    d2h_deta2,
+    w3_hold,
+    control,
+    K,
+    P,
+    Pc,
+    lp0c,
+):
     """:func:`closed_loop_rhs` from the sines and cosines of q1, q1 + q2, q_t, q_l, the plant's
     l_p(h_s) with its derivatives, the rim's dh/deta, d2h/deta2 (used while pouring) and the controller's
     l_p(h_s0) [m] ``lp0c``: the model terms are evaluated without a trig call of their own."""
-    u1, u2, u3, dz = _control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K,
-                                     Pc, lp0c)
-    a1, a2, a3, a4, dh = accelerations_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp, dlp_dh,
-                                          d2lp_dh2, pouring, dh_deta, d2h_deta2, u1, u2, u3, P)
+    u1, u2, u3, dz = _control_forces(
+        s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K, Pc, lp0c
+    )
+    a1, a2, a3, a4, dh = accelerations_sc(
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        u1,
+        u2,
+        u3,
+        P,
+    )
     return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
 
 
 @njit(**INLINED)
-def _rhs_lanes(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
-               pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c):
+def _rhs_lanes(
+    s1,
+    c1,
+    s12,
+    c12,
+    st,
+    ct,
+    sl,
+    cl,
+    q1,
+    q2,
+    qt,
+    dq1,
+    dq2,
+    dqt,
+    dql,
+    z,
+    h_s,
+    lp,
+    dlp_dh,
+    d2lp_dh2,
+    pouring,
+    dh_deta,
+    d2h_deta2,
+    w3_hold,
+    control,
+    K,
+    P,
+    Pc,
+    lp0c,
+):
     """:func:`_rhs_sc` (the same numbers) with the branch-free solve, for the lane loops."""
-    u1, u2, u3, dz = _control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K,
-                                     Pc, lp0c)
-    a1, a2, a3, a4, dh = accelerations_sc_lanes(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, h_s, lp,
-                                                dlp_dh, d2lp_dh2, pouring, dh_deta, d2h_deta2, u1, u2, u3, P)
+    u1, u2, u3, dz = _control_forces(
+        s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K, Pc, lp0c
+    )
+    a1, a2, a3, a4, dh = accelerations_sc_lanes(
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        u1,
+        u2,
+        u3,
+        P,
+    )
     return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
 
 
@@ -119,10 +225,40 @@ def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, control
     Returns the 8 state rates, dz/dt, u3^2 and the level rate dh_s/dt [m/s].
     """
     s1, c1, s12, c12, st, ct, sl, cl, lp, dlp_dh, d2lp_dh2, dh_deta, d2h_deta2 = stage_geometry(
-        q1, q2, qt, ql, h_s, pouring, P)
+        q1, q2, qt, ql, h_s, pouring, P
+    )
     lp0c = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
-    return _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
-                   pouring, dh_deta, d2h_deta2, w3_hold, control, K, P, Pc, lp0c)
+    return _rhs_sc(
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        q1,
+        q2,
+        qt,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        z,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        w3_hold,
+        control,
+        K,
+        P,
+        Pc,
+        lp0c,
+    )
 
 
 @njit(**INLINED)
@@ -155,8 +291,37 @@ def _stage(x, c, k, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
     sl, cl = sincos(ql)
     rim, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
     pouring, h_s, lp, dlp_dh, d2lp_dh2 = _outflow_mode(dql, dqt, rim, h_prev, P[I_RT], lp_prev)
-    r = _rhs_sc(s1, c1, s12, c12, st, ct, sl, cl, q1, q2, qt, dq1, dq2, dqt, dql, z, h_s, lp, dlp_dh, d2lp_dh2,
-                pouring, dh_deta, d2h_deta2, w3, control, K, P, Pc, lp0c)
+    r = _rhs_sc(
+        s1,
+        c1,
+        s12,
+        c12,
+        st,
+        ct,
+        sl,
+        cl,
+        q1,
+        q2,
+        qt,
+        dq1,
+        dq2,
+        dqt,
+        dql,
+        z,
+        h_s,
+        lp,
+        dlp_dh,
+        d2lp_dh2,
+        pouring,
+        dh_deta,
+        d2h_deta2,
+        w3,
+        control,
+        K,
+        P,
+        Pc,
+        lp0c,
+    )
     return r[:10]
 
 
@@ -241,8 +406,20 @@ def rk4_substep(X, i, h, w3, control, K, P, Pc):
     """Advance env i by one RK4 step of h [s] (K, P, Pc: env i's rows), then apply the outflow ratchet
     to h_s (at the step's end, or at eta's peak inside the step, located on the cubic Hermite interpolant)."""
     lp0c = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
-    _store(X, i, _rk4(to_fixed_tuple(X[i], N_STATE), h, w3, control, to_fixed_tuple(K, N_CTRL),
-                      to_fixed_tuple(P, N_PARAMS), to_fixed_tuple(Pc, N_PARAMS), lp0c))
+    _store(
+        X,
+        i,
+        _rk4(
+            to_fixed_tuple(X[i], N_STATE),
+            h,
+            w3,
+            control,
+            to_fixed_tuple(K, N_CTRL),
+            to_fixed_tuple(P, N_PARAMS),
+            to_fixed_tuple(Pc, N_PARAMS),
+            lp0c,
+        ),
+    )
 
 
 @njit(**KERNEL)
@@ -291,25 +468,62 @@ assert N_PARAMS == 19 and N_CTRL == 9 and N_STATE == 11, "update _params_at, _ct
 def _params_at(W, r, j):
     o = r * LANES + j
     L = LANES
-    return (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
-            W[o + 8 * L], W[o + 9 * L], W[o + 10 * L], W[o + 11 * L], W[o + 12 * L], W[o + 13 * L], W[o + 14 * L],
-            W[o + 15 * L], W[o + 16 * L], W[o + 17 * L], W[o + 18 * L])
+    return (
+        W[o],
+        W[o + L],
+        W[o + 2 * L],
+        W[o + 3 * L],
+        W[o + 4 * L],
+        W[o + 5 * L],
+        W[o + 6 * L],
+        W[o + 7 * L],
+        W[o + 8 * L],
+        W[o + 9 * L],
+        W[o + 10 * L],
+        W[o + 11 * L],
+        W[o + 12 * L],
+        W[o + 13 * L],
+        W[o + 14 * L],
+        W[o + 15 * L],
+        W[o + 16 * L],
+        W[o + 17 * L],
+        W[o + 18 * L],
+    )
 
 
 @njit(**INLINED)
 def _ctrl_at(W, r, j):
     o = r * LANES + j
     L = LANES
-    return (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
-            W[o + 8 * L])
+    return (
+        W[o],
+        W[o + L],
+        W[o + 2 * L],
+        W[o + 3 * L],
+        W[o + 4 * L],
+        W[o + 5 * L],
+        W[o + 6 * L],
+        W[o + 7 * L],
+        W[o + 8 * L],
+    )
 
 
 @njit(**INLINED)
 def _rates_at(W, r, j):
     o = r * LANES + j
     L = LANES
-    return (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
-            W[o + 8 * L], W[o + 9 * L])
+    return (
+        W[o],
+        W[o + L],
+        W[o + 2 * L],
+        W[o + 3 * L],
+        W[o + 4 * L],
+        W[o + 5 * L],
+        W[o + 6 * L],
+        W[o + 7 * L],
+        W[o + 8 * L],
+        W[o + 9 * L],
+    )
 
 
 @njit(**KERNEL)
@@ -375,8 +589,7 @@ def _lanes_stage_state(W, c, h):
         s12, c12 = sincos(q1 + q2)
         st, ct = sincos(qt)
         sl, cl = sincos(ql)
-        rim, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, W[(R_P + I_RT) * LANES + j],
-                                               W[(R_P + I_HT) * LANES + j])
+        rim, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, W[(R_P + I_RT) * LANES + j], W[(R_P + I_HT) * LANES + j])
         W[R_S * LANES + j] = q1
         W[(R_S + 1) * LANES + j] = q2
         W[(R_S + 2) * LANES + j] = qt
@@ -404,10 +617,13 @@ def _lanes_outflow(W):
     """Lane by lane: the stage's outflow mode (a tanh for l_p(h_s) while the level drops)."""
     for j in range(LANES):
         pouring, h_s, lp, dlp_dh, d2lp_dh2 = _outflow_mode(
-            W[(R_S + 7) * LANES + j], W[(R_S + 6) * LANES + j], W[(R_S + S_RIM) * LANES + j],
-            W[(R_X + HS) * LANES + j], W[(R_P + I_RT) * LANES + j],
-            (W[(R_L + L_LPPREV) * LANES + j], W[(R_L + L_LPPREV + 1) * LANES + j],
-             W[(R_L + L_LPPREV + 2) * LANES + j]))
+            W[(R_S + 7) * LANES + j],
+            W[(R_S + 6) * LANES + j],
+            W[(R_S + S_RIM) * LANES + j],
+            W[(R_X + HS) * LANES + j],
+            W[(R_P + I_RT) * LANES + j],
+            (W[(R_L + L_LPPREV) * LANES + j], W[(R_L + L_LPPREV + 1) * LANES + j], W[(R_L + L_LPPREV + 2) * LANES + j]),
+        )
         W[(R_L + L_HS) * LANES + j] = h_s
         W[(R_L + L_LP) * LANES + j] = lp
         W[(R_L + L_LP + 1) * LANES + j] = dlp_dh
@@ -423,14 +639,37 @@ def _lanes_rates(W, control):
     for j in range(LANES):
         o = R_S * L + j  # the stage's state (9 rows), then its trig (8 rows)
         t = o + S_TRIG * L
-        r = _rhs_lanes(W[t], W[t + L], W[t + 2 * L], W[t + 3 * L], W[t + 4 * L], W[t + 5 * L], W[t + 6 * L],
-                       W[t + 7 * L], W[o], W[o + L], W[o + 2 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L],
-                       W[o + 7 * L], W[o + 8 * L],
-                       W[(R_L + L_HS) * L + j], W[(R_L + L_LP) * L + j], W[(R_L + L_LP + 1) * L + j],
-                       W[(R_L + L_LP + 2) * L + j], W[(R_L + L_POUR) * L + j] != 0.0,
-                       W[(R_S + S_RIM + 1) * L + j], W[(R_S + S_RIM + 2) * L + j],
-                       W[(R_P + P_W3) * L + j], control, _ctrl_at(W, R_P + P_K, j), _params_at(W, R_P, j),
-                       _params_at(W, R_P + P_PC, j), W[(R_P + P_LP0C) * L + j])
+        r = _rhs_lanes(
+            W[t],
+            W[t + L],
+            W[t + 2 * L],
+            W[t + 3 * L],
+            W[t + 4 * L],
+            W[t + 5 * L],
+            W[t + 6 * L],
+            W[t + 7 * L],
+            W[o],
+            W[o + L],
+            W[o + 2 * L],
+            W[o + 4 * L],
+            W[o + 5 * L],
+            W[o + 6 * L],
+            W[o + 7 * L],
+            W[o + 8 * L],
+            W[(R_L + L_HS) * L + j],
+            W[(R_L + L_LP) * L + j],
+            W[(R_L + L_LP + 1) * L + j],
+            W[(R_L + L_LP + 2) * L + j],
+            W[(R_L + L_POUR) * L + j] != 0.0,
+            W[(R_S + S_RIM + 1) * L + j],
+            W[(R_S + S_RIM + 2) * L + j],
+            W[(R_P + P_W3) * L + j],
+            control,
+            _ctrl_at(W, R_P + P_K, j),
+            _params_at(W, R_P, j),
+            _params_at(W, R_P + P_PC, j),
+            W[(R_P + P_LP0C) * L + j],
+        )
         for q in range(10):
             W[(rk + q) * LANES + j] = r[q]
 
@@ -441,11 +680,30 @@ def _lanes_finish(W, h):
     L = LANES
     for j in range(LANES):
         o = R_X * L + j
-        x = (W[o], W[o + L], W[o + 2 * L], W[o + 3 * L], W[o + 4 * L], W[o + 5 * L], W[o + 6 * L], W[o + 7 * L],
-             W[o + 8 * L], W[o + 9 * L], W[o + 10 * L])
+        x = (
+            W[o],
+            W[o + L],
+            W[o + 2 * L],
+            W[o + 3 * L],
+            W[o + 4 * L],
+            W[o + 5 * L],
+            W[o + 6 * L],
+            W[o + 7 * L],
+            W[o + 8 * L],
+            W[o + 9 * L],
+            W[o + 10 * L],
+        )
         k = R_K + K_STAGES
-        y = _rk4_finish(x, _rates_at(W, k, j), _rates_at(W, k + 10, j), _rates_at(W, k + 20, j),
-                        _rates_at(W, k + 30, j), h, W[(R_P + I_RT) * L + j], W[(R_P + I_HT) * L + j])
+        y = _rk4_finish(
+            x,
+            _rates_at(W, k, j),
+            _rates_at(W, k + 10, j),
+            _rates_at(W, k + 20, j),
+            _rates_at(W, k + 30, j),
+            h,
+            W[(R_P + I_RT) * L + j],
+            W[(R_P + I_HT) * L + j],
+        )
         for r in range(N_STATE):
             W[o + r * L] = y[r]
 
@@ -542,8 +800,16 @@ def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
         X[i, Z] += dt * e
 
 
-def simulate(p: PourParams, x0, K, t_end: float, dt: float = 0.01, n_sub: int = 4, pid: str = "continuous",
-             p_ctrl: PourParams | None = None) -> Trajectory:
+def simulate(
+    p: PourParams,
+    x0,
+    K,
+    t_end: float,
+    dt: float = 0.01,
+    n_sub: int = 4,
+    pid: str = "continuous",
+    p_ctrl: PourParams | None = None,
+) -> Trajectory:
     """The closed loop (8)+(9) on the fast integrator, sampled every dt [s] up to t_end [s].
 
     ``pid="continuous"`` integrates the PID with the plant (the paper's setting);
@@ -575,8 +841,9 @@ def simulate(p: PourParams, x0, K, t_end: float, dt: float = 0.01, n_sub: int = 
 # Building states and controller rows ------------------------------------------------
 
 
-def initial_state(p: PourParams, q=(math.pi / 2, -math.pi / 2, None, 0.0),
-                  dq=(0.0, 0.0, -math.pi / 12, -math.pi / 16)) -> np.ndarray:
+def initial_state(
+    p: PourParams, q=(math.pi / 2, -math.pi / 2, None, 0.0), dq=(0.0, 0.0, -math.pi / 12, -math.pi / 16)
+) -> np.ndarray:
     """A state row; defaults are the paper's Section 4 (q_t = -eta_c0, liquid already outpouring)."""
     q = list(q)
     if q[2] is None:
@@ -586,13 +853,16 @@ def initial_state(p: PourParams, q=(math.pi / 2, -math.pi / 2, None, 0.0),
     return x
 
 
-def controller_row(p_nominal: PourParams, qdt: float, gains=(0.0, 0.0, 0.0), k1=None, k2=None,
-                   qd=(math.pi / 2, -math.pi / 2)) -> np.ndarray:
+def controller_row(
+    p_nominal: PourParams, qdt: float, gains=(0.0, 0.0, 0.0), k1=None, k2=None, qd=(math.pi / 2, -math.pi / 2)
+) -> np.ndarray:
     """A controller row for constant commands (q_d1, q_d2, q_dt) [rad] and PID gains (f1, f2, f3)."""
     from pour_env.control import K1, K2, operating_point_w3
 
-    return np.array([K1 if k1 is None else k1, K2 if k2 is None else k2, qd[0], qd[1], qdt,
-                     operating_point_w3(p_nominal), *gains], dtype=np.float64)
+    return np.array(
+        [K1 if k1 is None else k1, K2 if k2 is None else k2, qd[0], qd[1], qdt, operating_point_w3(p_nominal), *gains],
+        dtype=np.float64,
+    )
 
 
 # Reference solver --------------------------------------------------------------------
@@ -610,8 +880,21 @@ class Trajectory:
     """Times [s] at which the outflow mode switched."""
 
 
-def reference_solve(p: PourParams, x0, t_end: float, K=None, w3=0.0, control=CONTINUOUS_PID, p_ctrl=None,
-                    outflow=True, torques=None, t_eval=None, rtol=1e-11, atol=1e-12, max_step=0.01) -> Trajectory:
+def reference_solve(
+    p: PourParams,
+    x0,
+    t_end: float,
+    K=None,
+    w3=0.0,
+    control=CONTINUOUS_PID,
+    p_ctrl=None,
+    outflow=True,
+    torques=None,
+    t_eval=None,
+    rtol=1e-11,
+    atol=1e-12,
+    max_step=0.01,
+) -> Trajectory:
     """Integrate the closed loop with DOP853, locating every outflow switch as an event.
 
     h_s is a state integrated by eq. (6) (not the ratchet), so comparing the two
@@ -649,8 +932,18 @@ def reference_solve(p: PourParams, x0, t_end: float, K=None, w3=0.0, control=CON
     while True:
         events = [eta_rate if pouring else rim_gap] if outflow else None
         te = None if t_eval is None else t_eval[(t_eval > t0) & (t_eval <= t_end)]
-        sol = solve_ivp(rhs, (t0, t_end), y, method="DOP853", rtol=rtol, atol=atol, max_step=max_step,
-                        events=events, args=(pouring,), t_eval=te)
+        sol = solve_ivp(
+            rhs,
+            (t0, t_end),
+            y,
+            method="DOP853",
+            rtol=rtol,
+            atol=atol,
+            max_step=max_step,
+            events=events,
+            args=(pouring,),
+            t_eval=te,
+        )
         if not sol.success and sol.status != 1:
             raise RuntimeError(f"reference solver failed at t = {sol.t[-1]:.6g} s: {sol.message}")
         keep = slice(1, None) if t_eval is None else slice(None)

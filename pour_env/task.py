@@ -59,8 +59,24 @@ from pour_env.sim import (
 )
 
 N_TASK = 16
-(T_TARGET, T_TOL, T_W_MASS, T_W_SLOSH, T_W_TIME, T_W_SUCCESS, T_W_FAILURE, T_QL_REF,
- T_FLOW_TOL, T_RATE_TOL, T_QL_TOL, T_DT, T_NSUB, T_REPEAT, T_EPISODE_TIME, T_W_EXCESS) = range(N_TASK)
+(
+    T_TARGET,
+    T_TOL,
+    T_W_MASS,
+    T_W_SLOSH,
+    T_W_TIME,
+    T_W_SUCCESS,
+    T_W_FAILURE,
+    T_QL_REF,
+    T_FLOW_TOL,
+    T_RATE_TOL,
+    T_QL_TOL,
+    T_DT,
+    T_NSUB,
+    T_REPEAT,
+    T_EPISODE_TIME,
+    T_W_EXCESS,
+) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Episode status codes returned by :func:`control_step`."""
@@ -87,8 +103,13 @@ def _in_domain(X, i, h_s0, R, h_t):
     # critical_angle > 0, so only a back-tilted surface (eta < 0) can be over the back rim
     if eta >= 0.5 * math.pi - 1e-3 or (eta < 0.0 and eta <= -critical_angle(h, R, h_t)):
         return False  # tank emptied sideways, or liquid over the back rim
-    return abs(X[i, QL]) < QL_MAX and abs(X[i, DQT]) < 50.0 and abs(X[i, DQL]) < 200.0 \
-        and abs(X[i, DQ1]) < 50.0 and abs(X[i, DQ2]) < 50.0
+    return (
+        abs(X[i, QL]) < QL_MAX
+        and abs(X[i, DQT]) < 50.0
+        and abs(X[i, DQL]) < 200.0
+        and abs(X[i, DQ1]) < 50.0
+        and abs(X[i, DQ2]) < 50.0
+    )
 
 
 @njit(cache=True)
@@ -129,8 +150,13 @@ def _score(X, i, before, P, TASK):
         return OVERPOUR, mass, excess, slosh, time, 0.0, -TASK[i, T_W_FAILURE]
     flow = P[i, I_MP0] / P[i, I_HS0] * (before[HS] - X[i, HS]) / step_time
     tol = TASK[i, T_QL_TOL]
-    if (abs(err) <= TASK[i, T_TOL] and flow <= TASK[i, T_FLOW_TOL] and abs(X[i, DQT]) <= TASK[i, T_RATE_TOL]
-            and abs(X[i, QL]) <= tol and abs(X[i, DQL]) <= 5.0 * tol):
+    if (
+        abs(err) <= TASK[i, T_TOL]
+        and flow <= TASK[i, T_FLOW_TOL]
+        and abs(X[i, DQT]) <= TASK[i, T_RATE_TOL]
+        and abs(X[i, QL]) <= tol
+        and abs(X[i, DQL]) <= 5.0 * tol
+    ):
         return SUCCESS, mass, excess, slosh, time, TASK[i, T_W_SUCCESS], 0.0
     return RUNNING, mass, excess, slosh, time, 0.0, 0.0
 
@@ -171,8 +197,11 @@ def pid_step(X, i, K, P, Pc, TASK, terms, w3_lo, w3_hi):
 def _same_timing(TASK, lo, hi):
     """Whether envs lo..hi-1 share control period, substeps and frame skip (so they can share lanes)."""
     for i in range(lo + 1, hi):
-        if TASK[i, T_DT] != TASK[lo, T_DT] or TASK[i, T_NSUB] != TASK[lo, T_NSUB] \
-                or TASK[i, T_REPEAT] != TASK[lo, T_REPEAT]:
+        if (
+            TASK[i, T_DT] != TASK[lo, T_DT]
+            or TASK[i, T_NSUB] != TASK[lo, T_NSUB]
+            or TASK[i, T_REPEAT] != TASK[lo, T_REPEAT]
+        ):
             return False
     return True
 
@@ -337,12 +366,18 @@ def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
 def summary_dict(row, step_time: float) -> dict:
     """The pid_gains episode summary as ``info`` entries (SI units)."""
     status = int(row[S_STATUS])
-    return {"episode_return": float(row[S_RETURN]), "steps": int(row[S_STEPS]),
-            "episode_time": float(row[S_STEPS] * step_time), "final_poured_mass": float(row[S_POURED]),
-            "q_l_abs_max": float(row[S_QL_MAX]), "control_effort": float(row[S_EFFORT]),
-            "outflow_interruptions": int(row[S_INTERRUPTIONS]), "eta_dot_min": float(row[S_ETA_DOT_MIN]),
-            "success": status == SUCCESS,
-            "episode_reward_terms": dict(zip(TERM_NAMES, (float(v) for v in row[S_TERMS:S_TERMS + N_TERMS])))}
+    return {
+        "episode_return": float(row[S_RETURN]),
+        "steps": int(row[S_STEPS]),
+        "episode_time": float(row[S_STEPS] * step_time),
+        "final_poured_mass": float(row[S_POURED]),
+        "q_l_abs_max": float(row[S_QL_MAX]),
+        "control_effort": float(row[S_EFFORT]),
+        "outflow_interruptions": int(row[S_INTERRUPTIONS]),
+        "eta_dot_min": float(row[S_ETA_DOT_MIN]),
+        "success": status == SUCCESS,
+        "episode_reward_terms": dict(zip(TERM_NAMES, (float(v) for v in row[S_TERMS : S_TERMS + N_TERMS]))),
+    }
 
 
 # Observations and actions, shared by the scalar and the vector env ---------------------
@@ -453,8 +488,7 @@ def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, sc
 
 
 @njit(**KERNEL)
-def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
-                   lo, hi, W):
+def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, W):
     """w3-mode agent step of envs lo..hi-1, LANES at a time where they share their timing (the same numbers
     as one env at a time: :func:`act_w3` then :func:`observe`)."""
     if hi - lo < LANES_MIN or not _same_timing(TASK, lo, hi):
@@ -480,8 +514,27 @@ def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scal
 @njit(**KERNEL)
 def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     """w3-mode agent step of every env (rows), writing status, reward terms and observations."""
-    _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
-                   0, X.shape[0], lanes_new())
+    _step_w3_range(
+        actions,
+        X,
+        K,
+        P,
+        Pc,
+        TASK,
+        E,
+        terms,
+        status,
+        obs,
+        mode,
+        scale,
+        low,
+        high,
+        w3_lo,
+        w3_hi,
+        0,
+        X.shape[0],
+        lanes_new(),
+    )
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -491,8 +544,9 @@ def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mo
     n_chunks = lane_chunks(n, MAX_CHUNKS)
     for c in prange(n_chunks):
         lo, hi = lane_chunk(n, c, n_chunks)
-        _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi,
-                       lo, hi, lanes_new())
+        _step_w3_range(
+            actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, lanes_new()
+        )
 
 
 @njit(cache=True)
@@ -503,5 +557,13 @@ def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, h
     status = act_w3(X, 0, action, K, P, Pc, TASK, E, terms[0], w3_lo, w3_hi)
     _observe(X, 0, K, P, Pc, TASK, E, mode, scale, low, high, obs, 0)
     reward = terms[0, 0] + terms[0, 1] + terms[0, 2] + terms[0, 3] + terms[0, 4] + terms[0, 5]
-    return (status, reward, poured_mass(X, 0, P[0]), X[0, HS], X[0, QL] - X[0, QT], X[0, QL], E[0, E_TIME],
-            X[0, HS] < h_before)
+    return (
+        status,
+        reward,
+        poured_mass(X, 0, P[0]),
+        X[0, HS],
+        X[0, QL] - X[0, QT],
+        X[0, QL],
+        E[0, E_TIME],
+        X[0, HS] < h_before,
+    )

@@ -23,7 +23,6 @@ PARALLEL_MIN_ENVS = 64
 """From this many envs on, the kernels run on all cores (numba prange); below, one thread is faster."""
 
 
-
 class PourVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`pour_env.env.PourEnv` (same arguments), batched.
 
@@ -35,12 +34,14 @@ class PourVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, render_mode: str | None = None,
-                 **kwargs: Any):
+    def __init__(
+        self, num_envs: int = 1, max_episode_steps: int | None = None, render_mode: str | None = None, **kwargs: Any
+    ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r}: must be an integer >= 1")
-        if max_episode_steps is not None and (not isinstance(max_episode_steps, (int, np.integer))
-                                              or max_episode_steps < 1):
+        if max_episode_steps is not None and (
+            not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1
+        ):
             raise ValueError(f"max_episode_steps = {max_episode_steps!r}: must be None or an integer >= 1")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode = {render_mode!r}: PourVectorEnv renders only 'rgb_array' (or None)")
@@ -117,8 +118,23 @@ class PourVectorEnv(VectorEnv):
         if self.env.action_mode == "w3":
             h_before = b.X[:, sim.HS].copy()
             kernel = task.step_w3_batch_parallel if self._parallel else task.step_w3_batch
-            kernel(a[:, 0], b.X, b.K, b.P, b.Pc, b.T, b.E, b.terms, b.status, b.obs, self.env._obs_code,
-                   self.env._obs_scale, self.env._obs_low, self.env._obs_high, *W3_RANGE)
+            kernel(
+                a[:, 0],
+                b.X,
+                b.K,
+                b.P,
+                b.Pc,
+                b.T,
+                b.E,
+                b.terms,
+                b.status,
+                b.obs,
+                self.env._obs_code,
+                self.env._obs_scale,
+                self.env._obs_low,
+                self.env._obs_high,
+                *W3_RANGE,
+            )
             b.outflowing[:] = b.X[:, sim.HS] < h_before
             rewards = b.terms.sum(axis=1)
             terminated = b.status != task.RUNNING
@@ -135,13 +151,13 @@ class PourVectorEnv(VectorEnv):
         """Run each env's current scenario to its end under the sampled PID with gains[i] = (f1, f2, f3);
         returns the episode returns and leaves the summaries in ``self.last_summaries``."""
         b, env = self.batch, self.env
-        b.K[:, sim.K_F1:sim.K_F3 + 1] = gains
+        b.K[:, sim.K_F1 : sim.K_F3 + 1] = gains
         n_steps = env.episode_steps
         X0 = b.X.copy()
         summaries = task.rollout_pid_batch(b.X, b.K, b.P, b.Pc, b.T, n_steps, *W3_RANGE)
         b.status[:] = summaries[:, task.S_STATUS].astype(np.int64)
         b.E[:, task.E_TIME] = summaries[:, task.S_STEPS] * env.step_time
-        b.terms[:] = summaries[:, task.S_TERMS:task.S_TERMS + task.N_TERMS]
+        b.terms[:] = summaries[:, task.S_TERMS : task.S_TERMS + task.N_TERMS]
         b.outflowing[:] = False
         for i in range(self.num_envs):
             b.observe(i)
@@ -166,10 +182,15 @@ class PourVectorEnv(VectorEnv):
         b = self.batch
         X = b.X
         values = {
-            "poured_mass": b.poured_all(), "target_mass": b.targets.copy(),
-            "h_s": X[:, sim.HS].copy(), "eta": X[:, sim.QL] - X[:, sim.QT], "q_l": X[:, sim.QL].copy(),
-            "outflowing": b.outflowing.copy(), "time": b.E[:, task.E_TIME].copy(),
-            "is_success": b.status == task.SUCCESS, "overpour": b.status == task.OVERPOUR,
+            "poured_mass": b.poured_all(),
+            "target_mass": b.targets.copy(),
+            "h_s": X[:, sim.HS].copy(),
+            "eta": X[:, sim.QL] - X[:, sim.QT],
+            "q_l": X[:, sim.QL].copy(),
+            "outflowing": b.outflowing.copy(),
+            "time": b.E[:, task.E_TIME].copy(),
+            "is_success": b.status == task.SUCCESS,
+            "overpour": b.status == task.OVERPOUR,
             "out_of_domain": b.status == task.OUT_OF_DOMAIN,
             "reward_terms": {name: b.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
         }
@@ -188,8 +209,10 @@ class PourVectorEnv(VectorEnv):
         if getattr(self, "_renderers", None) is None:
             self._renderers = [PourRenderer(s.plant, "rgb_array", self.metadata["render_fps"]) for s in self.scenarios]
         b = self.batch
-        return tuple(r.draw(b.X[i], float(b.targets[i]), b.poured(i), bool(b.outflowing[i]),
-                            float(b.E[i, task.E_TIME])) for i, r in enumerate(self._renderers))
+        return tuple(
+            r.draw(b.X[i], float(b.targets[i]), b.poured(i), bool(b.outflowing[i]), float(b.E[i, task.E_TIME]))
+            for i, r in enumerate(self._renderers)
+        )
 
     def close_extras(self, **kwargs):
         for r in getattr(self, "_renderers", None) or []:

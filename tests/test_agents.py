@@ -18,8 +18,18 @@ PRETRAINED = ROOT / "agents" / "pretrained"
 
 
 def _args(tmp_path, **kw):
-    return TrainArgs(**{"timesteps": 2048, "n_envs": 4, "out": str(tmp_path), "eval_freq": 1024,
-                        "eval_episodes": 2, "checkpoint_freq": 1024, "progress": False, **kw})
+    return TrainArgs(
+        **{
+            "timesteps": 2048,
+            "n_envs": 4,
+            "out": str(tmp_path),
+            "eval_freq": 1024,
+            "eval_episodes": 2,
+            "checkpoint_freq": 1024,
+            "progress": False,
+            **kw,
+        }
+    )
 
 
 def _params(run):
@@ -33,8 +43,15 @@ def test_train_writes_a_run_folder_and_never_overwrites_one(tmp_path):
     a = train(_args(tmp_path))
     b = train(_args(tmp_path))
     assert a != b and a.parent == b.parent == tmp_path
-    for name in ("model.zip", "vecnormalize.pkl", "config.yml", "args.yml", "train.yml", "evaluations.npz",
-                 "learning_curve.png"):
+    for name in (
+        "model.zip",
+        "vecnormalize.pkl",
+        "config.yml",
+        "args.yml",
+        "train.yml",
+        "evaluations.npz",
+        "learning_curve.png",
+    ):
         assert (a / name).exists(), name
     assert yaml.safe_load((a / "args.yml").read_text())["seed"] == 0
     assert yaml.safe_load((a / "config.yml").read_text())["env_kwargs"]["frame_skip"] == 5
@@ -98,8 +115,9 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     run = train(_args(tmp_path, config=str(cfg), timesteps=512))
     policy = NormalizedPolicy(run)
     assert policy.frame_stack == 3
-    venv = make_envs("w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3,
-                     stats=run / "vecnormalize.pkl")
+    venv = make_envs(
+        "w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3, stats=run / "vecnormalize.pkl"
+    )
     width = len(OBSERVATION_LAYOUTS[data["Pour-v0"]["env_kwargs"].get("observation", "measured")])
     assert venv.observation_space.shape == policy.model.observation_space.shape == (3 * width,)
     stacked = venv.reset()
@@ -128,10 +146,32 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
 
 def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path):
     pytest.importorskip("rl_zoo3")
-    out = subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "Pour-v0",
-                          "--gym-packages", "pour_env", "-conf", str(HYPERPARAMS), "-n", "1024",
-                          "--eval-freq", "-1", "-f", str(tmp_path), "--n-eval-envs", "1"],
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rl_zoo3.train",
+            "--algo",
+            "ppo",
+            "--env",
+            "Pour-v0",
+            "--gym-packages",
+            "pour_env",
+            "-conf",
+            str(HYPERPARAMS),
+            "-n",
+            "1024",
+            "--eval-freq",
+            "-1",
+            "-f",
+            str(tmp_path),
+            "--n-eval-envs",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert list(tmp_path.glob("ppo/Pour-v0_*/Pour-v0.zip"))
 
@@ -165,6 +205,7 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
     from baselines.policy import IDPIDPolicy
     from pour_env import evaluation
 
-    direct = evaluation.run_episodes(IDPIDPolicy(), range(evaluate.FIRST_SEED, evaluate.FIRST_SEED + 3),
-                                     {"randomize": "default"})
+    direct = evaluation.run_episodes(
+        IDPIDPolicy(), range(evaluate.FIRST_SEED, evaluate.FIRST_SEED + 3), {"randomize": "default"}
+    )
     assert res["paper"]["q_l_abs_max"]["mean"] == pytest.approx(direct.metrics["q_l_abs_max"].mean(), rel=1e-12)

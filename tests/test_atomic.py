@@ -27,16 +27,35 @@ from pour_env import files
 
 ENTRY = "import sys; from pour_env.cli import main; sys.exit(main())"
 # A child that handles Ctrl-C even when the test runner was started with SIGINT ignored (background jobs)
-SIGINT_ENTRY = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-                "from pour_env.cli import main; sys.exit(main())")
+SIGINT_ENTRY = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from pour_env.cli import main; sys.exit(main())"
+)
 OLD = b"the good old file\n" * 100
 TINY = {
-    "Pour-v0": {"n_envs": 2, "n_timesteps": 128, "policy": "MlpPolicy", "normalize": True, "n_steps": 32,
-                "batch_size": 64, "n_epochs": 1, "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
-                "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5}},
-    "PourGains-v0": {"n_envs": 2, "n_timesteps": 16, "policy": "MlpPolicy", "normalize": True, "n_steps": 8,
-                     "batch_size": 16, "n_epochs": 1, "gamma": 0.0, "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
-                     "env_kwargs": {"action_mode": "pid_gains", "randomize": "default", "episode_time": 3.0}},
+    "Pour-v0": {
+        "n_envs": 2,
+        "n_timesteps": 128,
+        "policy": "MlpPolicy",
+        "normalize": True,
+        "n_steps": 32,
+        "batch_size": 64,
+        "n_epochs": 1,
+        "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
+        "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5},
+    },
+    "PourGains-v0": {
+        "n_envs": 2,
+        "n_timesteps": 16,
+        "policy": "MlpPolicy",
+        "normalize": True,
+        "n_steps": 8,
+        "batch_size": 16,
+        "n_epochs": 1,
+        "gamma": 0.0,
+        "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
+        "env_kwargs": {"action_mode": "pid_gains", "randomize": "default", "episode_time": 3.0},
+    },
 }
 
 
@@ -134,10 +153,12 @@ def test_successful_write_replaces_and_has_open_permissions(old_file):
 
 def test_hard_kill_mid_write_keeps_the_old_file(old_file):
     """The process dies (os._exit: no finally, no cleanup) half-way through writing: the target is untouched."""
-    code = ("import os, sys; from pour_env.files import atomic_write\n"
-            "def w(tmp):\n"
-            "    f = open(tmp, 'wb'); f.write(b'half'); f.flush(); os._exit(9)\n"
-            "atomic_write(sys.argv[1], w)\n")
+    code = (
+        "import os, sys; from pour_env.files import atomic_write\n"
+        "def w(tmp):\n"
+        "    f = open(tmp, 'wb'); f.write(b'half'); f.flush(); os._exit(9)\n"
+        "atomic_write(sys.argv[1], w)\n"
+    )
     r = subprocess.run([sys.executable, "-c", code, str(old_file)], capture_output=True, timeout=60)
     assert r.returncode == 9
     assert old_file.read_bytes() == OLD
@@ -185,8 +206,21 @@ def test_pour_paper_writes_every_output_by_rename(tmp_path, renames):
 
 
 def test_pour_tune_writes_every_output_by_rename(tmp_path, renames):
-    assert run_cli("tune", "--method", "metaheuristic", "--budget", "20", "--json", tmp_path / "t.json",
-                   "--gains-out", tmp_path / "t.gains", "--no-progress") == 0
+    assert (
+        run_cli(
+            "tune",
+            "--method",
+            "metaheuristic",
+            "--budget",
+            "20",
+            "--json",
+            tmp_path / "t.json",
+            "--gains-out",
+            tmp_path / "t.gains",
+            "--no-progress",
+        )
+        == 0
+    )
     assert not_renamed(tmp_path, renames) == []
 
 
@@ -218,9 +252,30 @@ def train_run(tmp_path_factory) -> pathlib.Path:
     pytest.importorskip("stable_baselines3")
     d = tmp_path_factory.mktemp("train")
     cfg = _tiny_config(d)
-    r = subprocess.run([sys.executable, "-c", ENTRY, "train", "--config", cfg, "--timesteps", "128", "--out", d / "runs",
-                        "--checkpoint-freq", "64", "--eval-freq", "64", "--no-progress"],
-                       cwd=d, env=child_env(), capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            ENTRY,
+            "train",
+            "--config",
+            cfg,
+            "--timesteps",
+            "128",
+            "--out",
+            d / "runs",
+            "--checkpoint-freq",
+            "64",
+            "--eval-freq",
+            "64",
+            "--no-progress",
+        ],
+        cwd=d,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return next((d / "runs").iterdir())
 
@@ -230,14 +285,32 @@ def test_pour_evaluate_writes_its_json_by_rename(tmp_path, renames, train_run):
     assert not_renamed(tmp_path, renames) == []
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: pour train's SB3 callbacks write in place: CheckpointCallback "
-                   "(checkpoints/ppo_N_steps.zip, ppo_vecnormalize_N_steps.pkl) and EvalCallback (evaluations.npz, "
-                   "best/best_model.zip) call model.save / np.savez on the final path. Fix in agents/train.py: "
-                   "subclass them to save through pour_env.files.atomic_write (or save to a temp name and os.replace)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: pour train's SB3 callbacks write in place: CheckpointCallback "
+    "(checkpoints/ppo_N_steps.zip, ppo_vecnormalize_N_steps.pkl) and EvalCallback (evaluations.npz, "
+    "best/best_model.zip) call model.save / np.savez on the final path. Fix in agents/train.py: "
+    "subclass them to save through pour_env.files.atomic_write (or save to a temp name and os.replace)",
+)
 def test_pour_train_writes_every_output_by_rename(tmp_path, renames):
     cfg = _tiny_config(tmp_path)
-    assert run_cli("train", "--config", cfg, "--timesteps", "128", "--out", tmp_path / "runs", "--checkpoint-freq", "64",
-                   "--eval-freq", "64", "--no-progress") == 0
+    assert (
+        run_cli(
+            "train",
+            "--config",
+            cfg,
+            "--timesteps",
+            "128",
+            "--out",
+            tmp_path / "runs",
+            "--checkpoint-freq",
+            "64",
+            "--eval-freq",
+            "64",
+            "--no-progress",
+        )
+        == 0
+    )
     run = next((tmp_path / "runs").iterdir())
     assert {"model.zip", "vecnormalize.pkl", "train.yml", "config.yml", "args.yml"} <= {p.name for p in run.iterdir()}
     assert not_renamed(run, renames) == []
@@ -262,8 +335,20 @@ def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tm
     monkeypatch.setattr(BaseAlgorithm, "save", save)
     cfg = _tiny_config(tmp_path)
     with pytest.raises(Crash):
-        run_cli("train", "--config", cfg, "--timesteps", "256", "--out", tmp_path / "runs", "--checkpoint-freq", "64",
-                "--eval-freq", "100000", "--no-progress")
+        run_cli(
+            "train",
+            "--config",
+            cfg,
+            "--timesteps",
+            "256",
+            "--out",
+            tmp_path / "runs",
+            "--checkpoint-freq",
+            "64",
+            "--eval-freq",
+            "100000",
+            "--no-progress",
+        )
     run = next((tmp_path / "runs").iterdir())
     assert temp_files(run) == []
     latest = train_mod._latest_checkpoint(run)
@@ -275,10 +360,29 @@ def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tm
 
 def _start_training(tmp_path, *extra, entry=SIGINT_ENTRY) -> subprocess.Popen:
     cfg = _tiny_config(tmp_path)
-    return subprocess.Popen([sys.executable, "-c", entry, "train", "--config", str(cfg), "--timesteps", "10000000",
-                             "--out", str(tmp_path / "runs"), "--eval-freq", "10000000", "--no-progress",
-                             *[str(e) for e in extra]],
-                            cwd=tmp_path, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            entry,
+            "train",
+            "--config",
+            str(cfg),
+            "--timesteps",
+            "10000000",
+            "--out",
+            str(tmp_path / "runs"),
+            "--eval-freq",
+            "10000000",
+            "--no-progress",
+            *[str(e) for e in extra],
+        ],
+        cwd=tmp_path,
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for_checkpoint(tmp_path, proc, timeout=60.0) -> None:
@@ -292,9 +396,27 @@ def _wait_for_checkpoint(tmp_path, proc, timeout=60.0) -> None:
 
 
 def _resume(run: pathlib.Path, timesteps: int, tmp_path, *extra) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", ENTRY, "train", "--resume", str(run), "--timesteps", str(timesteps),
-                           "--no-progress", "--eval-freq", "10000000", *extra],
-                          cwd=tmp_path, env=child_env(), capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            ENTRY,
+            "train",
+            "--resume",
+            str(run),
+            "--timesteps",
+            str(timesteps),
+            "--no-progress",
+            "--eval-freq",
+            "10000000",
+            *extra,
+        ],
+        cwd=tmp_path,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def _steps(ckpt: pathlib.Path) -> int:
@@ -349,9 +471,30 @@ def test_hard_kill_leaves_checkpoints_that_resume_continues(tmp_path):
 
 def test_resume_alone_continues_a_pid_gains_run(tmp_path):
     cfg = _tiny_config(tmp_path)
-    r = subprocess.run([sys.executable, "-c", ENTRY, "train", "--mode", "pid_gains", "--config", str(cfg), "--timesteps",
-                        "16", "--out", str(tmp_path / "runs"), "--eval-freq", "10000000", "--no-progress"],
-                       cwd=tmp_path, env=child_env(), capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            ENTRY,
+            "train",
+            "--mode",
+            "pid_gains",
+            "--config",
+            str(cfg),
+            "--timesteps",
+            "16",
+            "--out",
+            str(tmp_path / "runs"),
+            "--eval-freq",
+            "10000000",
+            "--no-progress",
+        ],
+        cwd=tmp_path,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     run = next((tmp_path / "runs").iterdir())
     r = _resume(run, 32, tmp_path)

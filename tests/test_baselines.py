@@ -22,6 +22,7 @@ from pour_env.params import PAPER
 
 # IDPIDPolicy ---------------------------------------------------------------------------
 
+
 def _run_policy(env, policy, n_max=3000):
     obs, _ = env.reset(seed=0)
     states, rewards = [env.unwrapped.state], []
@@ -44,7 +45,7 @@ def test_policy_reproduces_pour_paper_through_the_env():
     assert info["status"] == "success" and len(X) > 500
     ref = paper.run(t_end=(len(X) - 1) * 0.01, control_period=0.01).traj.X
     assert ref.shape == X.shape
-    np.testing.assert_allclose(X[:, :sim.HS], ref[:, :sim.HS], atol=1e-6)
+    np.testing.assert_allclose(X[:, : sim.HS], ref[:, : sim.HS], atol=1e-6)
     np.testing.assert_allclose(X[:, sim.HS], ref[:, sim.HS], atol=1e-9)
     # and it earns what the env's own PID mode earns with the paper's gains
     env = PourEnv(action_mode="pid_gains")
@@ -61,8 +62,7 @@ def test_policy_batched_in_evaluate_policy_equals_single():
     env.reset(seed=0)
     _, ret, _, _, info = env.step(PourEnv.gains_to_action(np.array(PAPER_GAINS)))
     venv = make_vec_env("Pour-v0", n_envs=2, seed=0)
-    returns, lengths = evaluate_policy(IDPIDPolicy(), venv, n_eval_episodes=4, return_episode_rewards=True,
-                                       warn=False)
+    returns, lengths = evaluate_policy(IDPIDPolicy(), venv, n_eval_episodes=4, return_episode_rewards=True, warn=False)
     np.testing.assert_allclose(returns, ret, atol=1e-6)
     assert set(lengths) == {info["steps"]}
 
@@ -118,6 +118,7 @@ def test_policy_for_scenario_uses_the_scenarios_operating_point():
 
 # Objective ------------------------------------------------------------------------------
 
+
 def test_compiled_expm_equals_scipy():
     obj = ob.PourObjective("linear")
     A, B = obj.linear_models(np.array([PAPER_GAINS, (3.0, 0.1, 1.9), (0.0, 0.0, 0.0)]))
@@ -135,8 +136,9 @@ def test_linearisation_is_affine_in_the_gains():
         lin = linear.linearize(tuple(g))
         np.testing.assert_allclose(a, lin.A, atol=1e-6 * np.abs(lin.A).max())
         np.testing.assert_allclose(b, lin.B[:, 0], atol=1e-6 * np.abs(lin.B).max())
-    np.testing.assert_allclose(obj.max_real_eigenvalue(G[:1]), linear.linearize(PAPER_GAINS).eigenvalues.real.max(),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        obj.max_real_eigenvalue(G[:1]), linear.linearize(PAPER_GAINS).eigenvalues.real.max(), rtol=1e-6
+    )
 
 
 def test_nonlinear_metrics_match_the_sampled_trajectory():
@@ -260,12 +262,32 @@ def test_tuners_validate_and_show_progress(capsys):
 
 # pour tune ------------------------------------------------------------------------------
 
+
 def test_pour_tune_writes_json_and_gains_for_pour_paper(tmp_path):
     from pour_env.cli import build_parser, main
 
     js, gf = tmp_path / "t.json", tmp_path / "t.gains"
-    assert main(["tune", "--method", "de", "--model", "linear", "--budget", "90", "--seed", "2", "--json", str(js),
-                 "--gains-out", str(gf), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tune",
+                "--method",
+                "de",
+                "--model",
+                "linear",
+                "--budget",
+                "90",
+                "--seed",
+                "2",
+                "--json",
+                str(js),
+                "--gains-out",
+                str(gf),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     rep = json.loads(js.read_text())
     for k in ("gains", "cost", "feasible", "evaluations", "wall_time_s", "paper_gains_cost"):
         assert k in rep
@@ -283,8 +305,10 @@ def test_pour_tune_writes_json_and_gains_for_pour_paper(tmp_path):
 
 
 def test_baselines_import_no_torch():
-    code = ("import sys, baselines.policy, baselines.objective, baselines.tuners, baselines.tune, baselines.paper; "
-            "sys.exit(int('torch' in sys.modules or 'stable_baselines3' in sys.modules))")
+    code = (
+        "import sys, baselines.policy, baselines.objective, baselines.tuners, baselines.tune, baselines.paper; "
+        "sys.exit(int('torch' in sys.modules or 'stable_baselines3' in sys.modules))"
+    )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 

@@ -66,8 +66,14 @@ def assert_usage_error(r: subprocess.CompletedProcess, command: str | None, *nee
 # Files ----------------------------------------------------------------------------------
 
 TINY_HP = {
-    "n_envs": 2, "n_timesteps": 128, "policy": "MlpPolicy", "normalize": True, "n_steps": 16, "batch_size": 32,
-    "n_epochs": 1, "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
+    "n_envs": 2,
+    "n_timesteps": 128,
+    "policy": "MlpPolicy",
+    "normalize": True,
+    "n_steps": 16,
+    "batch_size": 32,
+    "n_epochs": 1,
+    "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
     "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5},
 }
 
@@ -100,8 +106,12 @@ def run_dir(tmp_path_factory) -> pathlib.Path:
     return d
 
 
-def copy_run(run_dir: pathlib.Path, tmp_path: pathlib.Path, corrupt: str | None = None,
-             content: bytes = b"PK\x03\x04 not a zip, truncated") -> pathlib.Path:
+def copy_run(
+    run_dir: pathlib.Path,
+    tmp_path: pathlib.Path,
+    corrupt: str | None = None,
+    content: bytes = b"PK\x03\x04 not a zip, truncated",
+) -> pathlib.Path:
     d = tmp_path / "run"
     shutil.copytree(run_dir, d)
     if corrupt:
@@ -170,8 +180,9 @@ def test_train_resume_without_checkpoints(tmp_path):
     assert_user_error(pour("train", "--resume", "r", cwd=tmp_path), "train", "no checkpoint")
 
 
-@pytest.mark.parametrize("corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_vecnormalize_64_steps.pkl",
-                                     "config.yml"])
+@pytest.mark.parametrize(
+    "corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_vecnormalize_64_steps.pkl", "config.yml"]
+)
 def test_train_resume_corrupt_file(run_dir, tmp_path, corrupt):
     d = copy_run(run_dir, tmp_path, corrupt, b"a: [\n" if corrupt.endswith(".yml") else b"PK\x03\x04 truncated")
     r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
@@ -205,14 +216,18 @@ def test_evaluate_folder_without_model(tmp_path):
     assert_user_error(pour("evaluate", "--model", "r", cwd=tmp_path), "evaluate", "model.zip")
 
 
-@pytest.mark.parametrize("corrupt", [
-    "model.zip",
-    "vecnormalize.pkl",
-])
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        "model.zip",
+        "vecnormalize.pkl",
+    ],
+)
 def test_evaluate_corrupt_checkpoint(run_dir, tmp_path, corrupt):
     d = copy_run(run_dir, tmp_path, corrupt)
-    assert_user_error(pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", corrupt,
-                      "cannot load")
+    assert_user_error(
+        pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", corrupt, "cannot load"
+    )
 
 
 def test_evaluate_corrupt_config(run_dir, tmp_path):
@@ -234,19 +249,22 @@ def test_evaluate_valid_run(run_dir, tmp_path):
 
 
 def test_compare_unknown_controller(tmp_path):
-    line = assert_user_error(pour("compare", "--controllers", "pid_of_doom", "--quick", cwd=tmp_path), "compare",
-                             "pid_of_doom")
+    line = assert_user_error(
+        pour("compare", "--controllers", "pid_of_doom", "--quick", cwd=tmp_path), "compare", "pid_of_doom"
+    )
     assert "paper_pid" in line  # lists the known names
 
 
 def test_compare_controller_module_that_does_not_import(tmp_path):
-    assert_user_error(pour("compare", "--controllers", "no_such_module:make", cwd=tmp_path), "compare",
-                      "no_such_module")
+    assert_user_error(
+        pour("compare", "--controllers", "no_such_module:make", cwd=tmp_path), "compare", "no_such_module"
+    )
 
 
 def test_compare_controller_factory_that_returns_something_else(tmp_path):
-    assert_user_error(pour("compare", "--controllers", "os:getcwd", "--scenarios", "paper", cwd=tmp_path), "compare",
-                      "os:getcwd")
+    assert_user_error(
+        pour("compare", "--controllers", "os:getcwd", "--scenarios", "paper", cwd=tmp_path), "compare", "os:getcwd"
+    )
 
 
 def test_compare_unknown_scenario(tmp_path):
@@ -254,13 +272,15 @@ def test_compare_unknown_scenario(tmp_path):
 
 
 def test_compare_negative_seeds(tmp_path):
-    assert_user_error(pour("compare", "--seeds", "-1", "--controllers", "paper_pid", cwd=tmp_path), "compare",
-                      "--seeds")
+    assert_user_error(
+        pour("compare", "--seeds", "-1", "--controllers", "paper_pid", cwd=tmp_path), "compare", "--seeds"
+    )
 
 
 def test_compare_zero_seeds(tmp_path):
-    r = pour("compare", "--seeds", "0", "--controllers", "paper_pid", "--scenarios", "targets", "--out", "o",
-             cwd=tmp_path)
+    r = pour(
+        "compare", "--seeds", "0", "--controllers", "paper_pid", "--scenarios", "targets", "--out", "o", cwd=tmp_path
+    )
     assert_user_error(r, "compare", "--seeds")
 
 

@@ -27,8 +27,10 @@ def test_compare_quick_end_to_end(tmp_path):
 
 
 def test_changing_a_controllers_gains_changes_its_row():
-    ctrls = [compare.Controller("a", lambda: IDPIDPolicy(gains=(1.8566, 2.4191, 0.5634))),
-             compare.Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9)))]
+    ctrls = [
+        compare.Controller("a", lambda: IDPIDPolicy(gains=(1.8566, 2.4191, 0.5634))),
+        compare.Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9))),
+    ]
     res = compare.run(ctrls, [scenarios.SUITE["paper"]], seeds=1, progress=False)
     a, b = res["controllers"]["a"], res["controllers"]["b"]
     assert a["pouring_time_s"] != b["pouring_time_s"] and a["q_l_abs_max"] != b["q_l_abs_max"]

@@ -110,23 +110,25 @@ def liquid_on_rim(q, dq):
 
 def richardson(f, step):
     """df/dx at 0 by central differences at step and step/2, Richardson-extrapolated (error O(step^4))."""
+
     def central(s):
         return (f(s) - f(-s)) / (2 * s)
+
     return (4 * central(step / 2) - central(step)) / 3
 
 
 def pouring_residual(q, dq, a, u, step=1e-4):
     """d/dt dL/d(dq) - dL/dq - Q [N m] of the time-varying Lagrangian at t = 0, and the size of its terms."""
+
     def momentum(t):
         qt, dqt = q + dq * t + 0.5 * a * t * t, dq + a * t
         return lagrangian_parts(qt, dqt, *liquid_on_rim(qt, dqt)[1:])[1]
 
     _, mp, lp, dlp = liquid_on_rim(q, dq)
     dp_dt = richardson(momentum, step)
-    dL_dq = np.array([
-        richardson(lambda s, i=i: lagrangian_parts(q + s * np.eye(4)[i], dq, mp, lp, dlp)[0], step)
-        for i in range(4)
-    ])
+    dL_dq = np.array(
+        [richardson(lambda s, i=i: lagrangian_parts(q + s * np.eye(4)[i], dq, mp, lp, dlp)[0], step) for i in range(4)]
+    )
     Q = np.array([u[0], u[1], u[2], 0.0]) + viscous_forces(q[3], dq[3] - dq[2], lp)
     return dp_dt - dL_dq - Q, np.linalg.norm(dp_dt) + np.linalg.norm(dL_dq) + np.linalg.norm(Q)
 
@@ -198,10 +200,13 @@ def rim_state(rng, h_lo, h_hi, deta_lo=0.05):
     return q, dq, u, h_s
 
 
-@pytest.mark.parametrize("branch, h_lo, h_hi", [
-    ("wall: tan(eta) <= h_t/R, eq. (5)", 0.09, 0.14),
-    ("triangle: tan(eta) > h_t/R, surface meets the bottom", 0.04, 0.08),
-])
+@pytest.mark.parametrize(
+    "branch, h_lo, h_hi",
+    [
+        ("wall: tan(eta) <= h_t/R, eq. (5)", 0.09, 0.14),
+        ("triangle: tan(eta) > h_t/R, surface meets the bottom", 0.04, 0.08),
+    ],
+)
 def test_pouring_accelerations_satisfy_time_varying_euler_lagrange(branch, h_lo, h_hi):
     """Eq. (7b): d/dt dL/d(dq) - dL/dq = Q [N m] with m_p(t), l_p(t) following h_s(t) = rim_level(eta(t)).
 

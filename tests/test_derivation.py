@@ -33,7 +33,16 @@ def _random_states(n, seed=0):
 
 def test_rederived_terms_match_the_generated_code(derived):
     d = derived
-    syms = [*d["q"], *d["dq"], d["mp"], d["lp"], d["dmp"], d["dlp"], d["ddlp"], *[d["P"][n] for n in PourParams.field_names()]]
+    syms = [
+        *d["q"],
+        *d["dq"],
+        d["mp"],
+        d["lp"],
+        d["dmp"],
+        d["dlp"],
+        d["ddlp"],
+        *[d["P"][n] for n in PourParams.field_names()],
+    ]
     f_M, f_n, f_b = (sp.lambdify(syms, d[k], "numpy") for k in ("M", "n", "b"))
     for q, dq, mp, lp, dmp, dlp, ddlp, p in _random_states(25):
         args = [*q, *dq, mp, lp, dmp, dlp, ddlp, *p.as_array()]
@@ -69,14 +78,20 @@ def test_gravity_vector_is_the_gradient_of_the_potential():
     p = PAPER
     for q, *_ in _random_states(10, seed=3):
         e = 1e-6
-        grad = [(model.mechanical_energy(q + e * np.eye(4)[i], np.zeros(4), 0.12, p)[1]
-                 - model.mechanical_energy(q - e * np.eye(4)[i], np.zeros(4), 0.12, p)[1]) / (2 * e) for i in range(4)]
+        grad = [
+            (
+                model.mechanical_energy(q + e * np.eye(4)[i], np.zeros(4), 0.12, p)[1]
+                - model.mechanical_energy(q - e * np.eye(4)[i], np.zeros(4), 0.12, p)[1]
+            )
+            / (2 * e)
+            for i in range(4)
+        ]
         np.testing.assert_allclose(model.gravity_vector(q, 0.12, p), grad, rtol=1e-7, atol=1e-8)
 
 
 def test_controller_specialisation_equals_the_general_terms_at_level_liquid():
     """controller_terms_sc (q_l = dq_l = 0, no outflow) is the general terms' 3x3 block and bias there."""
-    for q, dq, mp, lp, *_ , p in _random_states(20, seed=4):
+    for q, dq, mp, lp, *_, p in _random_states(20, seed=4):
         P = p.as_array()
         t = _generated.dynamics_terms(q[0], q[1], q[2], 0.0, dq[0], dq[1], dq[2], 0.0, mp, lp, 0.0, 0.0, P)
         s1, c1, s12, c12, st, ct = (f(a) for a in (q[0], q[0] + q[1], q[2]) for f in (np.sin, np.cos))

@@ -124,8 +124,12 @@ def _doc_tables(title):
 def _observation_tables():
     """{mode: rows} from the Observation Space section: measured, load_cell and full extend each other."""
     measured, load_cell, full, scenario = _doc_tables("Observation Space")
-    return {"measured": measured, "load_cell": measured + load_cell, "full": measured + load_cell + full,
-            "pid_gains": scenario}
+    return {
+        "measured": measured,
+        "load_cell": measured + load_cell,
+        "full": measured + load_cell + full,
+        "pid_gains": scenario,
+    }
 
 
 # 1. Registration and the time limit ---------------------------------------------------
@@ -156,8 +160,14 @@ def test_make_with_module_prefix_in_fresh_process():
         "obs, r, term, trunc, info = env.step(env.action_space.sample())\n"
         "print(type(env.unwrapped).__name__, env.spec.max_episode_steps, obs.shape, obs.dtype)\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "SDL_VIDEODRIVER": "dummy"})
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "SDL_VIDEODRIVER": "dummy"},
+    )
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["PourEnv", "1500", "(10,)", "float32"]
 
@@ -320,9 +330,17 @@ def test_out_of_bounds_gains_action_acts_like_the_clipped_one():
     np.testing.assert_array_equal(ra[4]["gains"], [GAIN_HIGH[0], GAIN_LOW[1], PourEnv.action_to_gains(0.25)[2]])
 
 
-@pytest.mark.parametrize("action_mode, bad", [
-    ("w3", [np.nan]), ("w3", [np.inf]), ("w3", [-np.inf]), ("w3", np.array([np.nan], dtype=np.float32)),
-    ("pid_gains", [0.0, np.nan, 0.0]), ("pid_gains", [np.inf, 0.0, 0.0])])
+@pytest.mark.parametrize(
+    "action_mode, bad",
+    [
+        ("w3", [np.nan]),
+        ("w3", [np.inf]),
+        ("w3", [-np.inf]),
+        ("w3", np.array([np.nan], dtype=np.float32)),
+        ("pid_gains", [0.0, np.nan, 0.0]),
+        ("pid_gains", [np.inf, 0.0, 0.0]),
+    ],
+)
 def test_non_finite_action_raises(action_mode, bad):
     env = PourEnv(action_mode=action_mode)
     env.reset(seed=0)
@@ -332,10 +350,20 @@ def test_non_finite_action_raises(action_mode, bad):
     assert np.array_equal(env.state, x), "a rejected action must not move the state"
 
 
-@pytest.mark.parametrize("action_mode, bad", [
-    ("w3", np.zeros(2)), ("w3", np.zeros((1, 1))), ("w3", np.zeros(0)), ("w3", [0.0, 0.0]),
-    ("pid_gains", np.zeros(2)), ("pid_gains", np.zeros(1)), ("pid_gains", 0.0), ("pid_gains", np.zeros((3, 1))),
-    ("w3", "abc")])
+@pytest.mark.parametrize(
+    "action_mode, bad",
+    [
+        ("w3", np.zeros(2)),
+        ("w3", np.zeros((1, 1))),
+        ("w3", np.zeros(0)),
+        ("w3", [0.0, 0.0]),
+        ("pid_gains", np.zeros(2)),
+        ("pid_gains", np.zeros(1)),
+        ("pid_gains", 0.0),
+        ("pid_gains", np.zeros((3, 1))),
+        ("w3", "abc"),
+    ],
+)
 def test_wrong_shaped_action_raises(action_mode, bad):
     env = PourEnv(action_mode=action_mode)
     env.reset(seed=0)
@@ -350,14 +378,24 @@ def test_unknown_keyword_raises_type_error_naming_it(make):
 
 
 INVALID = [
-    ({"control_period": -1}, "control_period"), ({"control_period": 0.0}, "control_period"),
-    ({"action_mode": "x"}, "action_mode"), ({"observation": "x"}, "observation"),
-    ({"randomize": {"bogus": (0, 1)}}, "bogus"), ({"randomize": {"c_scale": (2, 1)}}, "c_scale"),
-    ({"randomize": "x"}, "randomize"), ({"randomize": {"h_s0": (0.1,)}}, "h_s0"),
-    ({"target_mass": -1.0}, "target_mass"), ({"target_mass": math.nan}, "target_mass"),
-    ({"frame_skip": 0}, "frame_skip"), ({"n_substeps": 1.5}, "n_substeps"), ({"render_mode": "x"}, "render_mode"),
-    ({"w_mass": math.nan}, "w_mass"), ({"w_failure": -1.0}, "w_failure"), ({"episode_time": 0.0}, "episode_time"),
-    ({"mass_tolerance": 0.0}, "mass_tolerance"), ({"q_l_ref": math.inf}, "q_l_ref"),
+    ({"control_period": -1}, "control_period"),
+    ({"control_period": 0.0}, "control_period"),
+    ({"action_mode": "x"}, "action_mode"),
+    ({"observation": "x"}, "observation"),
+    ({"randomize": {"bogus": (0, 1)}}, "bogus"),
+    ({"randomize": {"c_scale": (2, 1)}}, "c_scale"),
+    ({"randomize": "x"}, "randomize"),
+    ({"randomize": {"h_s0": (0.1,)}}, "h_s0"),
+    ({"target_mass": -1.0}, "target_mass"),
+    ({"target_mass": math.nan}, "target_mass"),
+    ({"frame_skip": 0}, "frame_skip"),
+    ({"n_substeps": 1.5}, "n_substeps"),
+    ({"render_mode": "x"}, "render_mode"),
+    ({"w_mass": math.nan}, "w_mass"),
+    ({"w_failure": -1.0}, "w_failure"),
+    ({"episode_time": 0.0}, "episode_time"),
+    ({"mass_tolerance": 0.0}, "mass_tolerance"),
+    ({"q_l_ref": math.inf}, "q_l_ref"),
 ]
 
 
@@ -414,8 +452,17 @@ def test_constructor_target_mass_reaches_the_scenario():
 def test_docstring_has_the_sections():
     doc = inspect.cleandoc(PourEnv.__doc__)
     heads = re.findall(r"^## (.+)$", doc, re.MULTILINE)
-    assert heads == ["Description", "Action Space", "Observation Space", "Rewards", "Starting State",
-                     "Episode End", "Arguments", "Version History", "References"]
+    assert heads == [
+        "Description",
+        "Action Space",
+        "Observation Space",
+        "Rewards",
+        "Starting State",
+        "Episode End",
+        "Arguments",
+        "Version History",
+        "References",
+    ]
 
 
 @pytest.mark.parametrize("mode", [*OBS_MODES, "pid_gains"])
@@ -436,8 +483,10 @@ def test_observation_tables_match_the_space(mode):
 
 def test_action_tables_match_the_maps():
     w3_rows, gain_rows = _doc_tables("Action Space")
-    for mode, rows, to_phys in [("w3", w3_rows, PourEnv.action_to_w3), ("pid_gains", gain_rows,
-                                                                         PourEnv.action_to_gains)]:
+    for mode, rows, to_phys in [
+        ("w3", w3_rows, PourEnv.action_to_w3),
+        ("pid_gains", gain_rows, PourEnv.action_to_gains),
+    ]:
         space = PourEnv(action_mode=mode).action_space
         assert space.shape == (len(rows),) and space.dtype == np.float32
         np.testing.assert_array_equal(space.low, -1.0)
@@ -494,9 +543,18 @@ def _physical_values(env, info, action):
     """The docstring's observation quantities computed from the simulator state and the scenario."""
     u = env.unwrapped
     s, x = u.scenario, u.state
-    vals = [x[sim.Q1] - math.pi / 2, x[sim.Q2] + math.pi / 2, x[sim.QT], x[sim.DQ1], x[sim.DQ2], x[sim.DQT],
-            s.q_dt - x[sim.QT], s.target_mass / s.nominal.m_p0, info["time"] / u.episode_time,
-            float(np.clip(action, -1, 1)[0]) if action is not None else 0.0]
+    vals = [
+        x[sim.Q1] - math.pi / 2,
+        x[sim.Q2] + math.pi / 2,
+        x[sim.QT],
+        x[sim.DQ1],
+        x[sim.DQ2],
+        x[sim.DQT],
+        s.q_dt - x[sim.QT],
+        s.target_mass / s.nominal.m_p0,
+        info["time"] / u.episode_time,
+        float(np.clip(action, -1, 1)[0]) if action is not None else 0.0,
+    ]
     if u.observation_mode != "measured":
         vals.append(info["poured_mass"] / s.plant.m_p0)
     if u.observation_mode == "full":
@@ -517,7 +575,7 @@ def test_observations_are_float32_finite_inside_the_space_and_decode(observation
         x = env.unwrapped.state
         assert obs[2] == np.float32(x[sim.QT])  # q_t: scale 1
         decoded = env.unwrapped.decode_observation(obs)
-        assert decoded["q_t [rad]"] == pytest.approx(x[sim.QT], rel=2 ** -24, abs=1e-30)
+        assert decoded["q_t [rad]"] == pytest.approx(x[sim.QT], rel=2**-24, abs=1e-30)
         phys = _physical_values(env, info, action)
         got = np.array(list(decoded.values()))
         inside = (obs > space.low) & (obs < space.high)  # clipped entries do not decode
@@ -538,9 +596,17 @@ def test_pid_gains_observation_is_the_scenario():
     obs, _ = env.reset(seed=3)
     s = env.unwrapped.scenario
     d = decode_observation(obs, "scenario")
-    np.testing.assert_allclose(list(d.values()), [s.target_mass / s.plant.m_p0, s.plant.h_s0 / s.plant.h_t,
-                                                  s.values["c_scale"], s.values["m_t_scale"], s.values["R_scale"]],
-                               rtol=2 ** -23)
+    np.testing.assert_allclose(
+        list(d.values()),
+        [
+            s.target_mass / s.plant.m_p0,
+            s.plant.h_s0 / s.plant.h_t,
+            s.values["c_scale"],
+            s.values["m_t_scale"],
+            s.values["R_scale"],
+        ],
+        rtol=2**-23,
+    )
     obs2, _, term, _, _ = env.step(env.action_space.sample())
     assert term and env.observation_space.contains(obs2)
 
@@ -600,8 +666,11 @@ def test_paper_scenario_target():
 
 
 @pytest.mark.parametrize("gains", [PAPER_GAINS, OTHER_GAINS], ids=["paper_gains", "other_gains"])
-@pytest.mark.parametrize("randomize, seed", [(None, 0), ("default", 1), ("default", 2), ("default", 3)],
-                         ids=["paper", "random1", "random2", "random3"])
+@pytest.mark.parametrize(
+    "randomize, seed",
+    [(None, 0), ("default", 1), ("default", 2), ("default", 3)],
+    ids=["paper", "random1", "random2", "random3"],
+)
 def test_pid_gains_reward_is_the_stepwise_pid_return_in_w3_mode(randomize, seed, gains):
     g_env = gym.make("Pour-v0", action_mode="pid_gains", randomize=randomize)
     g_env.reset(seed=seed)

@@ -49,9 +49,14 @@ REL = 1e-12  # "to rounding" for sums of a handful of doubles
 
 def fuzz(n: int):
     """Deterministic, database-free hypothesis settings with ``n`` examples."""
-    return settings(max_examples=n, deadline=None, derandomize=True, database=None, print_blob=True,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                           HealthCheck.filter_too_much])
+    return settings(
+        max_examples=n,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        print_blob=True,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
+    )
 
 
 # Strategies ----------------------------------------------------------------------------
@@ -62,8 +67,9 @@ def plants(draw) -> PourParams:
     """A valid plant: a random subset of Table 1 scaled by 2^u, u in [-1.5, 1.5]; c may be 0.
 
     h_s0 is set per scenario (reset options), so it is not drawn here."""
-    scale = draw(st.dictionaries(st.sampled_from([f for f in FIELDS if f != "h_s0"]),
-                                 st.floats(-1.5, 1.5), max_size=len(FIELDS)))
+    scale = draw(
+        st.dictionaries(st.sampled_from([f for f in FIELDS if f != "h_s0"]), st.floats(-1.5, 1.5), max_size=len(FIELDS))
+    )
     v = {f: getattr(PAPER, f) * 2.0 ** scale.get(f, 0.0) for f in FIELDS}
     if draw(st.booleans()) and draw(st.booleans()):
         v["c"] = 0.0
@@ -79,8 +85,14 @@ rates = st.one_of(st.floats(-1.0, 1.0), st.sampled_from([-5.0, 5.0, 0.0]))
 def scenario_options(draw, plant: PourParams) -> dict:
     """reset(options) for a feasible scenario on ``plant``: every key, the target a fraction of the liquid."""
     h_s0 = draw(st.floats(0.3, 0.95)) * plant.h_t
-    opts = {"h_s0": h_s0, "c_scale": draw(st.floats(0.0, 3.0)), "m_t_scale": draw(st.floats(0.5, 2.0)),
-            "R_scale": draw(st.floats(0.6, 1.6)), "dq_t0": draw(rates), "dq_l0": draw(rates)}
+    opts = {
+        "h_s0": h_s0,
+        "c_scale": draw(st.floats(0.0, 3.0)),
+        "m_t_scale": draw(st.floats(0.5, 2.0)),
+        "R_scale": draw(st.floats(0.6, 1.6)),
+        "dq_t0": draw(rates),
+        "dq_l0": draw(rates),
+    }
     liquid = plant.m_p0 * h_s0 / plant.h_s0 * min(1.0, opts["R_scale"])
     opts["target_mass"] = max(draw(st.floats(0.02, 0.9)) * 0.95 * liquid, 1e-3)
     assume(opts["target_mass"] < 0.95 * liquid)
@@ -89,12 +101,16 @@ def scenario_options(draw, plant: PourParams) -> dict:
 
 @st.composite
 def env_kwargs(draw, action_mode: str) -> dict:
-    kw = {"action_mode": action_mode, "observation": draw(st.sampled_from(OBS_MODES)),
-          "control_period": draw(st.sampled_from([0.002, 0.005, 0.01, 0.02, 0.05, 0.1])),
-          "n_substeps": draw(st.integers(1, 3)), "frame_skip": draw(st.integers(1, 5)),
-          "mass_tolerance": draw(st.sampled_from([0.005, 0.05, 1.0])),
-          "q_l_ref": draw(st.sampled_from([1e-3, 0.05, 1.0])),
-          "episode_time": draw(st.sampled_from([0.5, 2.0, 15.0] if action_mode == "w3" else [0.2, 1.0, 3.0]))}
+    kw = {
+        "action_mode": action_mode,
+        "observation": draw(st.sampled_from(OBS_MODES)),
+        "control_period": draw(st.sampled_from([0.002, 0.005, 0.01, 0.02, 0.05, 0.1])),
+        "n_substeps": draw(st.integers(1, 3)),
+        "frame_skip": draw(st.integers(1, 5)),
+        "mass_tolerance": draw(st.sampled_from([0.005, 0.05, 1.0])),
+        "q_l_ref": draw(st.sampled_from([1e-3, 0.05, 1.0])),
+        "episode_time": draw(st.sampled_from([0.5, 2.0, 15.0] if action_mode == "w3" else [0.2, 1.0, 3.0])),
+    }
     for w in WEIGHTS:
         kw[w] = draw(st.one_of(st.just(None), st.floats(0.0, 100.0)))
     return {k: v for k, v in kw.items() if v is not None}
@@ -140,8 +156,9 @@ def assert_obs_ok(space, obs, where: str) -> None:
 
 def assert_conserved(plant: PourParams, h_s: float, poured: float, where: str) -> None:
     left = plant.liquid_mass(h_s)
-    assert abs(left + poured - plant.m_p0) <= 4 * REL * plant.m_p0, \
+    assert abs(left + poured - plant.m_p0) <= 4 * REL * plant.m_p0, (
         f"{where}: left {left!r} + poured {poured!r} != m_p0 {plant.m_p0!r}"
+    )
 
 
 def assert_terms(terms: dict, reward: float, status: str, w: dict, where: str, rel=REL) -> None:
@@ -207,8 +224,9 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
         assert math.isclose(info["time"], (k + 1) * env.step_time, rel_tol=1e-9)
         d = env.decode_observation(obs)
         if env.observation_mode != "measured":
-            assert math.isclose(d["poured_mass / m_p0 [-]"], min(max(poured / plant.m_p0, 0.0), 1.0),
-                                rel_tol=1e-6, abs_tol=1e-7)
+            assert math.isclose(
+                d["poured_mass / m_p0 [-]"], min(max(poured / plant.m_p0, 0.0), 1.0), rel_tol=1e-6, abs_tol=1e-7
+            )
         if env.observation_mode == "full":
             assert math.isclose(d["h_s / h_s0 [-]"], h / plant.h_s0, rel_tol=1e-6, abs_tol=1e-7)
         h_prev, poured_prev = h, poured
@@ -223,8 +241,12 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
 @st.composite
 def w3_cases(draw):
     plant = draw(plants())
-    return {"params": plant, "kwargs": draw(env_kwargs("w3")), "options": draw(scenario_options(plant)),
-            "actions": draw(w3_actions())}
+    return {
+        "params": plant,
+        "kwargs": draw(env_kwargs("w3")),
+        "options": draw(scenario_options(plant)),
+        "actions": draw(w3_actions()),
+    }
 
 
 # Cases kept from fuzzing and the issue's extremes (bang-bang and constant extremes on the paper's plant).
@@ -235,11 +257,22 @@ PAPER_OPTS = {"h_s0": PAPER.h_s0, "target_mass": scenarios.PAPER_TARGET_MASS}
 @given(case=w3_cases())
 @example(case={"params": PAPER, "kwargs": {"observation": "full"}, "options": PAPER_OPTS, "actions": [-1.0] * 200})
 @example(case={"params": PAPER, "kwargs": {"observation": "full"}, "options": PAPER_OPTS, "actions": [1.0] * 200})
-@example(case={"params": PAPER, "kwargs": {"observation": "load_cell", "mass_tolerance": 1.0},
-               "options": {**PAPER_OPTS, "target_mass": 0.05, "dq_t0": -5.0, "dq_l0": 5.0},
-               "actions": [1.0 if (k // 7) % 2 else -1.0 for k in range(300)]})
-@example(case={"params": PAPER, "kwargs": {"observation": "full", "control_period": 0.1, "frame_skip": 5},
-               "options": {**PAPER_OPTS, "dq_t0": -5.0, "dq_l0": -5.0}, "actions": [-1.0] * 5})
+@example(
+    case={
+        "params": PAPER,
+        "kwargs": {"observation": "load_cell", "mass_tolerance": 1.0},
+        "options": {**PAPER_OPTS, "target_mass": 0.05, "dq_t0": -5.0, "dq_l0": 5.0},
+        "actions": [1.0 if (k // 7) % 2 else -1.0 for k in range(300)],
+    }
+)
+@example(
+    case={
+        "params": PAPER,
+        "kwargs": {"observation": "full", "control_period": 0.1, "frame_skip": 5},
+        "options": {**PAPER_OPTS, "dq_t0": -5.0, "dq_l0": -5.0},
+        "actions": [-1.0] * 5,
+    }
+)
 def test_w3_invariants(case):
     note(f"case: {case}")
     env = make_env({**case["kwargs"], "params": case["params"]})
@@ -254,18 +287,25 @@ def test_w3_invariants(case):
 @st.composite
 def gains_cases(draw):
     plant = draw(plants())
-    return {"params": plant, "kwargs": draw(env_kwargs("pid_gains")), "options": draw(scenario_options(plant)),
-            "action": draw(gain_actions)}
+    return {
+        "params": plant,
+        "kwargs": draw(env_kwargs("pid_gains")),
+        "options": draw(scenario_options(plant)),
+        "action": draw(gain_actions),
+    }
 
 
 @fuzz(500)
 @given(case=gains_cases())
-@example(case={"params": PAPER, "kwargs": {"action_mode": "pid_gains"}, "options": PAPER_OPTS,
-               "action": [1.0, 1.0, 1.0]})
-@example(case={"params": PAPER, "kwargs": {"action_mode": "pid_gains"}, "options": PAPER_OPTS,
-               "action": [-1.0, -1.0, -1.0]})
-@example(case={"params": PAPER, "kwargs": {"action_mode": "pid_gains"}, "options": PAPER_OPTS,
-               "action": [1.0, -1.0, 1.0]})
+@example(
+    case={"params": PAPER, "kwargs": {"action_mode": "pid_gains"}, "options": PAPER_OPTS, "action": [1.0, 1.0, 1.0]}
+)
+@example(
+    case={"params": PAPER, "kwargs": {"action_mode": "pid_gains"}, "options": PAPER_OPTS, "action": [-1.0, -1.0, -1.0]}
+)
+@example(
+    case={"params": PAPER, "kwargs": {"action_mode": "pid_gains"}, "options": PAPER_OPTS, "action": [1.0, -1.0, 1.0]}
+)
 def test_pid_gains_invariants(case):
     note(f"case: {case}")
     env = make_env({**case["kwargs"], "params": case["params"]})
@@ -308,8 +348,13 @@ def vector_cases(draw):
     h_hi = min(h_lo + draw(st.floats(0.0, 0.3)) * plant.h_t, 0.95 * plant.h_t)
     ranges = {"h_s0": (h_lo, h_hi)}
     r_lo = draw(st.floats(0.7, 1.0))
-    for key, rng_ in [("c_scale", (0.0, 3.0)), ("m_t_scale", (0.5, 2.0)), ("R_scale", (r_lo, 1.4)),
-                      ("dq_t0", (-5.0, 5.0)), ("dq_l0", (-5.0, 5.0))]:
+    for key, rng_ in [
+        ("c_scale", (0.0, 3.0)),
+        ("m_t_scale", (0.5, 2.0)),
+        ("R_scale", (r_lo, 1.4)),
+        ("dq_t0", (-5.0, 5.0)),
+        ("dq_l0", (-5.0, 5.0)),
+    ]:
         if draw(st.booleans()):
             ranges[key] = rng_
     liquid = plant.m_p0 * h_lo / plant.h_s0 * r_lo
@@ -318,12 +363,20 @@ def vector_cases(draw):
     max_steps = draw(st.one_of(st.none(), st.integers(1, 30)))
     n_steps = draw(st.integers(1, 60 if mode == "w3" else 3))
     if mode == "w3":
-        actions = draw(st.lists(w3_actions(max_len=n_steps).map(lambda a: (a * n_steps)[:n_steps]),
-                                min_size=1, max_size=3))
+        actions = draw(
+            st.lists(w3_actions(max_len=n_steps).map(lambda a: (a * n_steps)[:n_steps]), min_size=1, max_size=3)
+        )
     else:
         actions = draw(st.lists(gain_actions, min_size=1, max_size=3))
-    return {"params": plant, "kwargs": kw, "randomize": ranges, "num_envs": n, "max_episode_steps": max_steps,
-            "n_steps": n_steps, "actions": actions}
+    return {
+        "params": plant,
+        "kwargs": kw,
+        "randomize": ranges,
+        "num_envs": n,
+        "max_episode_steps": max_steps,
+        "n_steps": n_steps,
+        "actions": actions,
+    }
 
 
 @fuzz(300)
@@ -383,7 +436,9 @@ def test_vector_env_invariants(case):
                 assert truncated[i] == (limit is not None and not terminated[i] and steps[i] >= limit)
             else:
                 assert terminated[i] and 0.0 <= h <= plant.h_s0
-                assert_terms(t, float(rewards[i]), "pid_gains", w, f"{where} env {i}", rel=1e-12 * venv.env.episode_steps)
+                assert_terms(
+                    t, float(rewards[i]), "pid_gains", w, f"{where} env {i}", rel=1e-12 * venv.env.episode_steps
+                )
         h_prev, poured_prev = infos["h_s"].copy(), infos["poured_mass"].copy()
         done_prev = terminated | truncated
 
@@ -417,7 +472,7 @@ def test_tipping_the_tank_past_the_domain_ends_the_episode_with_a_flag(observati
     assert reward == -weights(env)["w_failure"]
     assert_terms(info["reward_terms"], reward, "out_of_domain", weights(env), "out-of-domain step")
     # the state is the last valid one: the step that left the domain is undone
-    assert np.array_equal(env.state[:sim.HS + 1], last[:sim.HS + 1])
+    assert np.array_equal(env.state[: sim.HS + 1], last[: sim.HS + 1])
     assert in_domain(env.state, env.scenario.plant)
     assert_conserved(env.scenario.plant, info["h_s"], info["poured_mass"], "out of domain")
 
@@ -448,7 +503,7 @@ def test_coarse_steps_that_blow_up_are_undone():
     x0 = env.state
     obs, reward, terminated, truncated, info = env.step(np.array([-1.0], np.float32))
     assert terminated and info["out_of_domain"]
-    assert np.array_equal(env.state[:sim.HS + 1], x0[:sim.HS + 1])
+    assert np.array_equal(env.state[: sim.HS + 1], x0[: sim.HS + 1])
     assert_obs_ok(env.observation_space, obs, "step")
 
 
@@ -465,9 +520,12 @@ def test_a_state_broken_outside_the_api_ends_the_episode_with_a_finite_observati
     assert_obs_ok(env.observation_space, obs, "step")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: task.observe clips with min(max(x, low), high), which passes NaN "
-                   "through; a NaN in the state row reaches the observation (defence in depth: observe should map "
-                   "non-finite values to a bound, or the env should refuse to observe a non-finite state)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: task.observe clips with min(max(x, low), high), which passes NaN "
+    "through; a NaN in the state row reaches the observation (defence in depth: observe should map "
+    "non-finite values to a bound, or the env should refuse to observe a non-finite state)",
+)
 def test_a_nan_state_does_not_reach_the_observation():
     env = PourEnv(observation="full")
     env.reset(seed=0)
@@ -486,8 +544,14 @@ def plants_with_level(draw) -> PourParams:
     return p.replace(h_s0=draw(st.floats(0.3, 0.95)) * p.h_t)
 
 
-@settings(max_examples=100, deadline=None, derandomize=True, database=None, phases=[Phase.generate],
-          report_multiple_bugs=False)  # no shrinking while the bug is known (the shrunk cases are below)
+@settings(
+    max_examples=100,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    phases=[Phase.generate],
+    report_multiple_bugs=False,
+)  # no shrinking while the bug is known (the shrunk cases are below)
 @given(plant=plants_with_level())
 def test_reset_runs_the_plant_given_as_params(plant):
     env = PourEnv(params=plant)
@@ -529,7 +593,8 @@ def test_infinite_randomisation_bound_is_rejected_at_construction(key):
 nonfinite = st.sampled_from([math.nan, math.inf, -math.inf])
 ENV_PARAMS = set(inspect.signature(PourEnv).parameters) | {"num_envs", "max_episode_steps"}
 identifiers = st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12).filter(
-    lambda s: s.isidentifier() and s not in ENV_PARAMS)
+    lambda s: s.isidentifier() and s not in ENV_PARAMS
+)
 
 
 @fuzz(150)
@@ -539,8 +604,10 @@ def test_nonfinite_or_misshaped_actions_raise_value_error(mode, data):
     env.reset(seed=0)
     good = env.action_space.shape
     shape = data.draw(st.one_of(st.just(good), st.lists(st.integers(0, 3), max_size=3).map(tuple)), label="shape")
-    a = np.asarray(data.draw(st.lists(st.floats(-2, 2), min_size=int(np.prod(shape)),
-                                      max_size=int(np.prod(shape)))), dtype=np.float64).reshape(shape)
+    a = np.asarray(
+        data.draw(st.lists(st.floats(-2, 2), min_size=int(np.prod(shape)), max_size=int(np.prod(shape)))),
+        dtype=np.float64,
+    ).reshape(shape)
     valid_shape = shape == good or (mode == "w3" and shape == ())
     bad_entry = a.size > 0 and data.draw(st.booleans(), label="put a non-finite entry")
     if bad_entry:
@@ -577,9 +644,12 @@ def test_unknown_keyword_arguments_raise_type_error_naming_them(name, make):
 
     import pour_env  # noqa: F401
 
-    factory = {"PourEnv": PourEnv, "gym.make": lambda **k: gym.make("Pour-v0", **k),
-               "PourVectorEnv": lambda **k: PourVectorEnv(2, **k),
-               "gym.make_vec": lambda **k: gym.make_vec("Pour-v0", num_envs=2, **k)}[make]
+    factory = {
+        "PourEnv": PourEnv,
+        "gym.make": lambda **k: gym.make("Pour-v0", **k),
+        "PourVectorEnv": lambda **k: PourVectorEnv(2, **k),
+        "gym.make_vec": lambda **k: gym.make_vec("Pour-v0", num_envs=2, **k),
+    }[make]
     with pytest.raises(TypeError, match=rf"\b{name}\b"):
         factory(**{name: 1})
 
@@ -607,9 +677,12 @@ def test_invalid_plant_values_raise_value_error_naming_field_and_range(field, ba
 
 
 @fuzz(80)
-@given(name=st.sampled_from(["control_period", "episode_time", "mass_tolerance", "q_l_ref", *WEIGHTS,
-                             "n_substeps", "frame_skip"]),
-       bad=st.sampled_from([-1.0, 0.0, 1e7, math.nan, math.inf, -math.inf, "1", None, True]))
+@given(
+    name=st.sampled_from(
+        ["control_period", "episode_time", "mass_tolerance", "q_l_ref", *WEIGHTS, "n_substeps", "frame_skip"]
+    ),
+    bad=st.sampled_from([-1.0, 0.0, 1e7, math.nan, math.inf, -math.inf, "1", None, True]),
+)
 def test_invalid_env_arguments_raise_value_error_naming_them_and_the_range(name, bad):
     try:
         PourEnv(**{name: bad})
@@ -626,7 +699,9 @@ def test_invalid_scenario_values_raise_value_error_naming_key_and_range(key, bad
     lo, hi = scenarios.VALID[key]
     if isinstance(bad, float) and lo <= bad <= hi:
         return
-    with pytest.raises(ValueError, match=rf"{key} = .* must be a number in \[{re.escape(str(lo))}, {re.escape(str(hi))}\]"):
+    with pytest.raises(
+        ValueError, match=rf"{key} = .* must be a number in \[{re.escape(str(lo))}, {re.escape(str(hi))}\]"
+    ):
         PourEnv().reset(seed=0, options={key: bad})
 
 

@@ -59,13 +59,21 @@ def test_rim_level_is_c1_at_the_branch_junction_and_derivatives_are_right():
     for eta in (0.3, 0.7, 1.0, 1.3):
         h, d1, d2 = rim_level(eta, p.R, p.h_t)
         e = 1e-5
-        assert d1 == pytest.approx((rim_level(eta + e, p.R, p.h_t)[0] - rim_level(eta - e, p.R, p.h_t)[0]) / (2 * e), rel=1e-7)
-        assert d2 == pytest.approx((rim_level(eta + e, p.R, p.h_t)[1] - rim_level(eta - e, p.R, p.h_t)[1]) / (2 * e), rel=1e-6)
+        assert d1 == pytest.approx(
+            (rim_level(eta + e, p.R, p.h_t)[0] - rim_level(eta - e, p.R, p.h_t)[0]) / (2 * e), rel=1e-7
+        )
+        assert d2 == pytest.approx(
+            (rim_level(eta + e, p.R, p.h_t)[1] - rim_level(eta - e, p.R, p.h_t)[1]) / (2 * e), rel=1e-6
+        )
     for h in (0.02, 0.08, 0.14):
         e = 1e-7
         l, d1, d2 = pendulum_length(h, p.R)
-        assert d1 == pytest.approx((pendulum_length(h + e, p.R)[0] - pendulum_length(h - e, p.R)[0]) / (2 * e), rel=1e-6)
-        assert d2 == pytest.approx((pendulum_length(h + e, p.R)[1] - pendulum_length(h - e, p.R)[1]) / (2 * e), rel=1e-5)
+        assert d1 == pytest.approx(
+            (pendulum_length(h + e, p.R)[0] - pendulum_length(h - e, p.R)[0]) / (2 * e), rel=1e-6
+        )
+        assert d2 == pytest.approx(
+            (pendulum_length(h + e, p.R)[1] - pendulum_length(h - e, p.R)[1]) / (2 * e), rel=1e-5
+        )
 
 
 def test_tank_angle_for_mass_matches_the_paper_command():

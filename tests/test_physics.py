@@ -53,8 +53,15 @@ def test_power_balance_with_constant_torques():
     tr = sim.reference_solve(p, _swinging_state(p), 2.0, torques=lambda t, y: u, outflow=False, t_eval=t)
     E = _energy(tr.X, p)
     P = p.as_array()
-    power = np.array([u[0] * x[4] + u[1] * x[5] + u[2] * x[6]
-                      - model.viscous_power(x[sim.QL], x[sim.DQT], x[sim.DQL], x[sim.HS], P) for x in tr.X])
+    power = np.array(
+        [
+            u[0] * x[4]
+            + u[1] * x[5]
+            + u[2] * x[6]
+            - model.viscous_power(x[sim.QL], x[sim.DQT], x[sim.DQL], x[sim.HS], P)
+            for x in tr.X
+        ]
+    )
     work = np.concatenate([[0.0], np.cumsum((power[1:] + power[:-1]) / 2 * np.diff(t))])
     np.testing.assert_allclose(E - E[0], work, atol=2e-6 * abs(E[0]))
 

@@ -152,6 +152,7 @@ def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
     X0 = b.X.copy()
     batch = task.rollout_pid_batch(X0.copy(), b.K, b.P, b.Pc, b.T, 200, -1.5, 0.1)
     for i in (0, 31, 32, 63, 96, 99):  # lane and chunk edges
-        one = task.rollout_pid(X0[i:i + 1].copy(), b.K[i:i + 1], b.P[i:i + 1], b.Pc[i:i + 1], b.T[i:i + 1], 200,
-                               -1.5, 0.1)
+        one = task.rollout_pid(
+            X0[i : i + 1].copy(), b.K[i : i + 1], b.P[i : i + 1], b.Pc[i : i + 1], b.T[i : i + 1], 200, -1.5, 0.1
+        )
         np.testing.assert_array_equal(batch[i], one)
