@@ -78,8 +78,7 @@ import numpy as np
 from numba import njit, prange
 
 from pour_env import linear, scenarios, sim, task
-from pour_env.control import PAPER_GAINS
-from pour_env.env import GAIN_HIGH, GAIN_LOW, W3_RANGE
+from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.model import I_HT, I_RT
 from pour_env.params import rim_level
 from pour_env.sim import DQL, DQT, HOLD_W3, HS, QL, QT, Z, _advance_one, pid_sample

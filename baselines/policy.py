@@ -38,8 +38,8 @@ import pathlib
 
 import numpy as np
 
-from pour_env.control import PAPER_GAINS
-from pour_env.env import OBSERVATION_LAYOUTS, W3_RANGE, PourEnv, decode_observation
+from pour_env.control import PAPER_GAINS, W3_RANGE
+from pour_env.env import OBSERVATION_LAYOUTS, PourEnv, decode_observation
 from pour_env.params import PAPER
 
 _E_T = "e_t = q_dt - q_t [rad]"

@@ -2,7 +2,7 @@
 
 Every tuner minimises ``objective``, a callable on a population array (n, 3) -> (n,) costs
 (``baselines.objective.PourObjective`` or any other), within the box [low, high]
-(default ``pour_env.env.GAIN_LOW`` .. ``GAIN_HIGH``), scores each generation in one call,
+(default ``pour_env.control.GAIN_LOW`` .. ``GAIN_HIGH``), scores each generation in one call,
 stops once ``budget`` candidates have been scored, and is deterministic for a
 fixed ``seed``. ``progress=True`` shows a tqdm bar (on stderr) over the budget.
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pour_env.env import GAIN_HIGH, GAIN_LOW
+from pour_env.control import GAIN_HIGH, GAIN_LOW
 
 METHODS = ("metaheuristic", "cmaes", "de")
 DEFAULT_BUDGET = 3000

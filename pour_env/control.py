@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from pour_env._generated import controller_terms_sc
@@ -21,7 +22,14 @@ K1 = 11.0
 K2 = 30.0
 """Inverse-dynamics position gain k2 [1/s^2]."""
 PAPER_GAINS = (1.8566, 2.4191, 0.5634)
-"""The paper's PID gains (f1 [-], f2 [s], f3 [1/s]) of eq. (9)."""
+"""The paper's PID gains of eq. (9): f1 (P) [-], f2 (D) [s], f3 (I) [1/s]."""
+W3_RANGE = (-1.5, 0.1)
+"""Physical range of the auxiliary input w3 [rad]: from slightly back-tilted (nothing pours) to
+q_t = -1.5 rad, which empties the tank to 5% of its level. Every controller's w3 is clipped to it."""
+GAIN_LOW = np.array([0.0, 0.0, 0.0])
+GAIN_HIGH = np.array([4.0, 4.0, 4.0])
+"""Gain box of the PID (9): f1 (P) in [0, 4], f2 (D) in [0, 4] s, f3 (I) in [0, 4] 1/s (contains the
+paper's 1.8566, 2.4191, 0.5634): pid_gains mode's action range and the tuners' search box."""
 
 
 @njit(**INLINED)

@@ -10,17 +10,9 @@ import numpy as np
 from gymnasium import spaces
 
 from pour_env import scenarios, sim, task
-from pour_env.control import PAPER_GAINS
+from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.model import I_HS0, I_MP0
 from pour_env.params import PAPER, PourParams
-
-W3_RANGE = (-1.5, 0.1)
-"""Physical range of the auxiliary input w3 [rad] in action_mode="w3": from slightly back-tilted
-(nothing pours) to q_t = -1.5 rad, which empties the tank to 5% of its level."""
-GAIN_LOW = np.array([0.0, 0.0, 0.0])
-GAIN_HIGH = np.array([4.0, 4.0, 4.0])
-"""Gain hyperrectangle of action_mode="pid_gains": f1 in [0, 4], f2 in [0, 4] s, f3 in [0, 4] 1/s
-(contains the paper's 1.8566, 2.4191, 0.5634)."""
 
 _STATUS = {
     task.RUNNING: "running",

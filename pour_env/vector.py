@@ -17,7 +17,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from pour_env import sim, task
-from pour_env.env import W3_RANGE, Batch, PourEnv
+from pour_env.control import W3_RANGE
+from pour_env.env import Batch, PourEnv
 
 PARALLEL_MIN_ENVS = 64
 """From this many envs on, the kernels run on all cores (numba prange); below, one thread is faster."""

@@ -16,8 +16,8 @@ from baselines import paper
 from baselines.policy import IDPIDPolicy, load_gains
 from baselines.tuners import METHODS, cmaes, de, metaheuristic, tune
 from pour_env import linear, sim
-from pour_env.control import PAPER_GAINS
-from pour_env.env import GAIN_HIGH, GAIN_LOW, W3_RANGE, PourEnv
+from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
+from pour_env.env import PourEnv
 from pour_env.params import PAPER
 
 # IDPIDPolicy ---------------------------------------------------------------------------

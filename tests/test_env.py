@@ -24,8 +24,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import pour_env
 from pour_env import control, sim
-from pour_env.control import PAPER_GAINS
-from pour_env.env import GAIN_HIGH, GAIN_LOW, W3_RANGE, PourEnv, decode_observation
+from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
+from pour_env.env import PourEnv, decode_observation
 
 ACTION_MODES = ("w3", "pid_gains")
 OBS_MODES = ("measured", "load_cell", "full")
