@@ -39,11 +39,9 @@ import pathlib
 import numpy as np
 
 from pour_env.control import PAPER_GAINS, W3_RANGE
-from pour_env.env import OBSERVATION_LAYOUTS, PourEnv, decode_observation
+from pour_env.env import PourEnv
+from pour_env.observations import LAYOUTS, W3_LAYOUTS, decode_observation
 from pour_env.params import PAPER
-
-_E_T = "e_t = q_dt - q_t [rad]"
-_DQ_T = "dq_t [rad/s]"
 
 
 class IDPIDPolicy:
@@ -55,15 +53,15 @@ class IDPIDPolicy:
         g = np.asarray(gains, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f"gains = {gains!r}: must be three finite numbers (f1, f2, f3)")
-        if observation not in OBSERVATION_LAYOUTS:
-            raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATION_LAYOUTS)}")
+        if observation not in W3_LAYOUTS:
+            raise ValueError(f"observation = {observation!r}: must be one of {list(W3_LAYOUTS)}")
         if not (isinstance(step_time, (int, float)) and math.isfinite(step_time) and step_time > 0):
             raise ValueError(f"step_time = {step_time!r}: must be a finite number > 0 [s]")
         self.gains = g
         self.step_time = float(step_time)
         self.observation = observation
         self.w3_op = -PAPER.eta_c0 if w3_op is None else float(w3_op)
-        self._n_obs = len(OBSERVATION_LAYOUTS[observation])
+        self._n_obs = len(LAYOUTS[observation])
         self._z: np.ndarray | None = None
 
     @classmethod
@@ -98,7 +96,7 @@ class IDPIDPolicy:
     def w3(self, observation, z) -> tuple[np.ndarray, np.ndarray]:
         """w3 [rad] (clipped to W3_RANGE) and e [rad] for a batch of observations and integrators."""
         d = decode_observation(observation, self.observation)
-        e, dqt = d[_E_T], d[_DQ_T]
+        e, dqt = d["e_t"], d["dq_t"]
         f1, f2, f3 = self.gains
         w3 = self.w3_op + f1 * e - f2 * dqt + f3 * z
         return np.clip(w3, *W3_RANGE), e
@@ -180,7 +178,7 @@ class GainScheduledPID:
     def begin(self, venv) -> None:
         actions, _ = self.gain_policy.predict(venv.scenario_observations(), deterministic=True)
         self.gains = PourEnv.action_to_gains(np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0))
-        self.step_time = venv.env.step_time
+        self.step_time = venv.config.step_time
         self._pids = [IDPIDPolicy.for_scenario(s, g, self.step_time) for s, g in zip(venv.scenarios, self.gains)]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):

@@ -99,7 +99,7 @@ def run(quick: bool = False) -> dict:
     t0 = time.perf_counter()
     venv.rollout_gains(gains)
     wall = time.perf_counter() - t0
-    steps = venv.last_summaries[:, 2].sum()
+    steps = venv.core.summaries[:, task.S_STEPS].sum()
     res["rollouts_per_s"] = n_pop / wall
     res["rollout_steps_per_s"] = float(steps / wall)
 

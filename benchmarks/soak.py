@@ -86,7 +86,7 @@ def run(
 
     kind = np.arange(n) % 4  # 0 noise, 1 bang-bang, 2 constant, 3 the paper's PID
     pid_envs = np.flatnonzero(kind == 3)
-    pid = IDPIDPolicy(step_time=venv.env.step_time)
+    pid = IDPIDPolicy(step_time=venv.config.step_time)
     fresh = np.ones(n, dtype=bool)  # envs whose latest observation starts an episode
     period = rng.integers(1, 60, n)
     level = rng.choice([-1.0, 1.0, 0.0, 0.5, -0.5], n)
@@ -120,7 +120,7 @@ def run(
         if not np.allclose(rewards, terms, rtol=1e-12, atol=1e-12):
             raise SoakError(f"call {k}: rewards differ from the sum of their terms")
         h = infos["h_s"]
-        h0 = venv.batch.P[:, I_HS0]  # the plant's initial level, per env
+        h0 = venv.core.P[:, I_HS0]  # the plant's initial level, per env
         rising = ~done_prev & (h > h_prev)
         if rising.any() or (h < 0).any() or (h > h0).any():
             raise SoakError(

@@ -1,52 +1,21 @@
-"""Pour-v0: the Gymnasium environment, a thin layer over the compiled task step."""
+"""Pour-v0: the Gymnasium environment, a thin adapter over one row of a :class:`pour_env.core.PourCore`."""
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
+from gymnasium.utils import seeding
 
-from pour_env import scenarios, sim, task
+from pour_env import scenarios, task
+from pour_env.config import PourConfig
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
-from pour_env.model import I_HS0, I_MP0
+from pour_env.core import PourCore, info_dict
+from pour_env.observations import decode_observation
 from pour_env.params import PAPER, PourParams
-
-_STATUS = {
-    task.RUNNING: "running",
-    task.SUCCESS: "success",
-    task.OVERPOUR: "overpour",
-    task.OUT_OF_DOMAIN: "out_of_domain",
-}
-# (name, scale, low, high) of the measured observation: value = physical / scale, clipped to [low, high]
-_MEASURED = [
-    ("q1 - q_d1 [rad]", 0.05, -20.0, 20.0),
-    ("q2 - q_d2 [rad]", 0.05, -20.0, 20.0),
-    ("q_t [rad]", 1.0, -3.0, 3.0),
-    ("dq1 [rad/s]", 0.5, -100.0, 100.0),
-    ("dq2 [rad/s]", 0.5, -100.0, 100.0),
-    ("dq_t [rad/s]", 1.0, -50.0, 50.0),
-    ("e_t = q_dt - q_t [rad]", 0.5, -10.0, 10.0),
-    ("target_mass / m_p0 [-]", 1.0, 0.0, 1.0),
-    ("time / episode_time [-]", 1.0, 0.0, 10.0),
-    ("previous action [-]", 1.0, -1.0, 1.0),
-]
-_LOAD_CELL = [("poured_mass / m_p0 [-]", 1.0, 0.0, 1.0)]
-_FULL = [("q_l [rad]", 0.05, -24.0, 24.0), ("dq_l [rad/s]", 0.5, -400.0, 400.0), ("h_s / h_s0 [-]", 1.0, 0.0, 1.0)]
-OBSERVATION_LAYOUTS = {
-    "measured": _MEASURED,
-    "load_cell": _MEASURED + _LOAD_CELL,
-    "full": _MEASURED + _LOAD_CELL + _FULL,
-}
-SCENARIO_OBS = [
-    ("target_mass / m_p0 [-]", 1.0, 0.0, 1.0),
-    ("h_s0 / h_t [-]", 1.0, 0.0, 1.0),
-    ("c_scale [-]", 1.0, 0.0, 10.0),
-    ("m_t_scale [-]", 1.0, 0.0, 10.0),
-    ("R_scale [-]", 1.0, 0.0, 10.0),
-]
 
 
 class PourEnv(gym.Env):
@@ -81,46 +50,48 @@ class PourEnv(gym.Env):
 
     ## Observation Space
     A flat float32 Box; each entry is the physical value divided by a scale
-    (values clipped to the bounds). ``observation="measured"`` (default):
+    (values clipped to the bounds), in the layout of pour_env/observations.py
+    (``decode_observation`` returns the physical values by key). ``observation="measured"``
+    (default): the joints, the command, the target and the clock, what the paper's controller has:
 
-    | Num | meaning | scale | min | max |
-    |-----|---------|-------|-----|-----|
-    | 0   | q1 - q_d1 [rad] | 0.05 | -20 | 20 |
-    | 1   | q2 - q_d2 [rad] | 0.05 | -20 | 20 |
-    | 2   | q_t [rad] | 1 | -3 | 3 |
-    | 3   | dq1 [rad/s] | 0.5 | -100 | 100 |
-    | 4   | dq2 [rad/s] | 0.5 | -100 | 100 |
-    | 5   | dq_t [rad/s] | 1 | -50 | 50 |
-    | 6   | e_t = q_dt - q_t [rad] | 0.5 | -10 | 10 |
-    | 7   | target_mass / m_p0 [-] | 1 | 0 | 1 |
-    | 8   | time / episode_time [-] | 1 | 0 | 10 |
-    | 9   | previous action [-] | 1 | -1 | 1 |
+    | Num | key | meaning | unit | scale | min | max | sensor |
+    |---|---|---|---|---|---|---|---|
+    | 0 | q1_error | q1 - q_d1 | rad | 0.05 | -20 | 20 | joint_angle |
+    | 1 | q2_error | q2 - q_d2 | rad | 0.05 | -20 | 20 | joint_angle |
+    | 2 | q_t | q_t | rad | 1 | -3 | 3 | joint_angle |
+    | 3 | dq1 | dq1 | rad/s | 0.5 | -100 | 100 | joint_rate |
+    | 4 | dq2 | dq2 | rad/s | 0.5 | -100 | 100 | joint_rate |
+    | 5 | dq_t | dq_t | rad/s | 1 | -50 | 50 | joint_rate |
+    | 6 | e_t | e_t = q_dt - q_t | rad | 0.5 | -10 | 10 | joint_angle |
+    | 7 | target_fraction | target_mass / m_p0 | - | 1 | 0 | 1 | - |
+    | 8 | time_fraction | time / episode_time | - | 1 | 0 | 10 | - |
+    | 9 | previous_action | previous action | - | 1 | -1 | 1 | - |
 
-    ``observation="load_cell"`` appends the scale under the mould:
+    ``observation="load_cell"`` appends the scale under the receiving vessel:
 
-    | Num | meaning | scale | min | max |
-    |-----|---------|-------|-----|-----|
-    | 10  | poured_mass / m_p0 [-] | 1 | 0 | 1 |
+    | Num | key | meaning | unit | scale | min | max | sensor |
+    |---|---|---|---|---|---|---|---|
+    | 10 | poured_fraction | poured_mass / m_p0 | - | 1 | 0 | 1 | load_cell |
 
     ``observation="full"`` appends the liquid's state, what surface sensors on the tank (level probes
     on both walls: level and surface tilt) would measure and the paper's controller does not have:
 
-    | Num | meaning | scale | min | max |
-    |-----|---------|-------|-----|-----|
-    | 11  | q_l [rad] | 0.05 | -24 | 24 |
-    | 12  | dq_l [rad/s] | 0.5 | -400 | 400 |
-    | 13  | h_s / h_s0 [-] | 1 | 0 | 1 |
+    | Num | key | meaning | unit | scale | min | max | sensor |
+    |---|---|---|---|---|---|---|---|
+    | 11 | q_l | q_l | rad | 0.05 | -24 | 24 | liquid_angle |
+    | 12 | dq_l | dq_l | rad/s | 0.5 | -400 | 400 | liquid_rate |
+    | 13 | level_fraction | h_s / h_s0 | - | 1 | 0 | 1 | level |
 
     q_dt is the tank angle that pours the target at rest (``target_tank_angle``).
     In ``action_mode="pid_gains"`` the observation is the scenario:
 
-    | Num | meaning | scale | min | max |
-    |-----|---------|-------|-----|-----|
-    | 0   | target_mass / m_p0 [-] | 1 | 0 | 1 |
-    | 1   | h_s0 / h_t [-] | 1 | 0 | 1 |
-    | 2   | c_scale [-] | 1 | 0 | 10 |
-    | 3   | m_t_scale [-] | 1 | 0 | 10 |
-    | 4   | R_scale [-] | 1 | 0 | 10 |
+    | Num | key | meaning | unit | scale | min | max | sensor |
+    |---|---|---|---|---|---|---|---|
+    | 0 | target_fraction | target_mass / m_p0 | - | 1 | 0 | 1 | - |
+    | 1 | h_s0_fraction | h_s0 / h_t | - | 1 | 0 | 1 | - |
+    | 2 | c_scale | c_scale | - | 1 | 0 | 10 | - |
+    | 3 | m_t_scale | m_t_scale | - | 1 | 0 | 10 | - |
+    | 4 | R_scale | R_scale | - | 1 | 0 | 10 | - |
 
     ## Rewards
     Per step of length T = control_period * frame_skip [s], from the post-step state:
@@ -136,9 +107,44 @@ class PourEnv(gym.Env):
     dq_t = -pi/12, dq_l = -pi/16 rad/s (liquid already outpouring), target
     0.3655 kg. With ``randomize`` the scenario is drawn (pour_env/scenarios.py).
 
+    ## Info
+    The same keys, with the same types, from ``PourEnv``, ``PourVectorEnv`` (one array per key, with
+    Gymnasium's ``_key`` masks) and ``PourSB3VecEnv`` (one dict per env); SI units:
+
+    | key | type | unit | meaning |
+    |---|---|---|---|
+    | poured_mass | float | kg | liquid poured so far, eq. (1) |
+    | target_mass | float | kg | the scenario's target |
+    | h_s | float | m | equivalent liquid level |
+    | eta | float | rad | surface angle to the tank bottom, q_l - q_t |
+    | q_l | float | rad | surface tilt (sloshing angle) |
+    | outflowing | bool | - | liquid poured during the last step |
+    | time | float | s | elapsed episode time |
+    | status | str | - | running, success, overpour or out_of_domain |
+    | is_success | bool | - | the episode ended in success |
+    | overpour | bool | - | the episode ended by pouring beyond the tolerance |
+    | out_of_domain | bool | - | the state left the model's domain (restored to the last valid one) |
+    | reward_terms | dict | - | the step's reward terms (mass, excess, slosh, time, success, failure; floats) |
+
+    A pid_gains step (one whole episode) adds its summary:
+
+    | key | type | unit | meaning |
+    |---|---|---|---|
+    | episode_return | float | - | the episode's return |
+    | steps | int | - | agent steps the episode lasted |
+    | episode_time | float | s | the episode's length |
+    | final_poured_mass | float | kg | poured mass at the episode's end |
+    | q_l_abs_max | float | rad | largest abs(q_l) |
+    | control_effort | float | N^2 m^2 s | int u3^2 dt |
+    | outflow_interruptions | int | - | how often outflow stopped and restarted |
+    | eta_dot_min | float | rad/s | smallest d(eta)/dt |
+    | success | bool | - | the episode ended in success |
+    | episode_reward_terms | dict | - | each reward term's episode sum |
+    | gains | ndarray | -, s, 1/s | the PID gains (f1 (P), f2 (D), f3 (I)) the action selected |
+
     ## Episode End
-    Terminated on success (|m - m*| <= mass_tolerance, outflow below 1 g/s,
-    |dq_t| <= 0.02 rad/s, |q_l| <= 0.01 rad, |dq_l| <= 0.05 rad/s), on over-pour
+    Terminated on success (|m - m*| <= mass_tolerance, outflow <= flow_tolerance,
+    |dq_t| <= rate_tolerance, |q_l| <= q_l_tolerance, |dq_l| <= dq_l_tolerance), on over-pour
     (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
     model's domain (``info["out_of_domain"]``; the state is restored to the last
     valid one). Truncation only by the TimeLimit (registered: 1500 steps = 15 s).
@@ -157,6 +163,10 @@ class PourEnv(gym.Env):
     | frame_skip | int | 1 | control periods per agent step (action repeat) |
     | episode_time | float | 15.0 | horizon of a pid_gains episode and the time scale of obs 8 [s] |
     | mass_tolerance | float | 0.005 | success band and over-pour limit [kg] |
+    | flow_tolerance | float | 0.001 | success: outflow over the last step at most this [kg/s] |
+    | rate_tolerance | float | 0.02 | success: abs(dq_t) at most this [rad/s] |
+    | q_l_tolerance | float | 0.01 | success: abs(q_l) at most this [rad] |
+    | dq_l_tolerance | float | 0.05 | success: abs(dq_l) at most this [rad/s] |
     | w_mass | float | 1.0 | weight of the relative mass error [1/s] |
     | w_excess | float | 1.0 | weight of the mass poured beyond the target, in units of mass_tolerance [1/s] |
     | w_slosh | float | 4.0 | weight of (q_l / q_l_ref)^2 [1/s] |
@@ -165,9 +175,13 @@ class PourEnv(gym.Env):
     | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
     | q_l_ref | float | 0.02 | sloshing angle that costs w_slosh per second [rad] |
     | render_mode | str | None | "human" or "rgb_array" |
+    | config | PourConfig | None | the task as one object (pour_env/config.py); keyword arguments override its fields |
 
     ## Version History
-    * v0: initial version.
+    * v0: initial version. Since 0.2: the info keys are the same in every adapter (``overpour`` added to
+      the scalar env, ``status`` to the vector envs), ``reward_terms`` are Python floats after every step,
+      ``decode_observation`` is keyed by the observation spec's keys (``"q_t"``, ``"poured_fraction"``, ...),
+      the success tolerances are arguments (defaults unchanged); no observation, reward or dynamics changed.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
@@ -176,123 +190,61 @@ class PourEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
-    def __init__(
-        self,
-        action_mode: str = "w3",
-        observation: str = "measured",
-        target_mass: float | None = None,
-        params: PourParams | dict | None = None,
-        randomize: str | dict | None = None,
-        control_period: float = 0.01,
-        n_substeps: int = 1,
-        frame_skip: int = 1,
-        episode_time: float = 15.0,
-        mass_tolerance: float = 0.005,
-        w_mass: float = 1.0,
-        w_excess: float = 1.0,
-        w_slosh: float = 4.0,
-        w_time: float = 0.5,
-        w_success: float = 10.0,
-        w_failure: float = 40.0,
-        q_l_ref: float = 0.02,
-        render_mode: str | None = None,
-    ):
-        if action_mode not in ("w3", "pid_gains"):
-            raise ValueError(f"action_mode = {action_mode!r}: must be 'w3' or 'pid_gains'")
-        if observation not in OBSERVATION_LAYOUTS:
-            raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATION_LAYOUTS)}")
+    def __init__(self, render_mode: str | None = None, config: PourConfig | None = None, **kwargs: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: must be None or one of {self.metadata['render_modes']}")
-        self.action_mode, self.observation_mode, self.render_mode = action_mode, observation, render_mode
-        self.base_params = _as_params(params)
-        self.randomize = _as_ranges(randomize)
-        self.fixed_values = {}
-        if target_mass is not None:
-            scenarios.check_values({"target_mass": target_mass}, "target_mass")
-            scenarios.build({"target_mass": target_mass}, self.base_params)  # feasible in this tank?
-            self.fixed_values["target_mass"] = float(target_mass)
-        for name, value, lo, hi in [
-            ("control_period", control_period, 1e-4, 0.1),
-            ("episode_time", episode_time, 0.01, 1e4),
-            ("mass_tolerance", mass_tolerance, 1e-6, 1.0),
-            ("q_l_ref", q_l_ref, 1e-4, 1.0),
-        ]:
-            _check_number(name, value, lo, hi)
-        for name, value in [
-            ("w_mass", w_mass),
-            ("w_excess", w_excess),
-            ("w_slosh", w_slosh),
-            ("w_time", w_time),
-            ("w_success", w_success),
-            ("w_failure", w_failure),
-        ]:
-            _check_number(name, value, 0.0, 1e6)
-        for name, value, hi in [("n_substeps", n_substeps, 1000), ("frame_skip", frame_skip, 10000)]:
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= hi:
-                raise ValueError(f"{name} = {value!r}: must be an integer in [1, {hi}]")
-        self.control_period, self.n_substeps, self.frame_skip = float(control_period), int(n_substeps), int(frame_skip)
-        self.episode_time = float(episode_time)
-        self.step_time = self.control_period * self.frame_skip
-        self.episode_steps = max(1, int(round(self.episode_time / self.step_time)))
-        """Agent steps in ``episode_time``: the pid_gains horizon, and the time limit the SB3 adapter and the
-        evaluation use."""
-        self.metadata = {**self.metadata, "render_fps": 1.0 / self.step_time}
-        self._task_row = np.zeros(task.N_TASK)
-        self._task_row[
-            [
-                task.T_TOL,
-                task.T_W_MASS,
-                task.T_W_SLOSH,
-                task.T_W_TIME,
-                task.T_W_SUCCESS,
-                task.T_W_FAILURE,
-                task.T_QL_REF,
-                task.T_FLOW_TOL,
-                task.T_RATE_TOL,
-                task.T_QL_TOL,
-                task.T_DT,
-                task.T_NSUB,
-                task.T_REPEAT,
-                task.T_EPISODE_TIME,
-                task.T_W_EXCESS,
-            ]
-        ] = [
-            mass_tolerance,
-            w_mass,
-            w_slosh,
-            w_time,
-            w_success,
-            w_failure,
-            q_l_ref,
-            1e-3,
-            0.02,
-            0.01,
-            self.control_period,
-            self.n_substeps,
-            self.frame_skip,
-            self.episode_time,
-            w_excess,
-        ]
-        if action_mode == "w3":
-            self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-            self._obs_code = {"measured": task.OBS_MEASURED, "load_cell": task.OBS_LOAD_CELL, "full": task.OBS_FULL}[
-                observation
-            ]
-            layout = OBSERVATION_LAYOUTS[observation]
-        else:
-            self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-            self._obs_code = task.OBS_SCENARIO
-            layout = SCENARIO_OBS
-        self._obs_scale = np.array([s for _, s, _, _ in layout])
-        self._obs_low = np.array([lo for *_, lo, _ in layout])
-        self._obs_high = np.array([hi for *_, hi in layout])
-        self.observation_space = spaces.Box(
-            self._obs_low.astype(np.float32), self._obs_high.astype(np.float32), dtype=np.float32
-        )
+        unknown = sorted(set(kwargs) - set(PourConfig.field_names()))
+        if unknown:
+            raise TypeError(
+                f"PourEnv got unexpected keyword argument(s) {unknown}; allowed: {list(PourConfig.field_names())}"
+            )
+        config = PourConfig(**kwargs) if config is None else config.replace(**kwargs)
+        self._bind(PourCore(config, 1), 0, render_mode)
+
+    @classmethod
+    def view(cls, core: PourCore, index: int) -> PourEnv:
+        """Env ``index`` of a batched core as a Gymnasium env (what the SB3 adapter's ``get_attr`` and
+        ``env_method`` act on): its reset, step and render touch only that env's rows."""
+        env = cls.__new__(cls)
+        env._bind(core, index, None)
+        return env
+
+    def _bind(self, core: PourCore, index: int, render_mode: str | None) -> None:
+        self.core, self.index, self.config = core, index, core.config
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.config.step_time}
+        self.action_space = self.config.action_space
+        self.observation_space = self.config.observation_space
         self._renderer = None
-        self._fixed_scenario: scenarios.Scenario | None = None
-        self.scenario: scenarios.Scenario | None = None
-        self._b = Batch(1, self)
+
+    def __getattr__(self, name: str):
+        """The config's fields and derived values (``env.frame_skip``, ``env.step_time``, ...) read through."""
+        if name != "config" and "config" in self.__dict__ and hasattr(self.config, name):
+            return getattr(self.config, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @property
+    def observation_mode(self) -> str:
+        """The observation layout's name ("measured", "load_cell", "full"; "scenario" in pid_gains mode)."""
+        return self.config.layout
+
+    @property
+    def scenario(self) -> scenarios.Scenario | None:
+        """The current episode's scenario (None before the first reset)."""
+        return self.core.scenarios[self.index]
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """This env's scenario generator (shared with the core, so a vector env's env i draws from it too)."""
+        rngs = self.core.rngs
+        if rngs[self.index] is None:
+            rngs[self.index], self._np_random_seed = seeding.np_random()
+        return rngs[self.index]
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self.core.rngs[self.index] = value
+        self._np_random_seed = -1
 
     # Public maps between normalised actions and physical values -------------------
     @staticmethod
@@ -308,7 +260,7 @@ class PourEnv(gym.Env):
 
     @staticmethod
     def action_to_gains(action) -> np.ndarray:
-        """Normalised action in [-1, 1]^3 -> PID gains (f1, f2, f3) on the GAIN_LOW..GAIN_HIGH box."""
+        """Normalised action in [-1, 1]^3 -> PID gains (f1 (P), f2 (D) [s], f3 (I) [1/s]) on the gain box."""
         return GAIN_LOW + (np.asarray(action, dtype=np.float64) + 1.0) * 0.5 * (GAIN_HIGH - GAIN_LOW)
 
     @staticmethod
@@ -324,93 +276,45 @@ class PourEnv(gym.Env):
         return tank_angle_for_mass(target_mass, params)
 
     def decode_observation(self, obs) -> dict[str, np.ndarray]:
-        """Physical values of (a batch of) this env's observations (see :func:`decode_observation`)."""
-        return decode_observation(obs, self.observation_mode if self.action_mode == "w3" else "scenario")
+        """Physical values of (a batch of) this env's observations, by key (pour_env/observations.py)."""
+        return decode_observation(obs, self.config.layout)
 
     # Gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self.scenario = self.draw_scenario(self.np_random, options)
-        b = self._b
-        b.load(0, self.scenario)
-        b.observe(0)
+        if seed is not None:
+            self.core.rngs[self.index] = self._np_random
+        i = self.index
+        self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
         if self.render_mode == "human":
             self.render()
-        return b.obs[0].copy(), b.info(0)
+        return self.core.obs[i].copy(), self.core.info_dicts([i])[0]
 
     def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> scenarios.Scenario:
-        """The next episode's scenario: ``options`` fixes values, ``randomize`` draws the rest from rng."""
-        if options is not None and not isinstance(options, dict):
-            raise TypeError(f"options must be a dict of scenario values, got {type(options).__name__}")
-        explicit = dict(options or {})
-        scenarios.check_values(explicit, "reset(options)")
-        fixed = {**self.fixed_values, **explicit}
-        ranges = {k: r for k, r in self.randomize.items() if k not in fixed}
-        if not ranges and not explicit:  # the same scenario every episode: build it once
-            if self._fixed_scenario is None:
-                self._fixed_scenario = scenarios.sample(rng, {}, fixed, self.base_params)
-            return self._fixed_scenario
-        return scenarios.sample(rng, ranges, fixed, self.base_params)
+        """The next episode's scenario (``PourConfig.draw_scenario``)."""
+        return self.config.draw_scenario(rng, options)
 
     def step(self, action):
         if self.scenario is None:
             raise RuntimeError("call reset() before step()")
-        b = self._b
-        if self.action_mode == "w3":
-            (status, reward, poured, h_s, eta, q_l, time, flowing) = task.step_w3_single(
-                _check_w3_action(action),
-                b.X,
-                b.K,
-                b.P,
-                b.Pc,
-                b.T,
-                b.E,
-                b.terms,
-                b.obs,
-                self._obs_code,
-                self._obs_scale,
-                self._obs_low,
-                self._obs_high,
-                *W3_RANGE,
-            )
-            b.status[0], b.outflowing[0] = status, flowing
-            t = b.terms[0]
-            info = {
-                "poured_mass": poured,
-                "target_mass": float(b.targets[0]),
-                "h_s": h_s,
-                "eta": eta,
-                "q_l": q_l,
-                "outflowing": flowing,
-                "time": time,
-                "status": _STATUS[status],
-                "is_success": status == task.SUCCESS,
-                "out_of_domain": status == task.OUT_OF_DOMAIN,
-                "reward_terms": {
-                    "mass": t[0],
-                    "excess": t[1],
-                    "slosh": t[2],
-                    "time": t[3],
-                    "success": t[4],
-                    "failure": t[5],
-                },
-            }
+        core, i = self.core, self.index
+        if self.config.action_mode == "w3":
+            status, reward, poured, h_s, eta, q_l, time, flowing = core.step_w3_single(i, _check_w3_action(action))
+            info = info_dict(poured, float(core.targets[i]), h_s, eta, q_l, flowing, time, status, core.terms[i])
+            terminated = status != task.RUNNING
         else:
             a = _check_action(action, self.action_space.shape)
-            summary = b.rollout_gains(0, self.action_to_gains(np.clip(a, -1.0, 1.0)))
-            info = b.info(0)
-            info.update(task.summary_dict(summary, self.step_time))
-            info["gains"] = b.K[0, sim.K_F1 : sim.K_F3 + 1].copy()
-            reward = float(summary[task.S_RETURN])
-        terminated = b.status[0] != task.RUNNING or self.action_mode == "pid_gains"
+            summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
+            info = core.info_dicts([i], summary=True)[0]
+            reward, terminated = float(summary[0, task.S_RETURN]), True
         if self.render_mode == "human":
             self.render()
-        return b.obs[0].copy(), reward, bool(terminated), False, info
+        return core.obs[i].copy(), reward, bool(terminated), False, info
 
     @property
     def state(self) -> np.ndarray:
         """The simulator's state row (a copy; layout in pour_env/sim.py), SI units."""
-        return self._b.X[0].copy()
+        return self.core.X[self.index].copy()
 
     def render(self):
         if self.render_mode is None:
@@ -423,10 +327,11 @@ class PourEnv(gym.Env):
 
             self._renderer = PourRenderer(self.scenario.plant, self.render_mode, self.metadata["render_fps"])
         self._renderer.params = self.scenario.plant
-        b = self._b
+        core, i = self.core, self.index
         return self._renderer.draw(
-            b.X[0], self.scenario.target_mass, b.poured(0), bool(b.outflowing[0]), float(b.E[0, task.E_TIME])
-        )
+            core.X[i], self.scenario.target_mass, float(core.poured()[i]), bool(core.outflowing[i]),
+            float(core.E[i, task.E_TIME]),
+        )  # fmt: skip
 
     def close(self):
         if self._renderer is not None:
@@ -434,110 +339,19 @@ class PourEnv(gym.Env):
             self._renderer = None
 
 
-class Batch:
-    """The arrays of N envs that the compiled kernels step (rows are envs), configured like ``env``."""
-
-    def __init__(self, n: int, env: PourEnv):
-        self.env = env
-        self.X = np.zeros((n, sim.N_STATE))
-        self.K = np.zeros((n, sim.N_CTRL))
-        self.P = np.tile(env.base_params.as_array(), (n, 1))
-        self.Pc = self.P.copy()
-        self.T = np.tile(env._task_row, (n, 1))
-        self.E = np.zeros((n, task.N_EPISODE))
-        self.terms = np.zeros((n, task.N_TERMS))
-        self.status = np.zeros(n, dtype=np.int64)
-        self.outflowing = np.zeros(n, dtype=bool)
-        self.obs = np.zeros((n, env.observation_space.shape[0]), dtype=np.float32)
-        self.targets = np.zeros(n)
-
-    def load(self, i: int, s: scenarios.Scenario) -> None:
-        """Start env i on scenario s."""
-        self.X[i] = s.x0
-        self.P[i], self.Pc[i], self.K[i] = s.rows
-        self.T[i, task.T_TARGET] = s.target_mass
-        self.targets[i] = s.target_mass
-        self.E[i] = 0.0
-        self.terms[i] = 0.0
-        self.status[i] = task.RUNNING
-        self.outflowing[i] = s.x0[sim.DQL] > s.x0[sim.DQT]
-
-    def observe(self, i: int) -> None:
-        env = self.env
-        task.observe(
-            self.X,
-            i,
-            self.K,
-            self.P,
-            self.Pc,
-            self.T,
-            self.E,
-            env._obs_code,
-            env._obs_scale,
-            env._obs_low,
-            env._obs_high,
-            self.obs[i],
-        )
-
-    def poured(self, i: int) -> float:
-        return float(task.poured_mass(self.X, i, self.P[i]))
-
-    def poured_all(self) -> np.ndarray:
-        """Poured mass of every env [kg], eq. (1)."""
-        return self.P[:, I_MP0] * (1.0 - self.X[:, sim.HS] / self.P[:, I_HS0])
-
-    def rollout_gains(self, i: int, gains) -> np.ndarray:
-        """Run env i's whole episode under the sampled PID with ``gains``; returns the summary row."""
-        env = self.env
-        self.K[i, sim.K_F1 : sim.K_F3 + 1] = gains
-        n_steps = env.episode_steps
-        r = slice(i, i + 1)  # views: the rollout writes env i's final state in place
-        summary = task.rollout_pid(self.X[r], self.K[r], self.P[r], self.Pc[r], self.T[r], n_steps, *W3_RANGE)
-        self.status[i] = int(summary[task.S_STATUS])
-        self.E[i, task.E_TIME] = summary[task.S_STEPS] * env.step_time
-        self.terms[i] = summary[task.S_TERMS : task.S_TERMS + task.N_TERMS]
-        self.outflowing[i] = False
-        self.observe(i)
-        return summary
-
-    def info(self, i: int) -> dict[str, Any]:
-        x = self.X[i]
-        status = int(self.status[i])
-        return {
-            "poured_mass": self.poured(i),
-            "target_mass": float(self.targets[i]),
-            "h_s": float(x[sim.HS]),
-            "eta": float(x[sim.QL] - x[sim.QT]),
-            "q_l": float(x[sim.QL]),
-            "outflowing": bool(self.outflowing[i]),
-            "time": float(self.E[i, task.E_TIME]),
-            "status": _STATUS[status],
-            "is_success": status == task.SUCCESS,
-            "out_of_domain": status == task.OUT_OF_DOMAIN,
-            "reward_terms": dict(zip(task.TERM_NAMES, self.terms[i].tolist())),  # pid_gains: episode sums
-        }
-
-
-def decode_observation(obs, observation: str = "measured") -> dict[str, np.ndarray]:
-    """Physical values of (a batch of) observations, keyed by the docstring table's names
-    (``observation`` is "measured", "load_cell", "full", or "scenario" for pid_gains mode)."""
-    layout = SCENARIO_OBS if observation == "scenario" else OBSERVATION_LAYOUTS.get(observation)
-    if layout is None:
-        raise ValueError(f"observation = {observation!r}: must be one of {[*OBSERVATION_LAYOUTS, 'scenario']}")
-    obs = np.asarray(obs, dtype=np.float64)
-    if obs.shape[-1] != len(layout):
-        raise ValueError(f"observation has {obs.shape[-1]} entries; {observation!r} has {len(layout)}")
-    return {name: obs[..., k] * scale for k, (name, scale, _, _) in enumerate(layout)}
-
-
-def _check_number(name, value, lo, hi):
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float, np.integer, np.floating))
-        or not math.isfinite(value)
-        or not lo <= value <= hi
-    ):
-        raise ValueError(f"{name} = {value!r}: must be a finite number in [{lo}, {hi}]")
+_SIGNATURE = inspect.Signature(
+    [
+        inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD),
+        *PourConfig.parameters(),
+        inspect.Parameter(
+            "render_mode", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None, annotation="str | None"
+        ),
+        inspect.Parameter(
+            "config", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None, annotation="PourConfig | None"
+        ),
+    ]
+)
+PourEnv.__init__.__signature__ = _SIGNATURE
 
 
 def _check_w3_action(action) -> float:
@@ -567,28 +381,4 @@ def _check_action(action, shape) -> np.ndarray:
     return a
 
 
-def _as_params(params) -> PourParams:
-    if params is None:
-        return PAPER
-    if isinstance(params, PourParams):
-        return params
-    if isinstance(params, dict):
-        return PAPER.replace(**params)
-    raise TypeError(f"params must be a PourParams, a dict of Table 1 overrides or None, got {type(params).__name__}")
-
-
-def _as_ranges(randomize) -> dict:
-    if randomize is None:
-        return {}
-    if isinstance(randomize, str):
-        if randomize != "default":
-            raise ValueError(f"randomize = {randomize!r}: must be None, 'default' or a dict of ranges")
-        return dict(scenarios.DEFAULT_RANGES)
-    if isinstance(randomize, dict):
-        return scenarios.check_ranges(randomize)
-    raise TypeError(
-        f"randomize must be None, 'default' or a dict of (low, high) ranges, got {type(randomize).__name__}"
-    )
-
-
-__all__ = ["PourEnv", "W3_RANGE", "GAIN_LOW", "GAIN_HIGH", "PAPER_GAINS"]
+__all__ = ["PourEnv", "PourConfig", "decode_observation", "W3_RANGE", "GAIN_LOW", "GAIN_HIGH", "PAPER_GAINS"]

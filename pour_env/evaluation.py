@@ -31,7 +31,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from pour_env import sim, task
+from pour_env import observations, sim, task
+from pour_env.env import PourEnv
 from pour_env.vector import PourVectorEnv
 
 METRICS = (
@@ -62,29 +63,12 @@ class EpisodeBatch:
     traj: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-SENSED_ANGLES = (
-    "q1 - q_d1 [rad]",
-    "q2 - q_d2 [rad]",
-    "q_t [rad]",
-    "dq1 [rad/s]",
-    "dq2 [rad/s]",
-    "dq_t [rad/s]",
-    "e_t = q_dt - q_t [rad]",
-    "q_l [rad]",
-    "dq_l [rad/s]",
-)
-"""Observation entries that come from angle and rate sensors (the joints, and the liquid's in ``"full"``)."""
-
-
-def measured_noise(
-    obs: np.ndarray, std: float, rng: np.random.Generator, observation_space, observation: str = "measured"
-) -> np.ndarray:
-    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the angle and rate entries of ``observation``'s layout."""
-    from pour_env.env import OBSERVATION_LAYOUTS
-
-    layout = OBSERVATION_LAYOUTS[observation]
-    idx = [j for j, (name, _, _, _) in enumerate(layout) if name in SENSED_ANGLES]
-    scale = np.array([layout[j][1] for j in idx])
+def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observation_space,
+                   observation: str = "measured") -> np.ndarray:  # fmt: skip
+    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the entries of ``observation``'s layout that the
+    angle and rate sensors measure (``observations.NOISY_SENSORS``)."""
+    idx = observations.sensor_indices(observation)
+    scale = observations.arrays(observation)[0][idx]
     noisy = obs.copy()
     noisy[:, idx] += (rng.normal(0.0, std, (obs.shape[0], len(idx))) / scale).astype(np.float32)
     return np.clip(noisy, observation_space.low, observation_space.high)
@@ -104,18 +88,19 @@ def run_episodes(
     seeds = [int(s) for s in seeds]
     n = len(seeds)
     venv = PourVectorEnv(n, **env_kwargs)
-    venv.max_episode_steps = max_episode_steps = venv.env.episode_steps
+    cfg = venv.config
+    venv.max_episode_steps = max_episode_steps = cfg.episode_steps
     obs, _ = venv.reset(seed=seeds)
     if options is not None:
         for i, opt in enumerate(options):
             if opt:
-                venv.reset_env(i, opt)
-        obs = venv.batch.obs.copy()
-    b = venv.batch
+                venv.reset_envs([i], opt)
+        obs = venv.core.obs.copy()
+    b = venv.core
     if hasattr(controller, "begin"):  # e.g. a gain-scheduled PID that reads the scenarios
         controller.begin(venv)
     rng = np.random.default_rng([s + 7919 for s in seeds])
-    poured = [b.poured_all()]
+    poured = [b.poured()]
     q_l = [b.X[:, sim.QL].copy()]
     h = [b.X[:, sim.HS].copy()]
     w3s, qts = [], [b.X[:, sim.QT].copy()]
@@ -127,29 +112,25 @@ def run_episodes(
     state = None
     episode_start = np.ones(n, dtype=bool)
     for _ in range(max_episode_steps):
-        seen = (
-            measured_noise(obs, obs_noise, rng, venv.single_observation_space, venv.env.observation_mode)
-            if obs_noise > 0
-            else obs
-        )
+        seen = measured_noise(obs, obs_noise, rng, venv.single_observation_space, cfg.layout) if obs_noise > 0 else obs
         actions, state = controller.predict(seen, state=state, episode_start=episode_start, deterministic=True)
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)
-        w3s.append(np.where(alive, venv.env.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
+        w3s.append(np.where(alive, PourEnv.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
         rewards, terminated, truncated = venv.step_raw(actions)
         obs = b.obs.copy()
         returns += np.where(alive, rewards, 0.0)
         length += alive
         success |= alive & (b.status == task.SUCCESS)
         effort = np.where(alive, b.X[:, sim.EFFORT], effort)
-        poured.append(np.where(alive, b.poured_all(), poured[-1]))
+        poured.append(np.where(alive, b.poured(), poured[-1]))
         q_l.append(np.where(alive, b.X[:, sim.QL], np.nan))
         h.append(np.where(alive, b.X[:, sim.HS], h[-1]))
         qts.append(np.where(alive, b.X[:, sim.QT], np.nan))
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
-    step_time = venv.env.step_time
+    step_time = cfg.step_time
     poured, q_l, h = np.array(poured), np.array(q_l), np.array(h)
     t = step_time * np.arange(len(poured))
     final = poured[-1]

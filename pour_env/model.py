@@ -21,15 +21,7 @@ from numba import njit
 
 from pour_env import _generated
 from pour_env._generated import dynamics_terms, dynamics_terms_sc
-from pour_env.params import PourParams, pendulum_length
-
-KERNEL = {"cache": True, "error_model": "numpy"}
-"""Compile flags of the simulator's hot path: a division by zero gives inf/NaN (which task.in_domain catches)
-instead of raising inside a kernel, and no fastmath (strict IEEE arithmetic), so the one-env-at-a-time path
-and the SIMD lane path (pour_env/sim.py) give the same numbers bit for bit. Set explicitly on every hot
-function: numba's flag inheritance depends on which caller compiles a function first."""
-INLINED = {**KERNEL, "forceinline": True}
-"""KERNEL, and always inlined (so the RK stage is one function and the lane loops vectorise)."""
+from pour_env.params import INLINED, PourParams, pendulum_length, rim_level_tan
 
 # Indices into P = PourParams.as_array().
 _IDX = {name: i for i, name in enumerate(PourParams.field_names())}
@@ -70,17 +62,6 @@ def sincos(x):
     sin_x = -sin_x if quadrant >= 2.0 else sin_x
     cos_x = -cos_x if (quadrant == 1.0) | (quadrant == 2.0) else cos_x
     return sin_x, cos_x
-
-
-@njit(**INLINED)
-def rim_level_tan(t, R, h_t):
-    """``params.rim_level`` given t = tan(eta) instead of eta (the same formulas: eq. (5) while the
-    surface meets the far wall, the triangle past it): h [m], dh/deta, d2h/deta2."""
-    sec2 = 1.0 + t * t
-    if t * R <= h_t:
-        return h_t - 0.5 * R * t, -0.5 * R * sec2, -R * sec2 * t
-    k = h_t * h_t / (2.0 * R)
-    return k / t, -k * sec2 / (t * t), 2.0 * k * sec2 / (t * t * t)
 
 
 @njit(**INLINED)

@@ -15,6 +15,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+KERNEL = {"cache": True, "error_model": "numpy"}
+"""Compile flags of the simulator's hot path: a division by zero gives inf/NaN (which task.in_domain catches)
+instead of raising inside a kernel, and no fastmath (strict IEEE arithmetic), so the one-env-at-a-time path
+and the SIMD lane path (pour_env/sim.py) give the same numbers bit for bit. Set explicitly on every hot
+function: numba's flag inheritance depends on which caller compiles a function first."""
+INLINED = {**KERNEL, "forceinline": True}
+"""KERNEL, and always inlined (so the RK stage is one function and the lane loops vectorise)."""
+
 
 def _f(default: float, doc: str, lo: float = 0.0, lo_open: bool = True) -> float:
     return field(default=default, metadata={"doc": doc, "lo": lo, "lo_open": lo_open})
@@ -95,6 +103,10 @@ class PourParams:
         """Eq. (1): pendulum (liquid) mass at level h_s [m], in [kg]."""
         return self.m_p0 * h_s / self.h_s0
 
+    def poured_mass(self, h_s: float) -> float:
+        """Eq. (1): liquid poured [kg] when the level has fallen to h_s [m]."""
+        return float(poured_mass(h_s, self.m_p0, self.h_s0))
+
     def slosh_frequency(self, h_s: float) -> float:
         """Eq. (2): first sloshing mode's natural frequency at level h_s [m], in [Hz]."""
         return float(slosh_frequency(h_s, self.R, self.g))
@@ -136,20 +148,31 @@ def pendulum_length(h_s: float, R: float) -> tuple[float, float, float]:
     return R / math.pi * coth, -csch2, 2.0 * math.pi / R * csch2 * coth
 
 
-@njit(cache=True)
-def rim_level(eta: float, R: float, h_t: float) -> tuple[float, float, float]:
-    """Level h [m] at which a surface tilted by eta [rad] touches the rim, dh/deta, d2h/deta2.
+@njit(**INLINED)
+def rim_level_tan(t: float, R: float, h_t: float) -> tuple[float, float, float]:
+    """Level h [m] at which a surface tilted by eta [rad], given t = tan(eta), touches the rim; dh/deta, d2h/deta2.
 
     Eq. (5), h_t - (R/2) tan(eta), while the surface meets the far wall
     (tan(eta) <= h_t / R); past that it meets the bottom and the liquid is a
     triangle, h = h_t^2 / (2 R tan(eta)). The two branches join with equal slope.
     """
-    t = math.tan(eta)
     sec2 = 1.0 + t * t
     if t * R <= h_t:
         return h_t - 0.5 * R * t, -0.5 * R * sec2, -R * sec2 * t
     k = h_t * h_t / (2.0 * R)
     return k / t, -k * sec2 / (t * t), 2.0 * k * sec2 / (t * t * t)
+
+
+@njit(cache=True)
+def rim_level(eta: float, R: float, h_t: float) -> tuple[float, float, float]:
+    """:func:`rim_level_tan` at the angle eta [rad]: the rim level h [m], dh/deta, d2h/deta2."""
+    return rim_level_tan(math.tan(eta), R, h_t)
+
+
+@njit(**INLINED)
+def poured_mass(h_s: float, m_p0: float, h_s0: float) -> float:
+    """Liquid poured at level h_s [m] [kg], eq. (1): m_p0 - m_p(h_s) = m_p0 (1 - h_s / h_s0)."""
+    return m_p0 * (1.0 - h_s / h_s0)
 
 
 @njit(cache=True)

@@ -83,8 +83,9 @@ class Scenario:
     q_dt: float
     """The tank angle [rad] that pours the target on the nominal model at rest (eq. (5))."""
     x0: np.ndarray
-    rows: tuple = ()
-    """(plant, nominal, controller) as the kernels' rows: computed once, copied at every reset."""
+    reset_row: np.ndarray = None
+    """The scenario as the kernels' reset row (``pour_env.task.N_SCENARIO_ROW``: x0, plant, nominal,
+    controller row, target): computed once, copied at every reset."""
 
 
 def check_values(values: dict, where: str) -> None:
@@ -144,8 +145,16 @@ def build(values: dict, base: PourParams = PAPER) -> Scenario:
         )
     q_dt = tank_angle_for_mass(v["target_mass"], nominal)
     x0 = sim.initial_state(plant, dq=(0.0, 0.0, v["dq_t0"], v["dq_l0"]))
-    rows = (plant.as_array(), nominal.as_array(), sim.controller_row(nominal, q_dt, (0.0, 0.0, 0.0)))
-    return Scenario(v, plant, nominal, float(v["target_mass"]), q_dt, x0, rows)
+    row = np.concatenate(
+        [
+            x0,
+            plant.as_array(),
+            nominal.as_array(),
+            sim.controller_row(nominal, q_dt, (0.0, 0.0, 0.0)),
+            [v["target_mass"]],
+        ]
+    )
+    return Scenario(v, plant, nominal, float(v["target_mass"]), q_dt, x0, row)
 
 
 def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams = PAPER) -> Scenario:

@@ -37,17 +37,14 @@ from pour_env.model import (
     I_HT,
     I_MP0,
     I_RT,
-    INLINED,
-    KERNEL,
     accelerations,
     accelerations_sc,
     accelerations_sc_lanes,
     rim_level_sc,
-    rim_level_tan,
     sincos,
     stage_geometry,
 )
-from pour_env.params import PourParams, pendulum_length, rim_level
+from pour_env.params import INLINED, KERNEL, PourParams, pendulum_length, rim_level, rim_level_tan
 
 # OpenMP threads that spin between parallel regions (libgomp's default) fight for the CPU when the
 # machine is oversubscribed (e.g. training processes alongside): measured on 2 cores with other jobs

@@ -22,8 +22,32 @@ import math
 import numpy as np
 from numba import njit, prange, vectorize
 
-from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT, INLINED, KERNEL
-from pour_env.params import critical_angle
+from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT
+from pour_env.observations import (
+    O_DQ1,
+    O_DQ2,
+    O_DQL,
+    O_DQT,
+    O_ET,
+    O_LEVEL,
+    O_POURED,
+    O_PREV_ACTION,
+    O_Q1_ERR,
+    O_Q2_ERR,
+    O_QL,
+    O_QT,
+    O_TARGET,
+    O_TIME,
+    OBS_FULL,
+    OBS_LOAD_CELL,
+    OBS_SCENARIO,
+    OS_C,
+    OS_HS0,
+    OS_MT,
+    OS_R,
+    OS_TARGET,
+)
+from pour_env.params import INLINED, KERNEL, critical_angle, poured_mass
 from pour_env.sim import (
     DQ1,
     DQ2,
@@ -38,6 +62,8 @@ from pour_env.sim import (
     LANES,
     LANES_MIN,
     MAX_CHUNKS,
+    N_CTRL,
+    N_PARAMS,
     N_ROWS,
     N_STATE,
     Q1,
@@ -58,7 +84,7 @@ from pour_env.sim import (
     pid_sample,
 )
 
-N_TASK = 16
+N_TASK = 17
 (
     T_TARGET,
     T_TOL,
@@ -76,6 +102,7 @@ N_TASK = 16
     T_REPEAT,
     T_EPISODE_TIME,
     T_W_EXCESS,
+    T_DQL_TOL,
 ) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
@@ -118,12 +145,6 @@ def in_domain(X, i, P):
     return _in_domain(X, i, P[I_HS0], P[I_RT], P[I_HT])
 
 
-@njit(cache=True)
-def poured_mass(X, i, P):
-    """Liquid poured so far [kg], eq. (1): m_p0 - m_p(h_s)."""
-    return P[I_MP0] * (1.0 - X[i, HS] / P[I_HS0])
-
-
 @njit(**INLINED)
 def _state_row(X, i):
     """Env i's state as a tuple (on the stack: no allocation, no array view)."""
@@ -140,7 +161,7 @@ def _score(X, i, before, P, TASK):
             X[i, j] = before[j]
         return OUT_OF_DOMAIN, 0.0, 0.0, 0.0, 0.0, 0.0, -TASK[i, T_W_FAILURE]
     target = TASK[i, T_TARGET]
-    err = P[i, I_MP0] * (1.0 - X[i, HS] / P[i, I_HS0]) - target
+    err = poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0]) - target
     ql = X[i, QL] / TASK[i, T_QL_REF]
     mass = -TASK[i, T_W_MASS] * abs(err) / target * step_time
     excess = -TASK[i, T_W_EXCESS] * max(err, 0.0) / TASK[i, T_TOL] * step_time
@@ -155,7 +176,7 @@ def _score(X, i, before, P, TASK):
         and flow <= TASK[i, T_FLOW_TOL]
         and abs(X[i, DQT]) <= TASK[i, T_RATE_TOL]
         and abs(X[i, QL]) <= tol
-        and abs(X[i, DQL]) <= 5.0 * tol
+        and abs(X[i, DQL]) <= TASK[i, T_DQL_TOL]
     ):
         return SUCCESS, mass, excess, slosh, time, TASK[i, T_W_SUCCESS], 0.0
     return RUNNING, mass, excess, slosh, time, 0.0, 0.0
@@ -181,16 +202,6 @@ def control_step(X, i, w3, K, P, Pc, TASK, terms):
         _advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
     status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5] = _score(X, i, before, P, TASK)
     return status
-
-
-@njit(cache=True)
-def pid_step(X, i, K, P, Pc, TASK, terms, w3_lo, w3_hi):
-    """One agent step of the sampled PID (9): w3 from the state, clipped to [w3_lo, w3_hi] [rad], held
-    for the step; then z += step_time * e. Returns (status, w3)."""
-    w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
-    status = control_step(X, i, w3, K, P, Pc, TASK, terms)
-    X[i, Z] += TASK[i, T_DT] * TASK[i, T_REPEAT] * e
-    return status, w3
 
 
 @njit(**INLINED)
@@ -262,7 +273,7 @@ def _track_end(X, i, P, status, tr, k, out):
     out[i, S_RETURN] = tr[k, TR_TOTAL]
     out[i, S_STATUS] = status
     out[i, S_STEPS] = tr[k, TR_STEPS]
-    out[i, S_POURED] = P[i, I_MP0] * (1.0 - X[i, HS] / P[i, I_HS0])
+    out[i, S_POURED] = poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0])
     out[i, S_QL_MAX] = tr[k, TR_QL_MAX]
     out[i, S_EFFORT] = X[i, EFFORT]
     out[i, S_INTERRUPTIONS] = tr[k, TR_INTERRUPTIONS]
@@ -363,26 +374,8 @@ def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     return out
 
 
-def summary_dict(row, step_time: float) -> dict:
-    """The pid_gains episode summary as ``info`` entries (SI units)."""
-    status = int(row[S_STATUS])
-    return {
-        "episode_return": float(row[S_RETURN]),
-        "steps": int(row[S_STEPS]),
-        "episode_time": float(row[S_STEPS] * step_time),
-        "final_poured_mass": float(row[S_POURED]),
-        "q_l_abs_max": float(row[S_QL_MAX]),
-        "control_effort": float(row[S_EFFORT]),
-        "outflow_interruptions": int(row[S_INTERRUPTIONS]),
-        "eta_dot_min": float(row[S_ETA_DOT_MIN]),
-        "success": status == SUCCESS,
-        "episode_reward_terms": dict(zip(TERM_NAMES, (float(v) for v in row[S_TERMS : S_TERMS + N_TERMS]))),
-    }
-
-
 # Observations and actions, shared by the scalar and the vector env ---------------------
 
-OBS_MEASURED, OBS_LOAD_CELL, OBS_FULL, OBS_SCENARIO = 0, 1, 2, 3
 N_EPISODE = 2
 E_TIME, E_PREV_ACTION = range(N_EPISODE)
 """Per-env episode row: elapsed time [s], previous (clipped) normalised action."""
@@ -402,37 +395,37 @@ def _obs_value(obs, t, j, value, scale, low, high):
 
 @njit(**INLINED)
 def _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t):
-    _obs_value(obs, t, 0, TASK[i, T_TARGET] / P[i, I_MP0], scale, low, high)
-    _obs_value(obs, t, 1, P[i, I_HS0] / P[i, I_HT], scale, low, high)
-    _obs_value(obs, t, 2, P[i, I_C] / Pc[i, I_C] if Pc[i, I_C] > 0.0 else 1.0, scale, low, high)
-    _obs_value(obs, t, 3, P[i, I_MT] / Pc[i, I_MT], scale, low, high)
-    _obs_value(obs, t, 4, P[i, I_RT] / Pc[i, I_RT], scale, low, high)
+    _obs_value(obs, t, OS_TARGET, TASK[i, T_TARGET] / P[i, I_MP0], scale, low, high)
+    _obs_value(obs, t, OS_HS0, P[i, I_HS0] / P[i, I_HT], scale, low, high)
+    _obs_value(obs, t, OS_C, P[i, I_C] / Pc[i, I_C] if Pc[i, I_C] > 0.0 else 1.0, scale, low, high)
+    _obs_value(obs, t, OS_MT, P[i, I_MT] / Pc[i, I_MT], scale, low, high)
+    _obs_value(obs, t, OS_R, P[i, I_RT] / Pc[i, I_RT], scale, low, high)
 
 
 @njit(**INLINED)
 def _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t):
-    _obs_value(obs, t, 0, X[i, Q1] - K[i, K_QD1], scale, low, high)
-    _obs_value(obs, t, 1, X[i, Q2] - K[i, K_QD2], scale, low, high)
-    _obs_value(obs, t, 2, X[i, QT], scale, low, high)
-    _obs_value(obs, t, 3, X[i, DQ1], scale, low, high)
-    _obs_value(obs, t, 4, X[i, DQ2], scale, low, high)
-    _obs_value(obs, t, 5, X[i, DQT], scale, low, high)
-    _obs_value(obs, t, 6, K[i, K_QDT] - X[i, QT], scale, low, high)
-    _obs_value(obs, t, 7, TASK[i, T_TARGET] / Pc[i, I_MP0], scale, low, high)
-    _obs_value(obs, t, 8, E[i, E_TIME] / TASK[i, T_EPISODE_TIME], scale, low, high)
-    _obs_value(obs, t, 9, E[i, E_PREV_ACTION], scale, low, high)
+    _obs_value(obs, t, O_Q1_ERR, X[i, Q1] - K[i, K_QD1], scale, low, high)
+    _obs_value(obs, t, O_Q2_ERR, X[i, Q2] - K[i, K_QD2], scale, low, high)
+    _obs_value(obs, t, O_QT, X[i, QT], scale, low, high)
+    _obs_value(obs, t, O_DQ1, X[i, DQ1], scale, low, high)
+    _obs_value(obs, t, O_DQ2, X[i, DQ2], scale, low, high)
+    _obs_value(obs, t, O_DQT, X[i, DQT], scale, low, high)
+    _obs_value(obs, t, O_ET, K[i, K_QDT] - X[i, QT], scale, low, high)
+    _obs_value(obs, t, O_TARGET, TASK[i, T_TARGET] / Pc[i, I_MP0], scale, low, high)
+    _obs_value(obs, t, O_TIME, E[i, E_TIME] / TASK[i, T_EPISODE_TIME], scale, low, high)
+    _obs_value(obs, t, O_PREV_ACTION, E[i, E_PREV_ACTION], scale, low, high)
 
 
 @njit(**INLINED)
 def _observe_load_cell(X, i, P, scale, low, high, obs, t):
-    _obs_value(obs, t, 10, P[i, I_MP0] * (1.0 - X[i, HS] / P[i, I_HS0]) / P[i, I_MP0], scale, low, high)
+    _obs_value(obs, t, O_POURED, poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0]) / P[i, I_MP0], scale, low, high)
 
 
 @njit(**INLINED)
 def _observe_full(X, i, P, scale, low, high, obs, t):
-    _obs_value(obs, t, 11, X[i, QL], scale, low, high)
-    _obs_value(obs, t, 12, X[i, DQL], scale, low, high)
-    _obs_value(obs, t, 13, X[i, HS] / P[i, I_HS0], scale, low, high)
+    _obs_value(obs, t, O_QL, X[i, QL], scale, low, high)
+    _obs_value(obs, t, O_DQL, X[i, DQL], scale, low, high)
+    _obs_value(obs, t, O_LEVEL, X[i, HS] / P[i, I_HS0], scale, low, high)
 
 
 @njit(**INLINED)
@@ -560,10 +553,38 @@ def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, h
     return (
         status,
         reward,
-        poured_mass(X, 0, P[0]),
+        poured_mass(X[0, HS], P[0, I_MP0], P[0, I_HS0]),
         X[0, HS],
         X[0, QL] - X[0, QT],
         X[0, QL],
         E[0, E_TIME],
         X[0, HS] < h_before,
     )
+
+
+N_SCENARIO_ROW = N_STATE + 2 * N_PARAMS + N_CTRL + 1
+"""A scenario as one row (``Scenario.reset_row``): initial state, plant, nominal model, controller row, target."""
+_R_P, _R_PC, _R_K, _R_TARGET = N_STATE, N_STATE + N_PARAMS, N_STATE + 2 * N_PARAMS, N_STATE + 2 * N_PARAMS + N_CTRL
+
+
+@njit(cache=True)
+def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high):
+    """Start each env envs[j] on the scenario row R[src[j]] (layout N_SCENARIO_ROW): its state, model and
+    controller rows, target, a zero episode row and reward terms, status RUNNING, and its first observation."""
+    for j in range(envs.shape[0]):
+        i, r = envs[j], src[j]
+        for c in range(N_STATE):
+            X[i, c] = R[r, c]
+        for c in range(N_PARAMS):
+            P[i, c] = R[r, _R_P + c]
+            Pc[i, c] = R[r, _R_PC + c]
+        for c in range(N_CTRL):
+            K[i, c] = R[r, _R_K + c]
+        TASK[i, T_TARGET] = R[r, _R_TARGET]
+        for c in range(N_EPISODE):
+            E[i, c] = 0.0
+        for c in range(N_TERMS):
+            terms[i, c] = 0.0
+        status[i] = RUNNING
+        outflowing[i] = X[i, DQL] > X[i, DQT]
+        _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)

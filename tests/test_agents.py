@@ -105,7 +105,7 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     """rl-zoo3's frame_stack: training stacks normalised observations (VecFrameStack over VecNormalize);
     NormalizedPolicy, fed raw observations, must give the same actions, across episode ends."""
     from agents.train import NormalizedPolicy, make_envs
-    from pour_env.env import OBSERVATION_LAYOUTS
+    from pour_env.observations import LAYOUTS
 
     cfg = tmp_path / "ppo.yml"
     data = yaml.safe_load(HYPERPARAMS.read_text())
@@ -118,7 +118,7 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     venv = make_envs(
         "w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3, stats=run / "vecnormalize.pkl"
     )
-    width = len(OBSERVATION_LAYOUTS[data["Pour-v0"]["env_kwargs"].get("observation", "measured")])
+    width = len(LAYOUTS[data["Pour-v0"]["env_kwargs"].get("observation", "measured")])
     assert venv.observation_space.shape == policy.model.observation_space.shape == (3 * width,)
     stacked = venv.reset()
     state, start, ends = None, np.ones(3, dtype=bool), 0

@@ -42,15 +42,15 @@ def test_unknown_controller_is_a_user_error(capsys):
 
 
 def test_sensor_noise_reaches_every_angle_and_rate_sensor_and_nothing_else():
-    from pour_env.env import OBSERVATION_LAYOUTS, PourEnv
-    from pour_env.evaluation import SENSED_ANGLES, measured_noise
+    from pour_env.env import PourEnv
+    from pour_env.evaluation import measured_noise
+    from pour_env.observations import LAYOUTS
 
-    assert set(SENSED_ANGLES) <= {name for name, _, _, _ in OBSERVATION_LAYOUTS["full"]}  # no label is stale
     for observation, noisy in [("measured", range(7)), ("load_cell", range(7)), ("full", [*range(7), 11, 12])]:
         space = PourEnv(observation=observation).observation_space
         obs = np.zeros((4000, space.shape[0]), dtype=np.float32)
         out = measured_noise(obs, 0.005, np.random.default_rng(0), space, observation)
-        scale = np.array([s for _, s, _, _ in OBSERVATION_LAYOUTS[observation]])
+        scale = np.array([e.scale for e in LAYOUTS[observation]])
         std = (out * scale).std(axis=0)  # physical units
         quiet = [j for j in range(space.shape[0]) if j not in noisy]
         np.testing.assert_allclose(std[list(noisy)], 0.005, rtol=0.05)

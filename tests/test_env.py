@@ -458,6 +458,7 @@ def test_docstring_has_the_sections():
         "Observation Space",
         "Rewards",
         "Starting State",
+        "Info",
         "Episode End",
         "Arguments",
         "Version History",
@@ -475,9 +476,9 @@ def test_observation_tables_match_the_space(mode):
     assert [int(r["Num"]) for r in rows] == list(range(len(rows)))
     np.testing.assert_array_equal(space.low, np.array([float(r["min"]) for r in rows], dtype=np.float32))
     np.testing.assert_array_equal(space.high, np.array([float(r["max"]) for r in rows], dtype=np.float32))
-    # decode_observation is keyed by the table's names and multiplies by its scales
+    # decode_observation is keyed by the table's keys and multiplies by its scales
     decoded = env.decode_observation(np.ones(len(rows), dtype=np.float32))
-    assert list(decoded) == [r["meaning"] for r in rows]
+    assert list(decoded) == [r["key"] for r in rows]
     np.testing.assert_allclose([float(v) for v in decoded.values()], [float(r["scale"]) for r in rows], rtol=0)
 
 
@@ -575,7 +576,7 @@ def test_observations_are_float32_finite_inside_the_space_and_decode(observation
         x = env.unwrapped.state
         assert obs[2] == np.float32(x[sim.QT])  # q_t: scale 1
         decoded = env.unwrapped.decode_observation(obs)
-        assert decoded["q_t [rad]"] == pytest.approx(x[sim.QT], rel=2**-24, abs=1e-30)
+        assert decoded["q_t"] == pytest.approx(x[sim.QT], rel=2**-24, abs=1e-30)
         phys = _physical_values(env, info, action)
         got = np.array(list(decoded.values()))
         inside = (obs > space.low) & (obs < space.high)  # clipped entries do not decode

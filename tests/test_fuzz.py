@@ -37,7 +37,8 @@ from hypothesis import strategies as st
 from pour_env import scenarios, sim, task
 from pour_env.env import PourEnv
 from pour_env.params import PAPER, PourParams
-from pour_env.vector import PARALLEL_MIN_ENVS, PourVectorEnv
+from pour_env.core import PARALLEL_MIN_ENVS
+from pour_env.vector import PourVectorEnv
 
 FIELDS = PourParams.field_names()
 WEIGHTS = tuple(n for n in inspect.signature(PourEnv).parameters if n.startswith("w_"))
@@ -225,10 +226,10 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
         d = env.decode_observation(obs)
         if env.observation_mode != "measured":
             assert math.isclose(
-                d["poured_mass / m_p0 [-]"], min(max(poured / plant.m_p0, 0.0), 1.0), rel_tol=1e-6, abs_tol=1e-7
+                d["poured_fraction"], min(max(poured / plant.m_p0, 0.0), 1.0), rel_tol=1e-6, abs_tol=1e-7
             )
         if env.observation_mode == "full":
-            assert math.isclose(d["h_s / h_s0 [-]"], h / plant.h_s0, rel_tol=1e-6, abs_tol=1e-7)
+            assert math.isclose(d["level_fraction"], h / plant.h_s0, rel_tol=1e-6, abs_tol=1e-7)
         h_prev, poured_prev = h, poured
         if terminated:
             break
@@ -389,7 +390,7 @@ def test_vector_env_invariants(case):
     w = weights(make_env(kw))
     obs, infos = venv.reset(seed=123)
     assert_obs_ok(venv.observation_space, obs, "reset")
-    mode = venv.env.action_mode
+    mode = venv.config.action_mode
     h_prev = infos["h_s"].copy()
     poured_prev = infos["poured_mass"].copy()
     done_prev = np.zeros(n, dtype=bool)
@@ -409,13 +410,19 @@ def test_vector_env_invariants(case):
         assert not np.any(terminated & truncated)
         terms = {name: infos["reward_terms"][name] for name in task.TERM_NAMES}
         for key, v in infos.items():
-            if key != "reward_terms" and not key.startswith("_"):
+            if key == "status":
+                assert set(v) <= {"running", "success", "overpour", "out_of_domain"}, f"{where}: status {v}"
+            elif isinstance(v, dict):
+                for name, u in v.items():
+                    if not name.startswith("_"):
+                        assert np.all(np.isfinite(u)), f"{where}: infos[{key!r}][{name!r}] = {u}"
+            elif not key.startswith("_"):
                 assert np.all(np.isfinite(np.asarray(v, dtype=np.float64))), f"{where}: infos[{key!r}] = {v}"
         for i in range(n):
             plant = venv.scenarios[i].plant
             h, poured = infos["h_s"][i], infos["poured_mass"][i]
             assert_conserved(plant, h, poured, f"{where} env {i}")
-            assert in_domain(venv.batch.X[i], plant), f"{where} env {i}: state outside the domain"
+            assert in_domain(venv.core.X[i], plant), f"{where} env {i}: state outside the domain"
             t = {name: float(terms[name][i]) for name in task.TERM_NAMES}
             if done_prev[i]:  # NEXT_STEP autoreset: this step restarted env i
                 assert rewards[i] == 0.0 and not terminated[i] and not truncated[i]
@@ -437,7 +444,7 @@ def test_vector_env_invariants(case):
             else:
                 assert terminated[i] and 0.0 <= h <= plant.h_s0
                 assert_terms(
-                    t, float(rewards[i]), "pid_gains", w, f"{where} env {i}", rel=1e-12 * venv.env.episode_steps
+                    t, float(rewards[i]), "pid_gains", w, f"{where} env {i}", rel=1e-12 * venv.config.episode_steps
                 )
         h_prev, poured_prev = infos["h_s"].copy(), infos["poured_mass"].copy()
         done_prev = terminated | truncated
@@ -513,7 +520,7 @@ def test_a_state_broken_outside_the_api_ends_the_episode_with_a_finite_observati
     then step. The episode must end flagged, with finite numbers."""
     env = PourEnv(observation="full")
     env.reset(seed=0)
-    env._b.X[0, column] = -2.0 if column == sim.QT else math.inf
+    env.core.X[0, column] = -2.0 if column == sim.QT else math.inf
     obs, reward, terminated, truncated, info = env.step(np.array([0.0], np.float32))
     assert terminated and info["out_of_domain"]
     assert math.isfinite(reward)
@@ -529,7 +536,7 @@ def test_a_state_broken_outside_the_api_ends_the_episode_with_a_finite_observati
 def test_a_nan_state_does_not_reach_the_observation():
     env = PourEnv(observation="full")
     env.reset(seed=0)
-    env._b.X[0, sim.DQL] = math.nan
+    env.core.X[0, sim.DQL] = math.nan
     obs, reward, terminated, truncated, info = env.step(np.array([0.0], np.float32))
     assert terminated and info["out_of_domain"]
     assert np.all(np.isfinite(obs)), obs

@@ -69,7 +69,7 @@ def test_batched_pid_rollouts_equal_one_by_one():
         env.reset(seed=3 + i)
         _, r, term, trunc, info = env.step(actions[i])
         assert r == returns[i] and term and not trunc
-        assert info["steps"] == venv.last_summaries[i, task.S_STEPS]
+        assert info["steps"] == venv.core.summaries[i, task.S_STEPS]
 
 
 def test_sb3_adapter_equals_make_vec_env():
@@ -126,13 +126,13 @@ def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
     """100 envs: 4 lane sets (the last short), one thread chunk each; the threaded step, the threaded
     RK4 advance and the batched PID rollouts must give the serial numbers exactly."""
     from pour_env import sim
-    from pour_env.vector import PARALLEL_MIN_ENVS
+    from pour_env.core import PARALLEL_MIN_ENVS
 
     n = 100
     assert n >= PARALLEL_MIN_ENVS and n % sim.LANES
     threaded, serial = (PourVectorEnv(n, randomize="default") for _ in range(2))
-    assert threaded._parallel
-    serial._parallel = False
+    assert threaded.core.parallel
+    serial.core.parallel = False
     threaded.reset(seed=11)
     serial.reset(seed=11)
     rng = np.random.default_rng(0)
@@ -142,8 +142,8 @@ def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
         r2, t2, _ = serial.step_raw(a)
         np.testing.assert_array_equal(r1, r2)
         np.testing.assert_array_equal(t1, t2)
-        np.testing.assert_array_equal(threaded.batch.X, serial.batch.X)
-    b = threaded.batch
+        np.testing.assert_array_equal(threaded.core.X, serial.core.X)
+    b = threaded.core
     w3 = rng.uniform(-1.0, 0.0, n)
     X1, X2 = b.X.copy(), b.X.copy()
     sim.advance_parallel(X1, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)

@@ -1,0 +1,248 @@
+"""PourCore: the batched arrays of N Pour-v0 envs and the only caller of the task kernels.
+
+The scalar env (one row), the vector env, the SB3 adapter and the evaluation are thin
+adapters over a core: it resets rows (one compiled call for every env that restarts),
+steps, rolls out pid_gains episodes, and builds ``info`` with the keys of :data:`INFO`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pour_env import sim, task
+from pour_env.config import PourConfig
+from pour_env.control import W3_RANGE
+from pour_env.model import I_HS0, I_MP0
+from pour_env.params import poured_mass
+from pour_env.scenarios import Scenario
+
+PARALLEL_MIN_ENVS = 64
+"""From this many envs on, the kernels run on all cores (numba prange); below, one thread is faster."""
+
+STATUS_NAMES = ("running", "success", "overpour", "out_of_domain")
+"""``info["status"]`` by the kernels' status code (task.RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN)."""
+_STATUS_ARRAY = np.array(STATUS_NAMES)
+
+INFO = {
+    "poured_mass": (float, "kg", "liquid poured so far, eq. (1)"),
+    "target_mass": (float, "kg", "the scenario's target"),
+    "h_s": (float, "m", "equivalent liquid level"),
+    "eta": (float, "rad", "surface angle to the tank bottom, q_l - q_t"),
+    "q_l": (float, "rad", "surface tilt (sloshing angle)"),
+    "outflowing": (bool, "-", "liquid poured during the last step"),
+    "time": (float, "s", "elapsed episode time"),
+    "status": (str, "-", "running, success, overpour or out_of_domain"),
+    "is_success": (bool, "-", "the episode ended in success"),
+    "overpour": (bool, "-", "the episode ended by pouring beyond the tolerance"),
+    "out_of_domain": (bool, "-", "the state left the model's domain (restored to the last valid one)"),
+    "reward_terms": (dict, "-", "the step's reward terms (mass, excess, slosh, time, success, failure; floats)"),
+}
+"""Every adapter's ``info`` entries: key -> (Python type per env, unit, meaning). Vector envs hold one array
+per key (``reward_terms``: a dict of arrays)."""
+SUMMARY_INFO = {
+    "episode_return": (float, "-", "the episode's return"),
+    "steps": (int, "-", "agent steps the episode lasted"),
+    "episode_time": (float, "s", "the episode's length"),
+    "final_poured_mass": (float, "kg", "poured mass at the episode's end"),
+    "q_l_abs_max": (float, "rad", "largest abs(q_l)"),
+    "control_effort": (float, "N^2 m^2 s", "int u3^2 dt"),
+    "outflow_interruptions": (int, "-", "how often outflow stopped and restarted"),
+    "eta_dot_min": (float, "rad/s", "smallest d(eta)/dt"),
+    "success": (bool, "-", "the episode ended in success"),
+    "episode_reward_terms": (dict, "-", "each reward term's episode sum"),
+    "gains": (np.ndarray, "-, s, 1/s", "the PID gains (f1 (P), f2 (D), f3 (I)) the action selected"),
+}
+"""Added to ``info`` by a pid_gains step (one step = one whole episode under the sampled PID)."""
+
+
+class PourCore:
+    """N envs of one :class:`PourConfig`: state X, controller K, plant P, nominal model Pc, task row T,
+    episode row E (time, previous action), reward terms, status and observations, one row per env."""
+
+    def __init__(self, config: PourConfig, n: int = 1):
+        self.config = config
+        self.n = n
+        self.X = np.zeros((n, sim.N_STATE))
+        self.K = np.zeros((n, sim.N_CTRL))
+        self.P = np.tile(config.params.as_array(), (n, 1))
+        self.Pc = self.P.copy()
+        self.T = np.tile(config.task_row, (n, 1))
+        self.E = np.zeros((n, task.N_EPISODE))
+        self.terms = np.zeros((n, task.N_TERMS))
+        self.status = np.zeros(n, dtype=np.int64)
+        self.outflowing = np.zeros(n, dtype=bool)
+        self.obs = np.zeros((n,) + config.observation_space.shape, dtype=np.float32)
+        self.targets = np.zeros(n)
+        self.summaries: np.ndarray | None = None
+        """The last pid_gains rollout's summary rows (task.S_* columns), or None."""
+        self.scenarios: list[Scenario | None] = [None] * n
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        """Env i's scenario generator (the scalar env's np_random, or the vector env's i-th)."""
+        self.parallel = n >= PARALLEL_MIN_ENVS
+        self._obs_args = (config.obs_code, *config.obs_arrays)
+
+    def rows(self, i: int) -> tuple[np.ndarray, ...]:
+        """Views of env i's rows (X, K, P, Pc, T, E, terms, obs) as 1-row arrays, for the scalar kernels."""
+        r = slice(i, i + 1)
+        return self.X[r], self.K[r], self.P[r], self.Pc[r], self.T[r], self.E[r], self.terms[r], self.obs[r]
+
+    # Resets ---------------------------------------------------------------------------------
+    def reset(self, envs, options: dict | None = None) -> None:
+        """Draw the next scenario of each env in ``envs`` (from its own generator) and start it, in one
+        compiled call for all of them."""
+        envs = np.asarray(envs, dtype=np.int64).reshape(-1)
+        if envs.size == 0:
+            return
+        drawn = [self.config.draw_scenario(self.rngs[i], options) for i in envs]
+        self.start(envs, drawn)
+
+    def start(self, envs, drawn: list[Scenario]) -> None:
+        """Start env envs[j] on scenario drawn[j]."""
+        envs = np.asarray(envs, dtype=np.int64).reshape(-1)
+        first = drawn[0]
+        if all(s is first for s in drawn):  # the fixed scenario: one row for all
+            R, src = first.reset_row[None, :], np.zeros(len(envs), dtype=np.int64)
+        else:
+            R, src = np.stack([s.reset_row for s in drawn]), np.arange(len(envs), dtype=np.int64)
+        for i, s in zip(envs, drawn):
+            self.scenarios[i] = s
+        self.targets[envs] = R[src, -1]
+        task.reset_rows(
+            envs, src, R, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.outflowing,
+            self.obs, *self._obs_args,
+        )  # fmt: skip
+
+    # Steps ----------------------------------------------------------------------------------
+    def step_w3(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One w3-mode agent step of every env (actions: normalised, shape (n,)): (rewards, terminated)."""
+        h_before = self.X[:, sim.HS].copy()
+        kernel = task.step_w3_batch_parallel if self.parallel else task.step_w3_batch
+        kernel(
+            actions, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.obs,
+            *self._obs_args, *W3_RANGE,
+        )  # fmt: skip
+        self.outflowing[:] = self.X[:, sim.HS] < h_before
+        return self.terms.sum(axis=1), self.status != task.RUNNING
+
+    def step_w3_single(self, i: int, action: float) -> tuple:
+        """Env i's w3 step in one compiled call: task.step_w3_single's tuple (status, reward, poured_mass,
+        h_s, eta, q_l, time, outflowing)."""
+        X, K, P, Pc, T, E, terms, obs = self.rows(i)
+        out = task.step_w3_single(action, X, K, P, Pc, T, E, terms, obs, *self._obs_args, *W3_RANGE)
+        self.status[i], self.outflowing[i] = out[0], out[7]
+        return out
+
+    def rollout_gains(self, gains: np.ndarray, envs=None) -> np.ndarray:
+        """Run each env's (or each of ``envs``') scenario to its end under the sampled PID with gains[j] = (f1, f2,
+        f3); returns the summary rows (also in ``self.summaries``)."""
+        cfg = self.config
+        if envs is None:
+            rows = (self.X, self.K, self.P, self.Pc, self.T)
+            self.K[:, sim.K_F1 : sim.K_F3 + 1] = gains
+            summaries = task.rollout_pid_batch(*rows, cfg.episode_steps, *W3_RANGE)
+            sel = slice(None)
+        else:  # one env: the serial kernel on views of its rows
+            (i,) = envs
+            X, K, P, Pc, T = self.rows(i)[:5]
+            K[0, sim.K_F1 : sim.K_F3 + 1] = gains
+            summaries = task.rollout_pid(X, K, P, Pc, T, cfg.episode_steps, *W3_RANGE)[None, :]
+            sel = slice(i, i + 1)
+        self.status[sel] = summaries[:, task.S_STATUS].astype(np.int64)
+        self.E[sel, task.E_TIME] = summaries[:, task.S_STEPS] * cfg.step_time
+        self.terms[sel] = summaries[:, task.S_TERMS : task.S_TERMS + task.N_TERMS]
+        self.outflowing[sel] = False
+        for i in range(self.n)[sel]:
+            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, *self._obs_args, self.obs[i])
+        if envs is None:
+            self.summaries = summaries
+        else:
+            if self.summaries is None:
+                self.summaries = np.zeros((self.n, task.N_SUMMARY))
+            self.summaries[sel] = summaries
+        return summaries
+
+    # Readings -------------------------------------------------------------------------------
+    def poured(self) -> np.ndarray:
+        """Poured mass of every env [kg], eq. (1)."""
+        return poured_mass.py_func(self.X[:, sim.HS], self.P[:, I_MP0], self.P[:, I_HS0])
+
+    def scenario_observations(self) -> np.ndarray:
+        """Each env's scenario as pid_gains mode observes it (n x 5, float32)."""
+        cfg = self.config.replace(action_mode="pid_gains")
+        out = np.zeros((self.n,) + cfg.observation_space.shape, dtype=np.float32)
+        for i in range(self.n):
+            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, cfg.obs_code, *cfg.obs_arrays, out[i])
+        return out
+
+    def info_arrays(self) -> dict[str, Any]:
+        """The :data:`INFO` entries of every env as arrays (``reward_terms``: a dict of arrays)."""
+        X, status = self.X, self.status
+        values = (
+            self.poured(),
+            self.targets.copy(),
+            X[:, sim.HS].copy(),
+            X[:, sim.QL] - X[:, sim.QT],
+            X[:, sim.QL].copy(),
+            self.outflowing.copy(),
+            self.E[:, task.E_TIME].copy(),
+            _STATUS_ARRAY[status],
+            status == task.SUCCESS,
+            status == task.OVERPOUR,
+            status == task.OUT_OF_DOMAIN,
+            {name: self.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
+        )
+        return dict(zip(INFO, values))
+
+    def summary_arrays(self, step_time: float) -> dict[str, Any]:
+        """The :data:`SUMMARY_INFO` entries of the last pid_gains rollout, one array per key."""
+        s = self.summaries
+        values = (
+            s[:, task.S_RETURN].copy(),
+            s[:, task.S_STEPS].astype(np.int64),
+            s[:, task.S_STEPS] * step_time,
+            s[:, task.S_POURED].copy(),
+            s[:, task.S_QL_MAX].copy(),
+            s[:, task.S_EFFORT].copy(),
+            s[:, task.S_INTERRUPTIONS].astype(np.int64),
+            s[:, task.S_ETA_DOT_MIN].copy(),
+            s[:, task.S_STATUS] == task.SUCCESS,
+            {name: s[:, task.S_TERMS + k].copy() for k, name in enumerate(task.TERM_NAMES)},
+            self.K[:, sim.K_F1 : sim.K_F3 + 1].copy(),
+        )
+        return dict(zip(SUMMARY_INFO, values))
+
+    def info_dicts(self, envs=None, summary: bool = False) -> list[dict[str, Any]]:
+        """Per-env info dicts (Python types, as :data:`INFO` lists them) of ``envs`` (default: all), with
+        the pid_gains summary when ``summary``."""
+        arrays = self.info_arrays()
+        if summary:
+            arrays.update(self.summary_arrays(self.config.step_time))
+        envs = range(self.n) if envs is None else envs
+        return [_item(arrays, i) for i in envs]
+
+
+def info_dict(poured, target, h_s, eta, q_l, outflowing, time, status: int, terms) -> dict[str, Any]:
+    """One env's :data:`INFO` entries from Python scalars (the scalar env's fast path; ``terms``: the row)."""
+    return dict(
+        zip(
+            INFO,
+            (
+                poured, target, h_s, eta, q_l, outflowing, time, STATUS_NAMES[status], status == task.SUCCESS,
+                status == task.OVERPOUR, status == task.OUT_OF_DOMAIN, dict(zip(task.TERM_NAMES, terms.tolist())),
+            ),
+        )
+    )  # fmt: skip
+
+
+def _item(arrays: dict, i: int) -> dict[str, Any]:
+    out = {}
+    for k, v in arrays.items():
+        if isinstance(v, dict):
+            out[k] = {n: a[i].item() for n, a in v.items()}
+        elif v.ndim > 1:
+            out[k] = v[i].copy()
+        else:
+            out[k] = v[i].item()
+    return out

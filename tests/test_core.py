@@ -1,0 +1,177 @@
+"""The env core: one config, one observation spec, one info builder, per-env SB3 attributes, batched resets."""
+
+from __future__ import annotations
+
+import inspect
+import re
+
+import numpy as np
+import pytest
+
+from pour_env import observations
+from pour_env.config import PourConfig
+from pour_env.core import INFO, SUMMARY_INFO, PourCore
+from pour_env.env import PourEnv
+from pour_env.sb3 import PourSB3VecEnv
+from pour_env.vector import PourVectorEnv
+
+
+def _types(d: dict) -> dict:
+    return {k: (type(v), sorted(v) if isinstance(v, dict) else None) for k, v in d.items()}
+
+
+def _vector_types(infos: dict, i: int) -> dict:
+    """Env i's entries of a vector env's infos as per-env Python values (masks dropped)."""
+    out = {}
+    for k, v in infos.items():
+        if k.startswith("_"):
+            continue
+        if isinstance(v, dict):
+            out[k] = {n: a[i].item() for n, a in v.items() if not n.startswith("_")}
+        else:
+            out[k] = v[i].copy() if v.ndim > 1 else v[i].item()
+    return out
+
+
+@pytest.mark.parametrize("mode", ["w3", "pid_gains"])
+def test_info_keys_and_types_are_the_same_in_every_adapter(mode):
+    kw = {"action_mode": mode, "randomize": "default"}
+    env = PourEnv(**kw)
+    venv = PourVectorEnv(3, **kw)
+    sb3 = PourSB3VecEnv(3, **kw)
+    sb3.seed(5)
+    _, info_reset = env.reset(seed=5)
+    _, vinfos = venv.reset(seed=5)
+    sb3.reset()
+    a = env.action_space.sample() * 0 + 0.1
+    _, _, _, _, info = env.step(a)
+    _, _, _, _, vinfos_step = venv.step(np.tile(a, (3, 1)))
+    sb3.step_async(np.tile(a, (3, 1)))
+    _, _, _, sb3_infos = sb3.step_wait()
+    expected = {k: t for k, (t, _, _) in INFO.items()}
+    if mode == "pid_gains":
+        expected.update({k: t for k, (t, _, _) in SUMMARY_INFO.items()})
+    assert {k: type(v) for k, v in info.items()} == expected
+    assert {k: type(v) for k, v in info_reset.items()} == {k: t for k, (t, _, _) in INFO.items()}
+    assert _types(_vector_types(vinfos, 1)) == _types(info_reset)
+    assert _types(_vector_types(vinfos_step, 1)) == _types(info)
+    sb3_info = {k: v for k, v in sb3_infos[1].items() if k not in ("terminal_observation", "TimeLimit.truncated")}
+    assert _types(sb3_info) == _types(info)
+    for d in (info["reward_terms"], sb3_info["reward_terms"]):
+        assert all(type(v) is float for v in d.values())
+    # the same scenario (seed 5 = env 0 of the vector envs) gives the same values
+    vinfos0 = PourVectorEnv(1, **kw).reset(seed=5)[1]
+    assert _vector_types(vinfos0, 0)["poured_mass"] == info_reset["poured_mass"]
+
+
+def test_info_table_in_the_docstring_lists_every_key_with_its_type():
+    doc = inspect.cleandoc(PourEnv.__doc__)
+    section = doc[doc.index("## Info") : doc.index("## Episode End")]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines() if line.startswith("|")]
+    rows = [r for r in rows if r[0] not in ("key",) and not set(r[0]) <= set("-")]
+    assert [(r[0], r[1], r[2]) for r in rows] == [
+        (k, t.__name__, u) for k, (t, u, _) in {**INFO, **SUMMARY_INFO}.items()
+    ]
+
+
+def test_observation_tables_spaces_and_decoder_come_from_the_one_spec():
+    doc = inspect.cleandoc(PourEnv.__doc__)
+    section = doc[doc.index("## Observation Space") : doc.index("## Rewards")]
+    for name, start in [("measured", 0), ("load_cell", 10), ("full", 11), ("scenario", 0)]:
+        assert observations.table(name, start) in section, name
+    for name in observations.W3_LAYOUTS:
+        cfg = PourConfig(observation=name)
+        entries = observations.LAYOUTS[name]
+        np.testing.assert_array_equal(cfg.observation_space.low, [e.low for e in entries])
+        np.testing.assert_array_equal(cfg.observation_space.high, [e.high for e in entries])
+        decoded = observations.decode_observation(np.full(len(entries), 2.0, np.float32), name)
+        assert list(decoded) == [e.key for e in entries]
+        assert [decoded[e.key] for e in entries] == [2.0 * e.scale for e in entries]
+    # the compiled writers' indices are the spec's positions
+    keys = [e.key for e in observations.LAYOUTS["full"]]
+    assert keys.index("q_t") == observations.O_QT and keys.index("level_fraction") == observations.O_LEVEL
+    assert len(PourEnv(action_mode="pid_gains").observation_space.low) == len(observations.LAYOUTS["scenario"])
+
+
+def test_observation_writers_follow_the_spec_entry_by_entry():
+    env = PourEnv(observation="full", randomize="default")
+    obs, info = env.reset(seed=3)
+    for _ in range(20):
+        obs, _, _, _, info = env.step(np.array([-0.3], np.float32))
+    d = env.decode_observation(obs)
+    x, s = env.state, env.scenario
+    f32 = lambda v: float(np.float32(v))  # noqa: E731
+    assert d["q_t"] == pytest.approx(f32(x[2]), rel=1e-7)
+    assert d["dq_l"] == pytest.approx(f32(x[7]), rel=1e-7)
+    assert d["poured_fraction"] == pytest.approx(info["poured_mass"] / s.plant.m_p0, rel=1e-6)
+    assert d["level_fraction"] == pytest.approx(info["h_s"] / s.plant.h_s0, rel=1e-6)
+
+
+def test_sb3_get_attr_and_env_method_act_per_env():
+    sb3 = PourSB3VecEnv(3, randomize="default")
+    sb3.seed(1)
+    sb3.reset()
+    scen = sb3.get_attr("scenario")
+    assert all(s is not None for s in scen)
+    assert len({s.target_mass for s in scen}) == 3  # each env's own scenario
+    assert [s.target_mass for s in scen] == list(sb3.venv.core.targets)
+    before = sb3.venv.core.X.copy()
+    obs, _ = sb3.env_method("reset", indices=[1], seed=99)[0]
+    after = sb3.venv.core.X
+    np.testing.assert_array_equal(after[[0, 2]], before[[0, 2]])  # the others untouched
+    ref_obs, _ = PourEnv(randomize="default").reset(seed=99)
+    np.testing.assert_array_equal(obs, ref_obs)
+    assert (
+        sb3.get_attr("scenario", indices=1)[0].target_mass
+        == PourEnv(randomize="default").reset(seed=99)[1]["target_mass"]
+    )
+    assert sb3.get_attr("frame_skip") == [1, 1, 1]
+    sb3.set_attr("note", "x", indices=[2])
+    assert sb3.get_attr("note", indices=[2]) == ["x"]
+    with pytest.raises(AttributeError, match="frame_skip"):
+        sb3.set_attr("frame_skip", 5)
+
+
+def test_batched_resets_equal_one_at_a_time():
+    """The vector env restarts ended envs in one compiled call; it must equal PourEnv resets one by one."""
+    n, kw = 40, {"randomize": "default", "frame_skip": 5}
+    venv = PourVectorEnv(n, max_episode_steps=30, **kw)
+    obs, _ = venv.reset(seed=0)
+    singles = [PourEnv(**kw) for _ in range(n)]
+    single_obs = [e.reset(seed=i)[0] for i, e in enumerate(singles)]
+    np.testing.assert_array_equal(obs, np.array(single_obs))
+    rng = np.random.default_rng(0)
+    done = np.zeros(n, bool)
+    steps = np.zeros(n, int)
+    restarted = 0
+    for _ in range(80):
+        a = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+        obs, r, term, trunc, _ = venv.step(a)
+        for i, e in enumerate(singles):
+            if done[i]:
+                o, _ = e.reset()
+                steps[i] = 0
+                restarted += 1
+            else:
+                o, _, t, _, _ = e.step(a[i])
+                steps[i] += 1
+            np.testing.assert_array_equal(obs[i], o)
+        done = term | trunc
+    assert restarted > n  # many envs went through batched resets
+
+
+def test_config_is_validated_frozen_and_shared():
+    with pytest.raises(ValueError, match=re.escape("frame_skip = 0: must be an integer in [1, 10000]")):
+        PourConfig(frame_skip=0)
+    with pytest.raises(ValueError, match="flow_tolerance"):
+        PourConfig(flow_tolerance=-1.0)
+    cfg = PourConfig(frame_skip=5, randomize="default")
+    with pytest.raises(AttributeError):
+        cfg.frame_skip = 2
+    assert cfg.step_time == 0.05 and cfg.episode_steps == 300
+    env, venv = PourEnv(config=cfg), PourVectorEnv(2, config=cfg, w_slosh=20.0)
+    assert env.config is cfg and venv.config.w_slosh == 20.0 and venv.config.frame_skip == 5
+    assert PourEnv(frame_skip=5, randomize="default").config == cfg
+    assert PourCore(cfg, 4).T.shape == (4, len(cfg.task_row))
+    with pytest.raises(TypeError):
+        PourEnv(frame_skipp=5)
