@@ -71,7 +71,7 @@ def run(quick: bool = False) -> dict:
 
     import pour_env  # noqa: F401  (registers Pour-v0)
     from baselines.paper import paper_controller_row
-    from pour_env import model, sim
+    from pour_env import model, sim, task
     from pour_env.params import PAPER
     from pour_env.vector import PourVectorEnv
 

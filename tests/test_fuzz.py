@@ -35,9 +35,9 @@ from hypothesis import HealthCheck, Phase, assume, event, example, given, note, 
 from hypothesis import strategies as st
 
 from pour_env import scenarios, sim, task
+from pour_env.core import PARALLEL_MIN_ENVS
 from pour_env.env import PourEnv
 from pour_env.params import PAPER, PourParams
-from pour_env.core import PARALLEL_MIN_ENVS
 from pour_env.vector import PourVectorEnv
 
 FIELDS = PourParams.field_names()
