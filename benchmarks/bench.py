@@ -54,15 +54,31 @@ def _rss_mb() -> float:
     return psutil.Process().memory_info().rss / 2**20
 
 
-def _cold_start() -> dict:
-    code = (
-        "import time; t0 = time.perf_counter(); import gymnasium as gym, numpy as np, pour_env; "
-        "env = gym.make('Pour-v0'); env.reset(seed=0); t1 = time.perf_counter(); "
-        "env.step(np.zeros(1, np.float32)); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=os.environ)
-    import_s, first_step_s = (float(v) for v in out.stdout.split())
-    return {"import_and_reset_s": import_s, "first_step_s": first_step_s, "total_s": import_s + first_step_s}
+_COLD_START = (
+    "import time; t0 = time.perf_counter(); import gymnasium as gym, numpy as np, pour_env; "
+    "env = gym.make('Pour-v0'); env.reset(seed=0); t1 = time.perf_counter(); "
+    "env.step(np.zeros(1, np.float32)); t2 = time.perf_counter(); "
+    "venv = gym.make_vec('Pour-v0', num_envs=128); venv.reset(seed=0); venv.step(np.zeros((128, 1), np.float32)); "
+    "t3 = time.perf_counter(); print(t1 - t0, t2 - t1, t3 - t2)"
+)
+"""A new process: import and reset a scalar env, its first step, then a 128-env vector env's reset and first step."""
+
+
+def _cold_start(empty_cache: bool) -> dict:
+    """:data:`_COLD_START`'s times [s], with numba's on-disk cache as it is (warm after the run's own calls) or
+    empty (a fresh install: every kernel the two envs need compiles)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache} if empty_cache else os.environ
+        out = subprocess.run([sys.executable, "-c", _COLD_START], capture_output=True, text=True, check=True, env=env)
+    import_s, first_step_s, vector_s = (float(v) for v in out.stdout.split())
+    return {
+        "import_and_reset_s": import_s,
+        "first_step_s": first_step_s,
+        "vector_first_step_s": vector_s,
+        "total_s": import_s + first_step_s + vector_s,
+    }
 
 
 def run(quick: bool = False) -> dict:
@@ -128,7 +144,8 @@ def run(quick: bool = False) -> dict:
     for _ in range(3):
         big.step(big.action_space.sample())
     res["memory_per_env_kb"] = (_rss_mb() - before) * 1024 / 4096
-    res["cold_start"] = _cold_start()
+    res["cold_start"] = _cold_start(empty_cache=False)
+    res["cold_start_empty_cache"] = _cold_start(empty_cache=True)
     res["threads"] = int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))
     return res
 
@@ -155,9 +172,14 @@ def report(res: dict) -> str:
         f"(paper 30 s in {res['paper_30s_reference_wall_s']:.3f} s; fast path {res['paper_30s_fast_wall_s']:.4f} s)",
         f"fast integrator energy drift (c = 0, 10 s, default 10 ms step): {res['fast_energy_drift_rel_10s']:.2e}",
         f"memory per env (N = 4096): {res['memory_per_env_kb']:.2f} kB",
-        f"cold start (new process, cached kernels): import+reset {res['cold_start']['import_and_reset_s']:.2f} s, "
-        f"first step {res['cold_start']['first_step_s']:.3f} s",
     ]
+    for key, what in [("cold_start", "cached kernels"), ("cold_start_empty_cache", "empty numba cache")]:
+        c = res[key]
+        lines.append(
+            f"cold start (new process, {what}): import+reset {c['import_and_reset_s']:.2f} s, first step "
+            f"{c['first_step_s']:.3f} s, then a 128-env vector env's first step {c['vector_first_step_s']:.3f} s "
+            f"(total {c['total_s']:.2f} s)"
+        )
     return "\n".join(lines)
 
 

@@ -94,7 +94,7 @@ _SCENARIO_KEYS = [e.key for e in _SCENARIO]
     O_DQL,
     O_LEVEL,
 ) = (
-    _W3_KEYS.index(k)
+    np.int64(_W3_KEYS.index(k))
     for k in (
         "q1_error",
         "q2_error",
@@ -112,9 +112,10 @@ _SCENARIO_KEYS = [e.key for e in _SCENARIO]
         "level_fraction",
     )
 )
-"""Indices of the w3 layouts' entries (the compiled writers use them)."""
+"""Indices of the w3 layouts' entries, as the compiled writers use them: int64 scalars, not Python ints, or
+numba would compile the writer once more for each literal index."""
 (OS_TARGET, OS_HS0, OS_C, OS_MT, OS_R) = (
-    _SCENARIO_KEYS.index(k) for k in ("target_fraction", "h_s0_fraction", "c_scale", "m_t_scale", "R_scale")
+    np.int64(_SCENARIO_KEYS.index(k)) for k in ("target_fraction", "h_s0_fraction", "c_scale", "m_t_scale", "R_scale")
 )
 """Indices of the scenario layout's entries."""
 

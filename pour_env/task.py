@@ -105,6 +105,9 @@ N_TASK = 17
     T_DQL_TOL,
 ) = range(N_TASK)
 
+ROW0 = np.int64(0)
+"""Row 0 as the kernels pass it: an int64, not the literal 0, so a kernel called with it compiles the same
+specialisation as for any other row (a literal argument makes numba compile one more; see sim.HOLD)."""
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Episode status codes returned by :func:`control_step`."""
 N_TERMS = 6
@@ -352,7 +355,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
 def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     """Run env 0 under the sampled PID (9) for up to n_steps agent steps; returns its summary row."""
     out = np.zeros((1, N_SUMMARY))
-    _rollout_one(X, 0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), 0)
+    _rollout_one(X, ROW0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), ROW0)
     return out[0]
 
 
@@ -461,7 +464,7 @@ def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
 @njit(cache=True)
 def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
     """Write env i's observation (layout ``mode``; tables in PourEnv's docstring) into out (float32)."""
-    _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out.reshape((1, out.shape[0])), 0)
+    _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out.reshape((1, out.shape[0])), ROW0)
 
 
 @njit(cache=True)
@@ -547,8 +550,8 @@ def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, h
     """The scalar env's w3 step in one compiled call: returns (status, reward, poured_mass [kg],
     h_s [m], eta [rad], q_l [rad], time [s], outflowing)."""
     h_before = X[0, HS]
-    status = act_w3(X, 0, action, K, P, Pc, TASK, E, terms[0], w3_lo, w3_hi)
-    _observe(X, 0, K, P, Pc, TASK, E, mode, scale, low, high, obs, 0)
+    status = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi)
+    _observe(X, ROW0, K, P, Pc, TASK, E, mode, scale, low, high, obs, ROW0)
     reward = terms[0, 0] + terms[0, 1] + terms[0, 2] + terms[0, 3] + terms[0, 4] + terms[0, 5]
     return (
         status,
