@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from pour_env import observations, sim, task
+from pour_env.config import PourConfig
 from pour_env.env import PourEnv
 from pour_env.vector import PourVectorEnv
 
@@ -77,17 +78,18 @@ def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observ
 def run_episodes(
     controller: PolicyPredictor,
     seeds,
-    env_kwargs: dict | None = None,
+    env_kwargs: dict | PourConfig | None = None,
     options: list | None = None,
     obs_noise: float = 0.0,
     record: bool = False,
 ) -> EpisodeBatch:
     """Run one episode per seed (scenario drawn by the env from that seed, or set by ``options[i]``),
-    each at most the env's ``episode_time`` long."""
-    env_kwargs = {**(env_kwargs or {}), "action_mode": "w3"}
+    each at most the env's ``episode_time`` long, on the task ``env_kwargs`` (PourEnv's keyword arguments,
+    or a PourConfig) in action_mode="w3"."""
+    config = env_kwargs if isinstance(env_kwargs, PourConfig) else PourConfig(**(env_kwargs or {}))
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    venv = PourVectorEnv(n, **env_kwargs)
+    venv = PourVectorEnv(n, config=config.replace(action_mode="w3"))
     cfg = venv.config
     venv.max_episode_steps = max_episode_steps = cfg.episode_steps
     obs, _ = venv.reset(seed=seeds)
