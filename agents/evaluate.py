@@ -15,19 +15,16 @@ import numpy as np
 from pour_env import evaluation
 from pour_env.cli import UserError
 
-FIRST_SEED = 1000
-"""Evaluation scenarios are drawn from seeds FIRST_SEED, FIRST_SEED + 1, ... (apart from training's)."""
-
 
 def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
-    """Mean and std of every comparison metric over ``episodes`` scenarios (seeds 1000...)."""
+    """Mean and std of every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...)."""
+    from agents.runs import ppo_controller
     from baselines.policy import GainScheduledPID
-    from benchmarks.compare import ppo_controller
 
     ctrl = ppo_controller(run, best=best)
     policy = ctrl.make_policy()
     batch = evaluation.run_episodes(
-        policy, range(FIRST_SEED, FIRST_SEED + episodes), {**ctrl.env_kwargs, "randomize": randomize}
+        policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize}
     )
     mode = "pid_gains" if isinstance(policy, GainScheduledPID) else "w3"
     return {"run": str(run), "mode": mode, "episodes": episodes, **evaluation.summarize(batch.metrics)}
@@ -37,7 +34,7 @@ def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
     """The paper's ID+PID (its gains, 10 ms control period) on the scenarios of :func:`evaluate_run`."""
     from baselines.policy import IDPIDPolicy
 
-    batch = evaluation.run_episodes(IDPIDPolicy(), range(FIRST_SEED, FIRST_SEED + episodes), {"randomize": randomize})
+    batch = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(episodes), {"randomize": randomize})
     return {"run": "paper ID+PID", "mode": "w3", "episodes": episodes, **evaluation.summarize(batch.metrics)}
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import yaml
 
+from agents.runs import config_frame_stack
 from pour_env import ENV_ID, GAINS_ENV_ID
 from pour_env.cli import UserError
 from pour_env.files import atomic_write, write_text
@@ -145,14 +146,6 @@ def make_envs(
     return venv
 
 
-def _frame_stack(hp: dict, where) -> int:
-    """rl-zoo3's frame_stack of the hyperparameters ``hp`` read from ``where`` (1: no stacking)."""
-    n = hp.get("frame_stack", 1)
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
-        raise UserError(f"{where}: frame_stack = {n!r} must be an integer in [1, 64]")
-    return n
-
-
 def train(args: TrainArgs) -> pathlib.Path:
     """Train (or continue) a PPO run; returns its folder."""
     import torch
@@ -184,7 +177,7 @@ def train(args: TrainArgs) -> pathlib.Path:
         raise UserError(f"--n-envs {n_envs} and --timesteps {timesteps} must be >= 1")
     env_kwargs = dict(hp.get("env_kwargs") or {})
     normalize = bool(hp.get("normalize", True))
-    frame_stack = _frame_stack(hp, run / "config.yml" if args.resume else args.config)
+    frame_stack = config_frame_stack(hp, run / "config.yml" if args.resume else args.config)
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
         env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
         eval_env = make_envs(
@@ -352,73 +345,6 @@ def plot_learning_curve(run: pathlib.Path) -> pathlib.Path | None:
     out = save_figure(fig, run / "learning_curve.png", dpi=100)
     plt.close(fig)
     return out
-
-
-# Loading a run as a PolicyPredictor ---------------------------------------------------
-
-
-class NormalizedPolicy:
-    """A trained run as a PolicyPredictor on raw observations: VecNormalize's statistics applied, then the
-    last ``frame_stack`` observations stacked as VecFrameStack does (the stack is the ``state`` that
-    ``predict`` returns and takes back, zeroed where ``episode_start`` is set)."""
-
-    def __init__(self, run: str | pathlib.Path, best: bool = False):
-        import pickle
-
-        from stable_baselines3 import PPO
-
-        run = pathlib.Path(run)
-        model_path = run / ("best/best_model.zip" if best else "model.zip")
-        if not model_path.exists():
-            raise UserError(f"{run}: no {model_path.relative_to(run)} (not a finished pour train run folder?)")
-        try:
-            self.model = PPO.load(str(model_path), device="cpu")
-        except Exception as e:  # a truncated or foreign zip
-            raise UserError(f"{model_path}: cannot load ({type(e).__name__}: {e})") from None
-        self.obs_rms = None
-        vn = run / "vecnormalize.pkl"
-        if vn.exists():
-            try:
-                with open(vn, "rb") as f:
-                    v = pickle.load(f)
-            except Exception as e:
-                raise UserError(f"{vn}: cannot load ({type(e).__name__}: {e})") from None
-            self.obs_rms, self.clip_obs, self.epsilon = v.obs_rms, v.clip_obs, v.epsilon
-        try:
-            config = yaml.safe_load((run / "config.yml").read_text()) if (run / "config.yml").exists() else {}
-        except yaml.YAMLError as e:
-            raise UserError(f"{run / 'config.yml'}: not valid YAML ({str(e).splitlines()[0]})") from None
-        if not isinstance(config, dict):
-            raise UserError(f"{run / 'config.yml'}: not a mapping of hyperparameters")
-        self.env_kwargs = dict(config.get("env_kwargs") or {})
-        self.mode = self.env_kwargs.get("action_mode", "w3")
-        self.frame_stack = _frame_stack(config, run / "config.yml")
-
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
-        if self.obs_rms is None:
-            return obs
-        return np.clip(
-            (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon), -self.clip_obs, self.clip_obs
-        ).astype(np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        observation = np.asarray(observation, dtype=np.float32)
-        if self.frame_stack > 1 and observation.ndim == 1:  # one observation: SB3's predict gives one action
-            action, state = self.predict(observation[None], state, episode_start, deterministic)
-            return action[0], state
-        obs = self.normalize(observation)
-        if self.frame_stack > 1:
-            width = obs.shape[1]
-            if state is None:
-                state = np.zeros((obs.shape[0], self.frame_stack * width), dtype=np.float32)
-            else:
-                state = np.roll(state, -width, axis=1)
-            if episode_start is not None:
-                state[np.asarray(episode_start, dtype=bool).reshape(-1)] = 0.0
-            state[:, -width:] = obs
-            obs = state
-        action, _ = self.model.predict(obs, deterministic=deterministic)
-        return action, state
 
 
 # CLI ------------------------------------------------------------------------------------

@@ -21,20 +21,19 @@ import json
 import pathlib
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from agents.runs import ppo_controller
 from pour_env import evaluation, scenarios
 from pour_env.cli import UserError
+from pour_env.control import PAPER_GAINS
+from pour_env.evaluation import Controller
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TUNED = ROOT / "baselines" / "tuned"
 """Shipped ``pour tune`` results, one JSON per method (README gives the commands that wrote them)."""
 PRETRAINED = ROOT / "agents" / "pretrained"
-RUN_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation")
-"""A trained agent's env arguments the comparison keeps (how it acts and what it sees); its training
-reward weights are not kept, so every controller's return is on the env's default reward."""
 JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
 TABLE_METRICS = (
     "success",
@@ -48,17 +47,6 @@ TABLE_METRICS = (
     "control_effort",
     "episode_return",
 )
-
-
-@dataclass
-class Controller:
-    """A named controller: ``make_policy()`` returns a fresh PolicyPredictor; ``env_kwargs`` are the
-    Pour-v0 arguments it runs with (merged over the scenario's)."""
-
-    name: str
-    make_policy: Callable[[], evaluation.PolicyPredictor]
-    env_kwargs: dict = field(default_factory=dict)
-    description: str = ""
 
 
 def _pid(name: str, gains, description: str) -> Controller:
@@ -78,33 +66,13 @@ def _tuned(method: str) -> Callable[[], Controller]:
     return make
 
 
-def ppo_controller(run, name: str | None = None, best: bool = False) -> Controller:
-    """A ``pour train`` run folder as a Controller, run as it was trained to act and observe (RUN_KWARGS)."""
-    from agents.train import NormalizedPolicy
-
-    run = pathlib.Path(run)
-    policy = NormalizedPolicy(run, best=best)
-    kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
-    how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
-    if policy.mode == "w3":
-        return Controller(name or run.name, lambda: NormalizedPolicy(run, best=best), kwargs, f"PPO setting w3 ({how})")
-    from baselines.policy import GainScheduledPID
-
-    return Controller(
-        name or run.name,
-        lambda: GainScheduledPID(NormalizedPolicy(run, best=best)),
-        kwargs,
-        "PID with gains chosen per scenario by PPO",
-    )
-
-
 def _ppo(name: str) -> Callable[[], Controller]:
     """The shipped checkpoint agents/pretrained/<name>."""
     return lambda: ppo_controller(PRETRAINED / name, name)
 
 
 REGISTRY: dict[str, Callable[[], Controller]] = {
-    "paper_pid": lambda: _pid("paper_pid", (1.8566, 2.4191, 0.5634), "the paper's ID+PID, its gains"),
+    "paper_pid": lambda: _pid("paper_pid", PAPER_GAINS, "the paper's ID+PID, its gains"),
     "metaheuristic_pid": _tuned("metaheuristic"),
     "cmaes_pid": _tuned("cmaes"),
     "ppo_w3": _ppo("ppo_w3"),
@@ -155,7 +123,7 @@ def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int
                 kwargs = {**s.env_kwargs, **c.env_kwargs}
                 n = 1 if s.env_kwargs.get("randomize") is None and s.obs_noise == 0 else seeds
                 batch = evaluation.run_episodes(
-                    c.make_policy(), range(1000, 1000 + n), kwargs, obs_noise=s.obs_noise, record=s.name == "paper"
+                    c.make_policy(), evaluation.eval_seeds(n), kwargs, obs_noise=s.obs_noise, record=s.name == "paper"
                 )
                 if s.name == "paper":
                     paper_traj[c.name] = {
@@ -190,7 +158,7 @@ def markdown(results: dict) -> str:
     lines += [
         "",
         f"Means over all scenarios; each randomised scenario has {results['seeds']} episodes "
-        "(seeds 1000...), the paper's scenario is a single deterministic run.",
+        f"(seeds {evaluation.EVAL_SEED0}...), the paper's scenario is a single deterministic run.",
         "",
     ]
     for s, desc in results["scenarios"].items():

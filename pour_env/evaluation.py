@@ -176,3 +176,44 @@ def summarize(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
 def as_row(metrics: dict[str, Any]) -> dict[str, float]:
     """Means only, keyed by metric (``success`` becomes ``success_rate``)."""
     return {("success_rate" if k == "success" else k): float(np.mean(v)) for k, v in metrics.items()}
+
+
+# Appended for issue 12 (one definition per quantity): what the jobs import from here -----------------
+
+from collections.abc import Callable  # noqa: E402  (kept apart from the top, which is being rewritten)
+
+EVAL_SEED0 = 1000
+"""Evaluation scenarios are drawn from seeds EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training's
+(``pour train`` seeds its envs from its ``--seed``, 0, 1, 2, ..., and its EvalCallback from ``--seed`` + 10,000).
+``pour compare`` and ``pour evaluate`` both use them, so their episodes are the same scenarios."""
+
+
+def eval_seeds(n: int) -> range:
+    """The first ``n`` evaluation seeds: EVAL_SEED0, ..., EVAL_SEED0 + n - 1."""
+    return range(EVAL_SEED0, EVAL_SEED0 + n)
+
+
+@dataclass
+class Controller:
+    """A named controller: ``make_policy()`` returns a fresh PolicyPredictor; ``env_kwargs`` are the
+    Pour-v0 arguments it runs with (merged over the scenario's)."""
+
+    name: str
+    make_policy: Callable[[], PolicyPredictor]
+    env_kwargs: dict = field(default_factory=dict)
+    description: str = ""
+
+
+def outflow_interruptions(h_s, axis: int = 0) -> np.ndarray | int:
+    """How often outflow stopped and restarted, read off the level h_s [m] sampled once per control period
+    (along ``axis``): outflow is on over a period in which h_s fell; a restart is a period with outflow after
+    one without (any stop of at least one period); the first start is not a restart.
+
+    The metric ``outflow_interruptions`` of :func:`run_episodes` and of ``pour paper``; an int for a 1-D
+    ``h_s``, else an array over the other axes.
+    """
+    falling = np.diff(np.asarray(h_s), axis=axis) < 0
+    falling = np.moveaxis(falling, axis, 0)
+    poured_before = np.cumsum(falling, axis=0) > 0
+    n = (falling[1:] & ~falling[:-1] & poured_before[:-1]).sum(axis=0)
+    return int(n) if np.ndim(n) == 0 else n

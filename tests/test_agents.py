@@ -104,7 +104,8 @@ def test_config_reaches_the_model(tmp_path):
 def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     """rl-zoo3's frame_stack: training stacks normalised observations (VecFrameStack over VecNormalize);
     NormalizedPolicy, fed raw observations, must give the same actions, across episode ends."""
-    from agents.train import NormalizedPolicy, make_envs
+    from agents.runs import NormalizedPolicy
+    from agents.train import make_envs
     from pour_env.observations import LAYOUTS
 
     cfg = tmp_path / "ppo.yml"
@@ -205,7 +206,5 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
     from baselines.policy import IDPIDPolicy
     from pour_env import evaluation
 
-    direct = evaluation.run_episodes(
-        IDPIDPolicy(), range(evaluate.FIRST_SEED, evaluate.FIRST_SEED + 3), {"randomize": "default"}
-    )
+    direct = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(3), {"randomize": "default"})
     assert res["paper"]["q_l_abs_max"]["mean"] == pytest.approx(direct.metrics["q_l_abs_max"].mean(), rel=1e-12)

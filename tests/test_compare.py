@@ -9,6 +9,8 @@ from baselines.policy import IDPIDPolicy
 from benchmarks import compare
 from pour_env import scenarios
 from pour_env.cli import main
+from pour_env.control import PAPER_GAINS
+from pour_env.evaluation import Controller
 
 
 def test_compare_quick_end_to_end(tmp_path):
@@ -28,8 +30,8 @@ def test_compare_quick_end_to_end(tmp_path):
 
 def test_changing_a_controllers_gains_changes_its_row():
     ctrls = [
-        compare.Controller("a", lambda: IDPIDPolicy(gains=(1.8566, 2.4191, 0.5634))),
-        compare.Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9))),
+        Controller("a", lambda: IDPIDPolicy(gains=PAPER_GAINS)),
+        Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9))),
     ]
     res = compare.run(ctrls, [scenarios.SUITE["paper"]], seeds=1, progress=False)
     a, b = res["controllers"]["a"], res["controllers"]["b"]
