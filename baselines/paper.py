@@ -217,7 +217,9 @@ def add_command(sub) -> None:
         nargs=3,
         metavar=("F1", "F2", "F3"),
         default=PAPER_GAINS,
-        help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)",
+        help="PID gains of eq. (9): f1 (P), f2 (D) [s], f3 (I) [1/s] (default: the paper's "
+        + " ".join(map(str, PAPER_GAINS))
+        + ")",
     )
     p.add_argument(
         "--control-period",

@@ -72,6 +72,7 @@ def run(quick: bool = False) -> dict:
     import pour_env  # noqa: F401  (registers Pour-v0)
     from baselines.paper import paper_controller_row
     from pour_env import model, sim, task
+    from pour_env.control import PAPER_GAINS
     from pour_env.params import PAPER
     from pour_env.vector import PourVectorEnv
 
@@ -91,10 +92,9 @@ def run(quick: bool = False) -> dict:
 
     n_pop = 256 if quick else 1024
     venv = PourVectorEnv(n_pop, action_mode="pid_gains", randomize="default")
+    gains = np.tile(PAPER_GAINS, (n_pop, 1))
     venv.reset(seed=0)
-    gains = np.tile([1.8566, 2.4191, 0.5634], (n_pop, 1))
-    venv.reset(seed=0)
-    venv.rollout_gains(gains[:4] if n_pop < 4 else gains)  # warm-up
+    venv.rollout_gains(gains)  # warm-up
     venv.reset(seed=0)
     t0 = time.perf_counter()
     venv.rollout_gains(gains)
