@@ -28,7 +28,7 @@ Both record, at every control sample t_k = k T up to the horizon (15 s):
 
 | metric | definition |
 |---|---|
-| settling time t_s | the time after which abs(eta - eta*) <= 2 % eta* up to the horizon: the crossing of the band, interpolated linearly between the last sample outside it and the next (inf if the last sample is outside) |
+| settling time t_s | the time after which abs(eta - eta*) <= 2 % eta* up to the horizon: the crossing of the band, interpolated linearly between the last sample outside it and the next (inf if the last sample is outside); ``baselines.metrics.settling_time``, computed online |
 | overshoot | max_k eta_k - eta* [rad] |
 | outflow eta_dot min | min of eta_dot over the samples from the start of pouring up to (excluding) the last control period with outflow (+inf if nothing pours) |
 | interruptions | how often outflow resumes after eta fell faster than ``ETA_DOT_TOL`` (restarts: after any stop of at least one control period, as ``pour_env.task`` counts them) |
@@ -77,6 +77,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from baselines.metrics import SETTLING_BAND, band_crossing_fraction
 from pour_env import linear, scenarios, sim, task
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.model import I_HT, I_RT
@@ -91,8 +92,6 @@ HORIZON = 15.0
 """Simulated time [s] (Pour-v0's episode length)."""
 CONTROL_PERIOD = 0.01
 """Sampling period [s] of the scoring (Pour-v0's control period)."""
-SETTLING_BAND = 0.02
-"""Settling band of eta, a fraction of its target."""
 OVERSHOOT_TOL = 1e-4
 """Allowed overshoot of eta above its target [rad] (0.2 g of excess liquid at the paper's target)."""
 ETA_DOT_TOL = 1e-6
@@ -174,17 +173,14 @@ def _start(eta, eta_dot, ql, pouring, eta_tgt, band, m, st):
 
 @njit(cache=True)
 def _finish(n_steps, dt, band_abs, m, st):
-    """Settling time: the band crossing interpolated linearly between the last sample outside the band
-    and the next one (so the cost varies continuously with the gains, not in steps of dt)."""
+    """Settling time, as ``baselines.metrics.settling_time`` reads it off the samples: the band crossing
+    interpolated between the last sample outside the band and the next one."""
     if st[3] >= n_steps:
         m[M_SETTLE] = math.inf
     elif st[3] < 0.0:
         m[M_SETTLE] = 0.0
     else:
-        frac = 1.0
-        if st[4] > st[5]:
-            frac = min(max((st[4] - band_abs) / (st[4] - st[5]), 0.0), 1.0)
-        m[M_SETTLE] = (st[3] + frac) * dt
+        m[M_SETTLE] = (st[3] + band_crossing_fraction(st[4], st[5], band_abs)) * dt
 
 
 @njit(cache=True)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from baselines.metrics import settling_time
 from pour_env import sim
 from pour_env.control import PAPER_GAINS, inverse_dynamics, pid_w3
 from pour_env.params import PAPER, PourParams
@@ -86,16 +87,6 @@ def count_interruptions(h_s: np.ndarray) -> int:
     falling = np.diff(h_s) < 0
     poured_before = np.cumsum(falling) > 0
     return int(np.sum(falling[1:] & ~falling[:-1] & poured_before[:-1]))  # flow again after a pause
-
-
-def settling_time(t, y, target, band=0.02) -> float:
-    """First time [s] after which |y - target| stays within band * |target|."""
-    outside = np.flatnonzero(np.abs(y - target) > band * abs(target))
-    if len(outside) == 0:
-        return float(t[0])
-    if outside[-1] == len(t) - 1:
-        return math.inf
-    return float(t[outside[-1] + 1])
 
 
 def summary(run: PaperRun) -> dict:

@@ -13,6 +13,7 @@ import scipy.linalg
 import pour_env  # noqa: F401  (registers Pour-v0)
 from baselines import objective as ob
 from baselines import paper
+from baselines.metrics import settling_time
 from baselines.policy import IDPIDPolicy, load_gains
 from baselines.tuners import METHODS, cmaes, de, metaheuristic, tune
 from pour_env import linear, sim
@@ -152,8 +153,8 @@ def test_nonlinear_metrics_match_the_sampled_trajectory():
     assert r["q_l_abs_max"] == pytest.approx(np.abs(s["q_l"]).max(), abs=1e-12)
     assert r["eta_dot_min"] == pytest.approx(s["eta_dot"].min(), abs=1e-12)
     assert r["outflow_restarts"] == paper.count_interruptions(s["h_s"]) == 7
-    t_s = paper.settling_time(s["t"], eta, obj.eta_target)  # the first in-band sample; ours interpolates
-    assert t_s - 0.01 <= r["settling_time"] <= t_s
+    # one settling time: the kernel's online one is the one pour paper reads off the recorded signal
+    assert r["settling_time"] == pytest.approx(settling_time(s["t"], eta, obj.eta_target), abs=1e-9)
     # the same population evaluated in one call, in any order, gives the same rows
     G = np.array([PAPER_GAINS, (1.3, 0.2, 1.99), PAPER_GAINS])
     sc = obj.evaluate(G)
@@ -181,8 +182,7 @@ def test_linear_metrics_match_a_direct_simulation():
     t = 0.01 * np.arange(len(eta))
     assert r["overshoot"] == pytest.approx(eta.max() - obj.eta_target, abs=1e-9)
     assert r["q_l_abs_max"] == pytest.approx(np.abs(ql).max(), abs=1e-9)
-    t_s = paper.settling_time(t, eta, obj.eta_target)
-    assert t_s - 0.01 <= r["settling_time"] <= t_s
+    assert r["settling_time"] == pytest.approx(settling_time(t, eta, obj.eta_target), abs=1e-9)
 
 
 def test_paper_gains_under_the_objective():
@@ -319,6 +319,21 @@ def test_settling_time_is_continuous_in_the_gains():
     c = obj(g)
     assert np.all(np.abs(np.diff(c)) < 2e-3) and len(set(c.tolist())) == 5
     assert all(math.isfinite(v) for v in c)
+
+
+def test_settling_time_of_a_first_order_step():
+    """1 - exp(-t / tau) enters the 2 % band for good at tau ln 50; sampled every 10 ms, the crossing is
+    interpolated between the samples (the same function scores pour paper's q_t and the objective's eta)."""
+    tau = 0.7
+    t = np.arange(0.0, 10.0, 0.01)
+    y = 1.0 - np.exp(-t / tau)
+    assert settling_time(t, y, 1.0) == pytest.approx(tau * math.log(50.0), abs=1e-4)
+    assert settling_time(t, -y, -1.0) == settling_time(t, y, 1.0)  # the band is relative to abs(target)
+    assert settling_time(t, np.ones_like(t), 1.0) == 0.0  # never outside
+    assert settling_time(t, y, 2.0) == math.inf  # still outside at the end
+    run = paper.run(t_end=10.0)
+    s, sig = paper.summary(run), paper.signals(run)
+    assert s["q_t_settling_time"] == settling_time(sig["t"], sig["q_t"], s["q_dt"])
 
 
 def test_policy_for_env_takes_the_agent_step_and_observation():
