@@ -31,7 +31,8 @@ Both record, at every control sample t_k = k T up to the horizon (15 s):
 | settling time t_s | the time after which abs(eta - eta*) <= 2 % eta* up to the horizon: the crossing of the band, interpolated linearly between the last sample outside it and the next (inf if the last sample is outside); ``baselines.metrics.settling_time``, computed online |
 | overshoot | max_k eta_k - eta* [rad] |
 | outflow eta_dot min | min of eta_dot over the samples from the start of pouring up to (excluding) the last control period with outflow (+inf if nothing pours) |
-| interruptions | how often outflow resumes after eta fell faster than ``ETA_DOT_TOL`` (restarts: after any stop of at least one control period, as ``pour_env.task`` counts them) |
+| outflow interruptions | how often outflow stopped and restarted: a control period with outflow after one without (``pour_env.evaluation.outflow_interruptions``, which ``pour compare`` and ``pour paper`` report, computed online; outflow already on at t = 0, which the level alone does not show, counts as the first start) |
+| broken-stream restarts | the stricter count the constraint below is about: restarts of outflow after eta fell faster than ``ETA_DOT_TOL`` since the last outflow |
 | q_l max | max_k abs(q_l) [rad] |
 | stable | every eigenvalue of the linearisation has Re < 0 (both models); nonlinear also: the state stays in the model's domain (``pour_env.task.in_domain``) |
 
@@ -66,7 +67,7 @@ serves random search, CMA-ES and DE alike.
   -0.14 rad/s, and the sloshing then makes outflow stop and resume 7 times. The
   initial dip comes from the scenario's initial rates, not from the nonlinearity:
   the same linearisation started from those rates (``linear_start="scenario"``) dips to
-  -0.12 rad/s, with 6 interruptions and t_s = 5.39 s.
+  -0.12 rad/s, with 6 broken-stream restarts and t_s = 5.39 s.
 """
 
 from __future__ import annotations
@@ -110,11 +111,12 @@ UNSETTLED_VIOLATION = 1.0
 UNSTABLE_VIOLATION = 10.0
 
 N_METRICS = 9
-(M_OK, M_SETTLE, M_ETA_MAX, M_FLOW_DOT_MIN, M_INTERRUPTIONS, M_QL_MAX, M_ETA_END, M_ETA_DOT_MIN, M_RESTARTS) = range(
-    N_METRICS
+(M_OK, M_SETTLE, M_ETA_MAX, M_FLOW_DOT_MIN, M_BROKEN_RESTARTS, M_QL_MAX, M_ETA_END, M_ETA_DOT_MIN, M_INTERRUPTIONS) = (
+    range(N_METRICS)
 )
 """Columns of the kernels' metric rows: in domain (1/0), settling time [s], max eta [rad], outflow eta_dot min
-[rad/s], interruptions, max abs(q_l) [rad], final eta [rad], min eta_dot over all samples [rad/s], restarts."""
+[rad/s], broken-stream restarts, max abs(q_l) [rad], final eta [rad], min eta_dot over all samples [rad/s],
+outflow interruptions (both counts as in the module docstring's table)."""
 
 # indices of the linear model's state (pour_env.linear.STATE_NAMES)
 _LQT, _LQL, _LDQT, _LDQL = (linear.STATE_NAMES.index(n) for n in ("q_t", "q_l", "dq_t", "dq_l"))
@@ -132,9 +134,9 @@ def _record(k, eta, eta_dot, ql, fell, eta_tgt, band, m, st):
         if st[1] > 0.0:
             m[M_FLOW_DOT_MIN] = min(m[M_FLOW_DOT_MIN], st[0])
             if st[2] == 0.0:
-                m[M_RESTARTS] += 1.0
+                m[M_INTERRUPTIONS] += 1.0
                 if st[0] < -ETA_DOT_TOL:
-                    m[M_INTERRUPTIONS] += 1.0
+                    m[M_BROKEN_RESTARTS] += 1.0
         st[0] = math.inf
         st[1] = 1.0
     st[2] = 1.0 if fell else 0.0
@@ -156,8 +158,8 @@ def _record(k, eta, eta_dot, ql, fell, eta_tgt, band, m, st):
 def _start(eta, eta_dot, ql, pouring, eta_tgt, band, m, st):
     m[M_OK] = 1.0
     m[M_FLOW_DOT_MIN] = math.inf
+    m[M_BROKEN_RESTARTS] = 0.0
     m[M_INTERRUPTIONS] = 0.0
-    m[M_RESTARTS] = 0.0
     m[M_ETA_MAX] = eta
     m[M_ETA_DOT_MIN] = eta_dot
     m[M_QL_MAX] = abs(ql)
@@ -346,7 +348,7 @@ class Scores:
             "overshoot": num(m[M_ETA_MAX] - self.eta_target),
             "outflow_eta_dot_min": num(m[M_FLOW_DOT_MIN]),
             "outflow_interruptions": int(m[M_INTERRUPTIONS]),
-            "outflow_restarts": int(m[M_RESTARTS]),
+            "broken_stream_restarts": int(m[M_BROKEN_RESTARTS]),
             "eta_dot_min": num(m[M_ETA_DOT_MIN]),
             "q_l_abs_max": num(m[M_QL_MAX]),
             "eta_final": num(m[M_ETA_END]),

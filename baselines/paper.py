@@ -16,6 +16,7 @@ import numpy as np
 from baselines.metrics import settling_time
 from pour_env import sim
 from pour_env.control import PAPER_GAINS, inverse_dynamics, pid_w3
+from pour_env.evaluation import outflow_interruptions
 from pour_env.params import PAPER, PourParams
 
 PAPER_REPORTED = {"h_s_final": 0.1214, "m_p_final": 2.3785}
@@ -82,13 +83,6 @@ def _v(x, K, w3):
     )
 
 
-def count_interruptions(h_s: np.ndarray) -> int:
-    """How often outflow stops and later restarts, read off the sampled level h_s [m]."""
-    falling = np.diff(h_s) < 0
-    poured_before = np.cumsum(falling) > 0
-    return int(np.sum(falling[1:] & ~falling[:-1] & poured_before[:-1]))  # flow again after a pause
-
-
 def summary(run: PaperRun) -> dict:
     """The JSON summary of ``pour paper``."""
     s = signals(run)
@@ -102,7 +96,7 @@ def summary(run: PaperRun) -> dict:
         "q_l_abs_max": float(np.abs(s["q_l"]).max()),
         "arm_deviation_max": float(max(np.abs(s["q1"] - math.pi / 2).max(), np.abs(s["q2"] + math.pi / 2).max())),
         "q_t_settling_time": settling_time(s["t"], s["q_t"], run.q_dt),
-        "outflow_interruptions": count_interruptions(s["h_s"]),
+        "outflow_interruptions": outflow_interruptions(s["h_s"]),
         "q_dt": run.q_dt,
         "gains": list(run.gains),
         "control_period": run.control_period,

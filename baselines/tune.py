@@ -170,6 +170,6 @@ def _line(row: dict) -> str:
     return (
         f"cost {f(row['cost'], '.4f')}  t_s {f(row['settling_time'], '.3f')} s  "
         f"overshoot {f(row['overshoot'], '.2e')} rad  outflow eta_dot min {f(row['outflow_eta_dot_min'], '.3g')} "
-        f"rad/s ({row['outflow_interruptions']} interruptions)  |q_l| max {f(row['q_l_abs_max'], '.4f')} rad  "
+        f"rad/s (outflow interrupted {row['outflow_interruptions']} times, {row['broken_stream_restarts']} broken-stream restarts)  |q_l| max {f(row['q_l_abs_max'], '.4f')} rad  "
         f"{'stable' if row['stable'] else 'UNSTABLE'}"
     )

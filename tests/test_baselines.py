@@ -19,6 +19,7 @@ from baselines.tuners import METHODS, cmaes, de, metaheuristic, tune
 from pour_env import linear, sim
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.env import PourEnv
+from pour_env.evaluation import outflow_interruptions
 from pour_env.params import PAPER
 
 # IDPIDPolicy ---------------------------------------------------------------------------
@@ -152,7 +153,9 @@ def test_nonlinear_metrics_match_the_sampled_trajectory():
     assert r["overshoot"] == pytest.approx(eta.max() - obj.eta_target, abs=1e-12)
     assert r["q_l_abs_max"] == pytest.approx(np.abs(s["q_l"]).max(), abs=1e-12)
     assert r["eta_dot_min"] == pytest.approx(s["eta_dot"].min(), abs=1e-12)
-    assert r["outflow_restarts"] == paper.count_interruptions(s["h_s"]) == 7
+    # one meaning of outflow_interruptions: the kernel's online count is the evaluation's count on the level
+    assert r["outflow_interruptions"] == outflow_interruptions(s["h_s"]) == paper.summary(run)["outflow_interruptions"]
+    assert r["outflow_interruptions"] == r["broken_stream_restarts"] == 7  # every restart here follows a fall of eta
     # one settling time: the kernel's online one is the one pour paper reads off the recorded signal
     assert r["settling_time"] == pytest.approx(settling_time(s["t"], eta, obj.eta_target), abs=1e-9)
     # the same population evaluated in one call, in any order, gives the same rows
@@ -190,10 +193,11 @@ def test_paper_gains_under_the_objective():
     paper's Fig. 9 claims), infeasible on the hybrid model (outflow stops and resumes 7 times)."""
     lin = ob.paper_scores(ob.PourObjective("linear"))
     assert lin["feasible"] and lin["cost"] == pytest.approx(5.30, abs=0.01)
-    assert lin["outflow_interruptions"] == 0 and lin["eta_dot_min"] >= -1e-12 and lin["overshoot"] < 0
+    assert lin["outflow_interruptions"] == lin["broken_stream_restarts"] == 0
+    assert lin["eta_dot_min"] >= -1e-12 and lin["overshoot"] < 0
     nl = ob.paper_scores(ob.PourObjective("nonlinear"))
     assert not nl["feasible"] and nl["cost"] > ob.INFEASIBLE_COST
-    assert nl["outflow_interruptions"] == 7 and nl["outflow_eta_dot_min"] < -0.1
+    assert nl["outflow_interruptions"] == nl["broken_stream_restarts"] == 7 and nl["outflow_eta_dot_min"] < -0.1
     assert nl["overshoot"] < 0 and nl["settling_time"] == pytest.approx(5.73, abs=0.01)
     assert nl["stable"] and nl["q_l_abs_max"] < ob.Q_L_BOUND
 

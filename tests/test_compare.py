@@ -57,3 +57,32 @@ def test_sensor_noise_reaches_every_angle_and_rate_sensor_and_nothing_else():
         quiet = [j for j in range(space.shape[0]) if j not in noisy]
         np.testing.assert_allclose(std[list(noisy)], 0.005, rtol=0.05)
         assert np.all(out[:, quiet] == 0.0), observation
+
+
+def test_outflow_interruptions_counts_restarts_after_any_stop():
+    from pour_env.evaluation import outflow_interruptions
+
+    h = np.array([0.14, 0.14, 0.13, 0.12, 0.12, 0.11, 0.11, 0.11, 0.10, 0.10])  # start, stop, restart, stop, restart
+    assert outflow_interruptions(h) == 2  # the first start is not a restart
+    assert outflow_interruptions(h[:5]) == 0  # a stop that never restarts is the end of pouring
+    assert outflow_interruptions(np.full(6, 0.14)) == 0
+    np.testing.assert_array_equal(outflow_interruptions(np.stack([h, h[::-1]], axis=1)), [2, 0])
+
+
+def test_outflow_interruptions_mean_the_same_in_pour_compare_and_pour_paper(tmp_path):
+    """On the paper's scenario, the paper's ID+PID sampled every 10 ms (as Pour-v0 runs it): pour compare's
+    JSON and pour paper's JSON count the same restarts of outflow, and run_episodes' count is the shared one
+    applied to the poured mass it records."""
+    from pour_env import evaluation
+
+    assert main(["compare", "--controllers", "paper_pid", "--scenarios", "paper", "--out", str(tmp_path / "c")]) == 0
+    cmp = json.loads((tmp_path / "c" / "compare.json").read_text())
+    from_compare = cmp["controllers"]["paper_pid"]["by_scenario"]["paper"]["outflow_interruptions"]["mean"]
+    args = ["paper", "--control-period", "0.01", "--t-end", "15", "--out", str(tmp_path / "p")]
+    assert main(args) == 0
+    from_paper = json.loads((tmp_path / "p" / "paper.json").read_text())["outflow_interruptions"]
+    assert from_compare == from_paper == 7
+    batch = evaluation.run_episodes(
+        IDPIDPolicy(), [evaluation.EVAL_SEED0], scenarios.SUITE["paper"].env_kwargs, record=True
+    )
+    assert batch.metrics["outflow_interruptions"][0] == evaluation.outflow_interruptions(-batch.traj["poured_mass"])[0]
