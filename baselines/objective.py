@@ -1,4 +1,4 @@
-"""The constrained tuning problem for the PID gains (f1, f2, f3) of eq. (9), and its scoring.
+"""The constrained tuning problem for the PID gains f1 (P), f2 (D) [s], f3 (I) [1/s] of eq. (9), and its scoring.
 
 The paper tunes (9) by "an optimization under constraints problem" defined in the
 authors' reference [8], which is not available. This module defines one from the
@@ -79,6 +79,7 @@ import numpy as np
 from numba import njit, prange
 
 from baselines.metrics import SETTLING_BAND, band_crossing_fraction
+from baselines.policy import GAIN_LABELS
 from pour_env import linear, scenarios, sim, task
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.model import I_HT, I_RT
@@ -332,7 +333,8 @@ class Scores:
     """eta* [rad]."""
 
     def row(self, i: int = 0) -> dict:
-        """Candidate i's scores as plain Python values (inf and nan as None: strict JSON)."""
+        """Candidate i's scores as plain Python values (inf and nan as None: strict JSON): ``gains`` [f1 (P),
+        f2 (D) [s], f3 (I) [1/s]], then the cost and the metrics of the module docstring's table."""
         m = self.metrics[i]
 
         def num(v):
@@ -502,6 +504,7 @@ class PourObjective:
             "q_l_bound": self.q_l_bound,
             "infeasible_cost": INFEASIBLE_COST,
             "violation_cap": VIOLATION_CAP,
+            "gains": list(GAIN_LABELS),
             "search_box": {"low": GAIN_LOW.tolist(), "high": GAIN_HIGH.tolist()},
             "cost": "settling time of eta in the band [s] if feasible, else infeasible_cost + sum of "
             "normalised violations",

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from baselines.metrics import settling_time
+from baselines.policy import GAIN_LABELS, describe_gains
 from pour_env import sim
 from pour_env.control import PAPER_GAINS, inverse_dynamics, pid_w3
 from pour_env.evaluation import outflow_interruptions
@@ -84,7 +85,22 @@ def _v(x, K, w3):
 
 
 def summary(run: PaperRun) -> dict:
-    """The JSON summary of ``pour paper``."""
+    """The JSON summary of ``pour paper`` (SI units; ``s`` below is :func:`signals`):
+
+    | key | meaning |
+    |---|---|
+    | h_s_final, m_p_final, poured_mass_final | level [m], liquid mass [kg] and poured mass [kg] at the end |
+    | eta_max, eta_dot_min | largest eta [rad], smallest eta_dot [rad/s] (eta_dot_min_after_1s: from t = 1 s) |
+    | q_l_abs_max | largest abs(q_l) [rad] |
+    | arm_deviation_max | largest deviation of q1, q2 from (pi/2, -pi/2) [rad] |
+    | q_t_settling_time | ``baselines.metrics.settling_time`` of q_t in the 2 % band around q_dt [s] |
+    | outflow_interruptions | ``pour_env.evaluation.outflow_interruptions`` of the sampled level (as ``pour compare``) |
+    | q_dt | the tank's command [rad] |
+    | gains | [f1 (P), f2 (D) [s], f3 (I) [1/s]] of the PID (9) |
+    | control_period | the PID's sampling period [s], null for the continuous PID |
+    | t_end | simulated time [s] |
+    | paper_reported | what Section 4 reports (``PAPER_REPORTED``) |
+    """
     s = signals(run)
     return {
         "h_s_final": float(s["h_s"][-1]),
@@ -149,7 +165,7 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle(f"Section 4 scenario, gains {run.gains}")
+    fig.suptitle(f"Section 4 scenario, gains {describe_gains(run.gains)}")
     paths.append(save_figure(fig, out / "paper_overview.png", dpi=90))
     plt.close(fig)
     return paths
@@ -202,7 +218,7 @@ def add_command(sub) -> None:
         nargs=3,
         metavar=("F1", "F2", "F3"),
         default=PAPER_GAINS,
-        help="PID gains of eq. (9): f1 (P), f2 (D) [s], f3 (I) [1/s] (default: the paper's "
+        help=f"PID gains of eq. (9): {', '.join(GAIN_LABELS)} (default: the paper's "
         + " ".join(map(str, PAPER_GAINS))
         + ")",
     )
@@ -232,7 +248,7 @@ def main(args) -> int:
     bad = ~np.all(np.isfinite(result.traj.X), axis=1)
     if bad.any():
         raise UserError(
-            f"the closed loop with gains {list(args.gains)} diverged (non-finite state at "
+            f"the closed loop with gains {describe_gains(args.gains)} diverged (non-finite state at "
             f"t = {result.traj.t[np.argmax(bad)]:.3g} s); nothing written"
         )
     wall = time.perf_counter() - t0

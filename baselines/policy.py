@@ -4,7 +4,7 @@ Pour-v0 (``action_mode="w3"``) always runs the inverse-dynamics law (8); its act
 the auxiliary input w3. :class:`IDPIDPolicy` supplies w3 as the paper's PID, sampled
 like ``pour_env.task.pid_step`` (docs/MODEL.md, item 9):
 
-    w3_k = w3_op + f1 e_k + f2 de_k + f3 z_k,   e = q_dt - q_t,  de = -dq_t,
+    w3_k = w3_op + f1 e_k + f2 de_k + f3 z_k,   e = q_dt - q_t,  de = -dq_t,   (f1 P, f2 D, f3 I)
     z_{k+1} = z_k + T e_k                        (after computing w3_k),
 
 w3 clipped to ``W3_RANGE`` and mapped to the normalised action with
@@ -43,16 +43,26 @@ from pour_env.env import PourEnv
 from pour_env.observations import LAYOUTS, W3_LAYOUTS, decode_observation
 from pour_env.params import PAPER
 
+GAIN_LABELS = ("f1 (P)", "f2 (D) [s]", "f3 (I) [1/s]")
+"""How the gains (f1, f2, f3) of the PID (9) are shown to a user: proportional, derivative and integral
+gain, with their units (w3 and e in rad)."""
+
+
+def describe_gains(gains, digits: int = 4) -> str:
+    """The gains as a control engineer reads them: ``"f1 (P) 1.8566, f2 (D) 2.4191 s, f3 (I) 0.5634 1/s"``."""
+    f1, f2, f3 = (round(float(g), digits) for g in gains)
+    return f"f1 (P) {f1}, f2 (D) {f2} s, f3 (I) {f3} 1/s"
+
 
 class IDPIDPolicy:
-    """The paper's PID (9) with ``gains`` (f1 [-], f2 [s], f3 [1/s]) as a Pour-v0 w3-mode policy."""
+    """The paper's PID (9) with ``gains`` (f1 (P) [-], f2 (D) [s], f3 (I) [1/s]) as a Pour-v0 w3-mode policy."""
 
     def __init__(
         self, gains=PAPER_GAINS, step_time: float = 0.01, observation: str = "measured", w3_op: float | None = None
     ):
         g = np.asarray(gains, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ValueError(f"gains = {gains!r}: must be three finite numbers (f1, f2, f3)")
+            raise ValueError(f"gains = {gains!r}: must be three finite numbers ({', '.join(GAIN_LABELS)})")
         if observation not in W3_LAYOUTS:
             raise ValueError(f"observation = {observation!r}: must be one of {list(W3_LAYOUTS)}")
         if not (isinstance(step_time, (int, float)) and math.isfinite(step_time) and step_time > 0):
@@ -136,7 +146,7 @@ class IDPIDPolicy:
 
 
 def load_gains(path) -> np.ndarray:
-    """Gains (f1, f2, f3) from a ``pour tune`` JSON (its ``gains``) or a text file of three numbers."""
+    """Gains (f1 (P), f2 (D), f3 (I)) from a ``pour tune`` JSON (its ``gains``) or a text file of three numbers."""
     p = pathlib.Path(path)
     text = p.read_text()
     try:

@@ -1,4 +1,4 @@
-"""``pour tune``: tune the PID gains (f1, f2, f3) of eq. (9) on the constrained problem of
+"""``pour tune``: tune the PID gains f1 (P), f2 (D) [s], f3 (I) [1/s] of eq. (9) on the constrained problem of
 ``baselines/objective.py`` with the paper's metaheuristic, CMA-ES or differential evolution.
 
     pour tune --method metaheuristic                 # the paper's tuner, on the linearisation
@@ -19,6 +19,7 @@ import math
 import time
 
 from baselines.objective import LINEAR_STARTS, MODELS, PourObjective, paper_scores
+from baselines.policy import describe_gains
 from baselines.tuners import DEFAULT_BUDGET, METHODS, tune
 
 DEFAULT_MODEL = {"metaheuristic": "linear", "cmaes": "nonlinear", "de": "nonlinear"}
@@ -81,7 +82,7 @@ def add_command(sub) -> None:
     p = sub.add_parser(
         "tune",
         help="tune the PID gains (paper's metaheuristic, CMA-ES or DE)",
-        description="Tune the PID gains (f1, f2, f3) of eq. (9): minimise the pouring time subject to no excess outpouring, uninterrupted outflow, bounded sloshing and stability (baselines/objective.py).",
+        description="Tune the PID gains f1 (P), f2 (D) [s], f3 (I) [1/s] of eq. (9): minimise the pouring time subject to no excess outpouring, uninterrupted outflow, bounded sloshing and stability (baselines/objective.py).",
     )
     p.add_argument(
         "--method", choices=METHODS, default="metaheuristic", help="tuner (default: metaheuristic, the paper's)"
@@ -109,8 +110,14 @@ def add_command(sub) -> None:
         default=None,
         help="liquid to pour [kg] (default: the paper's 0.3655)",
     )
-    p.add_argument("--json", help="write the report (gains, cost, feasible, ...) to this JSON file")
-    p.add_argument("--gains-out", help="write 'f1 f2 f3' to this text file (for pour paper --gains $(cat FILE))")
+    p.add_argument(
+        "--json",
+        help="write the report to this JSON file (gains = [f1 (P), f2 (D) [s], f3 (I) [1/s]], cost, feasible, "
+        "scores: settling_time, outflow_interruptions, broken_stream_restarts, ...)",
+    )
+    p.add_argument(
+        "--gains-out", help="write 'f1 f2 f3' (P, D, I) to this text file (for pour paper --gains $(cat FILE))"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -140,12 +147,11 @@ def main(args) -> int:
         raise UserError(str(e)) from None
     report["total_wall_time_s"] = time.perf_counter() - t0
     s, ps = report["scores"], report["paper_gains_scores"]
-    g = " ".join(f"{v:.4f}" for v in report["gains"])
     model = report["model"] + (
         " (scenario start)" if report["model"] == "linear" and report["linear_start"] == "scenario" else ""
     )
     print(f"method {report['method']} on the {model} model, seed {report['seed']}")
-    print(f"gains                 {g}")
+    print(f"gains                 {describe_gains(report['gains'])}")
     print(f"cost                  {report['cost']:.4f}  feasible {report['feasible']}")
     print(f"paper gains' cost     {report['paper_gains_cost']:.4f}  feasible {report['paper_gains_feasible']}")
     print(f"evaluations           {report['evaluations']} in {report['wall_time_s']:.2f} s")

@@ -1,4 +1,4 @@
-"""Tuners for the PID gains (f1, f2, f3): the paper's metaheuristic, CMA-ES and differential evolution.
+"""Tuners for the PID gains f1 (P), f2 (D), f3 (I): the paper's metaheuristic, CMA-ES and differential evolution.
 
 Every tuner minimises ``objective``, a callable on a population array (n, 3) -> (n,) costs
 (``baselines.objective.PourObjective`` or any other), within the box [low, high]

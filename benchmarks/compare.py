@@ -25,6 +25,7 @@ from collections.abc import Callable
 import numpy as np
 
 from agents.runs import ppo_controller
+from baselines.policy import IDPIDPolicy, describe_gains
 from pour_env import evaluation, scenarios
 from pour_env.cli import UserError
 from pour_env.control import PAPER_GAINS
@@ -50,8 +51,6 @@ TABLE_METRICS = (
 
 
 def _pid(name: str, gains, description: str) -> Controller:
-    from baselines.policy import IDPIDPolicy
-
     return Controller(name, lambda: IDPIDPolicy(gains=tuple(gains)), {}, description)
 
 
@@ -61,7 +60,7 @@ def _tuned(method: str) -> Callable[[], Controller]:
         if not path.exists():
             raise UserError(f"{path} is missing (pour tune --method {method} --json {path} writes it)")
         gains = json.loads(path.read_text())["gains"]
-        return _pid(f"{method}_pid", gains, f"PID with {method}-tuned gains {np.round(gains, 4).tolist()}")
+        return _pid(f"{method}_pid", gains, f"PID with {method}-tuned gains {describe_gains(gains)}")
 
     return make
 
@@ -72,7 +71,7 @@ def _ppo(name: str) -> Callable[[], Controller]:
 
 
 REGISTRY: dict[str, Callable[[], Controller]] = {
-    "paper_pid": lambda: _pid("paper_pid", PAPER_GAINS, "the paper's ID+PID, its gains"),
+    "paper_pid": lambda: _pid("paper_pid", PAPER_GAINS, f"the paper's ID+PID, its gains {describe_gains(PAPER_GAINS)}"),
     "metaheuristic_pid": _tuned("metaheuristic"),
     "cmaes_pid": _tuned("cmaes"),
     "ppo_w3": _ppo("ppo_w3"),

@@ -349,3 +349,17 @@ def test_policy_for_env_takes_the_agent_step_and_observation():
     assert env.action_space.contains(a)
     with pytest.raises(ValueError):
         IDPIDPolicy.for_env(gym.make("Pour-v0", action_mode="pid_gains"))
+
+
+def test_gains_are_shown_as_p_d_and_i(capsys):
+    from baselines.policy import GAIN_LABELS, describe_gains
+    from benchmarks import compare
+    from pour_env.cli import main
+
+    assert describe_gains(PAPER_GAINS) == "f1 (P) 1.8566, f2 (D) 2.4191 s, f3 (I) 0.5634 1/s"
+    with pytest.raises(SystemExit):
+        main(["paper", "--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    assert all(label in shown for label in GAIN_LABELS)
+    assert describe_gains(PAPER_GAINS) in compare.REGISTRY["paper_pid"]().description
+    assert ob.PourObjective("linear").describe()["gains"] == list(GAIN_LABELS)
