@@ -98,11 +98,6 @@ class IDPIDPolicy:
         """Forget the integrators (the next call starts every env at z = 0)."""
         self._z = None
 
-    @property
-    def integrator(self) -> np.ndarray | None:
-        """The integrators z [rad s] after the last call (one per env), or None."""
-        return None if self._z is None else self._z.copy()
-
     def w3(self, observation, z) -> tuple[np.ndarray, np.ndarray]:
         """w3 [rad] (clipped to W3_RANGE) and e [rad] for a batch of observations and integrators."""
         d = decode_observation(observation, self.observation)

@@ -59,7 +59,7 @@ class _Tracker:
         self.low, self.high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
         if self.low.shape != (3,) or self.high.shape != (3,) or not np.all(self.low < self.high):
             raise ValueError("low and high must be 3 bounds with low < high")
-        self.evaluations, self.iterations, self.passes = 0, 0, 1
+        self.evaluations, self.iterations = 0, 0
         self.best_x, self.best_cost = None, np.inf
         self.history = []
         self.t0 = time.perf_counter()
@@ -140,7 +140,6 @@ def metaheuristic(
             r = r * shrink
             if np.max(r / r0) < min_size:  # the pass has converged: start a new one on the whole box
                 centre, r, pass_best = first.copy(), r0.copy(), np.inf
-                f.passes += 1
     return f.result()
 
 
