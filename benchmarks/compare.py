@@ -4,7 +4,7 @@ Controllers are scored through one code path, :func:`pour_env.evaluation.run_epi
 each is a PolicyPredictor acting in Pour-v0's w3 mode, with its own env arguments
 (e.g. the frame_skip a PPO agent was trained with). Register your own with
 :func:`register` or pass ``--controllers module:factory`` where ``factory()``
-returns a :class:`Controller`.
+returns a :class:`pour_env.evaluation.Controller`.
 
 Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
 compare.json, compare_metrics.png (bars per metric, scenario and controller),
@@ -82,7 +82,7 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
 
 
 def register(name: str, factory: Callable[[], Controller]) -> None:
-    """Add a controller to the comparison: ``factory()`` returns a :class:`Controller`."""
+    """Add a controller to the comparison: ``factory()`` returns a :class:`pour_env.evaluation.Controller`."""
     REGISTRY[name] = factory
 
 

@@ -184,8 +184,9 @@ from collections.abc import Callable  # noqa: E402  (kept apart from the top, wh
 
 EVAL_SEED0 = 1000
 """Evaluation scenarios are drawn from seeds EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training's
-(``pour train`` seeds its envs from its ``--seed``, 0, 1, 2, ..., and its EvalCallback from ``--seed`` + 10,000).
-``pour compare`` and ``pour evaluate`` both use them, so their episodes are the same scenarios."""
+(``pour train --seed S`` seeds env i of its vector env with S + i, 0-31 for S = 0 and 32 envs, and its
+EvalCallback's envs from S + 10,000). ``pour compare`` and ``pour evaluate`` both draw from them, so their
+episodes are the same scenarios."""
 
 
 def eval_seeds(n: int) -> range:
