@@ -94,7 +94,7 @@ def summary(run: PaperRun) -> dict:
     | q_l_abs_max | largest abs(q_l) [rad] |
     | arm_deviation_max | largest deviation of q1, q2 from (pi/2, -pi/2) [rad] |
     | q_t_settling_time | ``baselines.metrics.settling_time`` of q_t in the 2 % band around q_dt [s] |
-    | outflow_interruptions | ``pour_env.evaluation.outflow_interruptions`` of the sampled level (as ``pour compare``) |
+    | outflow_interruptions | ``pour_env.evaluation.outflow_interruptions`` of the level, as ``pour compare`` counts them: sampled at the control period, or every 1 ms for the continuous PID (7 either way with the paper's gains) |
     | q_dt | the tank's command [rad] |
     | gains | [f1 (P), f2 (D) [s], f3 (I) [1/s]] of the PID (9) |
     | control_period | the PID's sampling period [s], null for the continuous PID |
