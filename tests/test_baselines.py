@@ -13,11 +13,13 @@ import scipy.linalg
 import pour_env  # noqa: F401  (registers Pour-v0)
 from baselines import objective as ob
 from baselines import paper
+from baselines.metrics import settling_time
 from baselines.policy import IDPIDPolicy, load_gains
 from baselines.tuners import METHODS, cmaes, de, metaheuristic, tune
 from pour_env import linear, sim
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.env import PourEnv
+from pour_env.evaluation import outflow_interruptions
 from pour_env.params import PAPER
 
 # IDPIDPolicy ---------------------------------------------------------------------------
@@ -151,9 +153,11 @@ def test_nonlinear_metrics_match_the_sampled_trajectory():
     assert r["overshoot"] == pytest.approx(eta.max() - obj.eta_target, abs=1e-12)
     assert r["q_l_abs_max"] == pytest.approx(np.abs(s["q_l"]).max(), abs=1e-12)
     assert r["eta_dot_min"] == pytest.approx(s["eta_dot"].min(), abs=1e-12)
-    assert r["outflow_restarts"] == paper.count_interruptions(s["h_s"]) == 7
-    t_s = paper.settling_time(s["t"], eta, obj.eta_target)  # the first in-band sample; ours interpolates
-    assert t_s - 0.01 <= r["settling_time"] <= t_s
+    # one meaning of outflow_interruptions: the kernel's online count is the evaluation's count on the level
+    assert r["outflow_interruptions"] == outflow_interruptions(s["h_s"]) == paper.summary(run)["outflow_interruptions"]
+    assert r["outflow_interruptions"] == r["broken_stream_restarts"] == 7  # every restart here follows a fall of eta
+    # one settling time: the kernel's online one is the one pour paper reads off the recorded signal
+    assert r["settling_time"] == pytest.approx(settling_time(s["t"], eta, obj.eta_target), abs=1e-9)
     # the same population evaluated in one call, in any order, gives the same rows
     G = np.array([PAPER_GAINS, (1.3, 0.2, 1.99), PAPER_GAINS])
     sc = obj.evaluate(G)
@@ -181,8 +185,7 @@ def test_linear_metrics_match_a_direct_simulation():
     t = 0.01 * np.arange(len(eta))
     assert r["overshoot"] == pytest.approx(eta.max() - obj.eta_target, abs=1e-9)
     assert r["q_l_abs_max"] == pytest.approx(np.abs(ql).max(), abs=1e-9)
-    t_s = paper.settling_time(t, eta, obj.eta_target)
-    assert t_s - 0.01 <= r["settling_time"] <= t_s
+    assert r["settling_time"] == pytest.approx(settling_time(t, eta, obj.eta_target), abs=1e-9)
 
 
 def test_paper_gains_under_the_objective():
@@ -190,10 +193,11 @@ def test_paper_gains_under_the_objective():
     paper's Fig. 9 claims), infeasible on the hybrid model (outflow stops and resumes 7 times)."""
     lin = ob.paper_scores(ob.PourObjective("linear"))
     assert lin["feasible"] and lin["cost"] == pytest.approx(5.30, abs=0.01)
-    assert lin["outflow_interruptions"] == 0 and lin["eta_dot_min"] >= -1e-12 and lin["overshoot"] < 0
+    assert lin["outflow_interruptions"] == lin["broken_stream_restarts"] == 0
+    assert lin["eta_dot_min"] >= -1e-12 and lin["overshoot"] < 0
     nl = ob.paper_scores(ob.PourObjective("nonlinear"))
     assert not nl["feasible"] and nl["cost"] > ob.INFEASIBLE_COST
-    assert nl["outflow_interruptions"] == 7 and nl["outflow_eta_dot_min"] < -0.1
+    assert nl["outflow_interruptions"] == nl["broken_stream_restarts"] == 7 and nl["outflow_eta_dot_min"] < -0.1
     assert nl["overshoot"] < 0 and nl["settling_time"] == pytest.approx(5.73, abs=0.01)
     assert nl["stable"] and nl["q_l_abs_max"] < ob.Q_L_BOUND
 
@@ -321,6 +325,21 @@ def test_settling_time_is_continuous_in_the_gains():
     assert all(math.isfinite(v) for v in c)
 
 
+def test_settling_time_of_a_first_order_step():
+    """1 - exp(-t / tau) enters the 2 % band for good at tau ln 50; sampled every 10 ms, the crossing is
+    interpolated between the samples (the same function scores pour paper's q_t and the objective's eta)."""
+    tau = 0.7
+    t = np.arange(0.0, 10.0, 0.01)
+    y = 1.0 - np.exp(-t / tau)
+    assert settling_time(t, y, 1.0) == pytest.approx(tau * math.log(50.0), abs=1e-4)
+    assert settling_time(t, -y, -1.0) == settling_time(t, y, 1.0)  # the band is relative to abs(target)
+    assert settling_time(t, np.ones_like(t), 1.0) == 0.0  # never outside
+    assert settling_time(t, y, 2.0) == math.inf  # still outside at the end
+    run = paper.run(t_end=10.0)
+    s, sig = paper.summary(run), paper.signals(run)
+    assert s["q_t_settling_time"] == settling_time(sig["t"], sig["q_t"], s["q_dt"])
+
+
 def test_policy_for_env_takes_the_agent_step_and_observation():
     env = gym.make("Pour-v0", frame_skip=2, observation="load_cell")
     p = IDPIDPolicy.for_env(env)
@@ -330,3 +349,17 @@ def test_policy_for_env_takes_the_agent_step_and_observation():
     assert env.action_space.contains(a)
     with pytest.raises(ValueError):
         IDPIDPolicy.for_env(gym.make("Pour-v0", action_mode="pid_gains"))
+
+
+def test_gains_are_shown_as_p_d_and_i(capsys):
+    from baselines.policy import GAIN_LABELS, describe_gains
+    from benchmarks import compare
+    from pour_env.cli import main
+
+    assert describe_gains(PAPER_GAINS) == "f1 (P) 1.8566, f2 (D) 2.4191 s, f3 (I) 0.5634 1/s"
+    with pytest.raises(SystemExit):
+        main(["paper", "--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    assert all(label in shown for label in GAIN_LABELS)
+    assert describe_gains(PAPER_GAINS) in compare.REGISTRY["paper_pid"]().description
+    assert ob.PourObjective("linear").describe()["gains"] == list(GAIN_LABELS)
