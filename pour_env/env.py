@@ -181,7 +181,9 @@ class PourEnv(gym.Env):
     * v0: initial version. Since 0.2: the info keys are the same in every adapter (``overpour`` added to
       the scalar env, ``status`` to the vector envs), ``reward_terms`` are Python floats after every step,
       ``decode_observation`` is keyed by the observation spec's keys (``"q_t"``, ``"poured_fraction"``, ...),
-      the success tolerances are arguments (defaults unchanged); no observation, reward or dynamics changed.
+      the success tolerances are arguments (defaults unchanged), and a pid_gains step's
+      ``outflow_interruptions`` no longer counts the first start of outflow when the episode starts with the
+      surface falling back from the rim (as the evaluation counts); no observation, reward or dynamics changed.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

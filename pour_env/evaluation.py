@@ -26,6 +26,7 @@ Metrics per episode (SI units):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -141,9 +142,6 @@ def run_episodes(
     tail = t[:, None] >= (length * step_time - 1.0)[None, :]
     within = np.abs(poured - final[None, :]) <= 0.01 * np.maximum(final[None, :], 1e-9)
     last_out = np.array([np.flatnonzero(~within[:, i])[-1] if (~within[:, i]).any() else -1 for i in range(n)])
-    falling = np.diff(h, axis=0) < 0
-    poured_before = np.cumsum(falling, axis=0) > 0
-    restarts = (falling[1:] & ~falling[:-1] & poured_before[:-1]).sum(axis=0)  # the first start is no restart
     metrics = {
         "success": success.astype(float),
         "mass_error_kg": np.abs(err),
@@ -152,7 +150,7 @@ def run_episodes(
         "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
         "residual_slosh": np.array([np.nanmax(np.abs(np.where(tail[:, i], q_l[:, i], np.nan))) for i in range(n)]),
         "pouring_time_s": (last_out + 1) * step_time,
-        "outflow_interruptions": restarts.astype(float),
+        "outflow_interruptions": outflow_interruptions(h).astype(float),
         "control_effort": effort,
         "episode_return": returns,
         "episode_time_s": length * step_time,
@@ -179,10 +177,6 @@ def as_row(metrics: dict[str, Any]) -> dict[str, float]:
     """Means only, keyed by metric (``success`` becomes ``success_rate``)."""
     return {("success_rate" if k == "success" else k): float(np.mean(v)) for k, v in metrics.items()}
 
-
-# Appended for issue 12 (one definition per quantity): what the jobs import from here -----------------
-
-from collections.abc import Callable  # noqa: E402  (kept apart from the top, which is being rewritten)
 
 EVAL_SEED0 = 1000
 """Evaluation scenarios are drawn from seeds EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training's

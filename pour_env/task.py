@@ -231,12 +231,12 @@ def _advance_lanes(W, nb, TASK, i0):
 N_SUMMARY = 8 + N_TERMS
 S_RETURN, S_STATUS, S_STEPS, S_POURED, S_QL_MAX, S_EFFORT, S_INTERRUPTIONS, S_ETA_DOT_MIN, S_TERMS = range(9)
 """Summary row of a rollout; S_TERMS.. S_TERMS + N_TERMS - 1 hold each reward term's episode sum."""
-N_TRACK = 6
+N_TRACK = 7
 ROLLOUT_CHUNKS = 8
 """rollout_pid_batch splits the envs into at most this many chunks (threads take whole chunks): envs that end
 leave their lane to a running env of the same chunk, so bigger chunks waste fewer lanes (measured on 2 cores:
 4,000 episodes/s with 2-4 chunks, 3,800 with 8, 3,300 with 16)."""
-TR_TOTAL, TR_QL_MAX, TR_ETA_DOT_MIN, TR_FLOWING, TR_INTERRUPTIONS, TR_STEPS = range(N_TRACK)
+TR_TOTAL, TR_QL_MAX, TR_ETA_DOT_MIN, TR_FLOWING, TR_INTERRUPTIONS, TR_STEPS, TR_POURED = range(N_TRACK)
 
 
 @njit(**INLINED)
@@ -245,7 +245,8 @@ def _track_start(X, i, tr, k):
     tr[k, TR_TOTAL] = 0.0
     tr[k, TR_QL_MAX] = abs(X[i, QL])
     tr[k, TR_ETA_DOT_MIN] = X[i, DQL] - X[i, DQT]
-    tr[k, TR_FLOWING] = 1.0 if X[i, DQL] > X[i, DQT] else 0.0
+    tr[k, TR_FLOWING] = 0.0
+    tr[k, TR_POURED] = 0.0
     tr[k, TR_INTERRUPTIONS] = 0.0
     tr[k, TR_STEPS] = 0.0
 
@@ -264,10 +265,11 @@ def _track_step(X, i, h_before, score, tr, k, out):
     tr[k, TR_STEPS] += 1.0
     tr[k, TR_QL_MAX] = max(tr[k, TR_QL_MAX], abs(X[i, QL]))
     tr[k, TR_ETA_DOT_MIN] = min(tr[k, TR_ETA_DOT_MIN], X[i, DQL] - X[i, DQT])
-    now = X[i, HS] < h_before
-    if now and tr[k, TR_FLOWING] == 0.0 and tr[k, TR_STEPS] > 1.0:
-        tr[k, TR_INTERRUPTIONS] += 1.0
+    now = X[i, HS] < h_before  # outflow over this step (as evaluation.outflow_interruptions reads the level)
+    if now and tr[k, TR_FLOWING] == 0.0 and tr[k, TR_POURED] != 0.0:
+        tr[k, TR_INTERRUPTIONS] += 1.0  # a restart; the first start is none
     tr[k, TR_FLOWING] = 1.0 if now else 0.0
+    tr[k, TR_POURED] = 1.0 if now else tr[k, TR_POURED]
     return status
 
 

@@ -26,6 +26,7 @@ import pour_env
 from pour_env import control, sim
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.env import PourEnv, decode_observation
+from pour_env.evaluation import outflow_interruptions
 
 ACTION_MODES = ("w3", "pid_gains")
 OBS_MODES = ("measured", "load_cell", "full")
@@ -669,8 +670,8 @@ def test_paper_scenario_target():
 @pytest.mark.parametrize("gains", [PAPER_GAINS, OTHER_GAINS], ids=["paper_gains", "other_gains"])
 @pytest.mark.parametrize(
     "randomize, seed",
-    [(None, 0), ("default", 1), ("default", 2), ("default", 3)],
-    ids=["paper", "random1", "random2", "random3"],
+    [(None, 0), ("default", 1), ("default", 2), ("default", 3), ("default", 10)],
+    ids=["paper", "random1", "random2", "random3", "random10_not_yet_pouring"],
 )
 def test_pid_gains_reward_is_the_stepwise_pid_return_in_w3_mode(randomize, seed, gains):
     g_env = gym.make("Pour-v0", action_mode="pid_gains", randomize=randomize)
@@ -682,8 +683,10 @@ def test_pid_gains_reward_is_the_stepwise_pid_return_in_w3_mode(randomize, seed,
     w_env = gym.make("Pour-v0", randomize=randomize)  # TimeLimit 1500 steps = the pid_gains horizon of 15 s
     w_env.reset(seed=seed)
     assert w_env.unwrapped.scenario.values == g_env.unwrapped.scenario.values
-    total, n, w_info, _ = stepwise_pid(w_env, gains)
+    total, n, w_info, states = stepwise_pid(w_env, gains)
     assert n == info["steps"], (n, info["steps"], w_info["status"], info["status"])
+    # the rollout kernel counts outflow interruptions as the evaluation does, from the level per step
+    assert info["outflow_interruptions"] == outflow_interruptions(states[:, sim.HS])
     assert w_info["status"] == info["status"]
     assert total == pytest.approx(r_gains, rel=1e-9), (total, r_gains, abs(total - r_gains))
     assert w_info["poured_mass"] == pytest.approx(info["final_poured_mass"], rel=1e-9)
