@@ -18,7 +18,7 @@ from baselines.policy import GAIN_LABELS, describe_gains
 from pour_env import sim
 from pour_env.control import PAPER_GAINS, inverse_dynamics, pid_w3
 from pour_env.evaluation import outflow_interruptions
-from pour_env.params import PAPER, PourParams
+from pour_env.params import PAPER, PourParams, poured_mass
 
 PAPER_REPORTED = {"h_s_final": 0.1214, "m_p_final": 2.3785}
 """What Section 4 reports: final level [m] and final liquid mass [kg]."""
@@ -70,7 +70,7 @@ def signals(run: PaperRun) -> dict[str, np.ndarray]:
         "h_s": h,
         "m_p": p.m_p0 * h / p.h_s0,
         "l_p": np.array([p.pendulum_length(v) for v in h]),
-        "poured_mass": p.m_p0 * (1 - h / p.h_s0),
+        "poured_mass": poured_mass.py_func(h, p.m_p0, p.h_s0),
         "w3": w3,
         "u3": u3,
     }
@@ -191,7 +191,7 @@ def write_animation(
         k = int(np.searchsorted(t, ts))
         x = X[k]
         flowing = k > 0 and x[sim.HS] < X[max(k - 10, 0), sim.HS]
-        img = r.draw(x, PAPER_TARGET_MASS, p.m_p0 * (1 - x[sim.HS] / p.h_s0), bool(flowing), float(t[k]))
+        img = r.draw(x, PAPER_TARGET_MASS, p.poured_mass(x[sim.HS]), bool(flowing), float(t[k]))
         frames.append(Image.fromarray(img).quantize(colors=64))
     r.close()
     return atomic_write(

@@ -34,7 +34,7 @@ from pour_env import sim
 from pour_env.control import tank_angle_for_mass
 from pour_env.params import PAPER, PourParams
 
-PAPER_TARGET_MASS = PAPER.m_p0 - PAPER.m_p0 / PAPER.h_s0 * PAPER.rim_level(1.5 * PAPER.eta_c0)
+PAPER_TARGET_MASS = PAPER.poured_mass(PAPER.rim_level(1.5 * PAPER.eta_c0))
 """The outflow of the paper's command q_dt = -1.5 eta_c0: 0.3655 kg."""
 
 PAPER_VALUES = {
