@@ -16,6 +16,7 @@ import datetime
 import pathlib
 import time
 from dataclasses import dataclass
+from importlib.resources import files
 
 import numpy as np
 import yaml
@@ -25,7 +26,8 @@ from pour_env import ENV_ID, GAINS_ENV_ID
 from pour_env.cli import UserError
 from pour_env.files import atomic_write, write_text
 
-HYPERPARAMS = pathlib.Path(__file__).with_name("hyperparams") / "ppo.yml"
+HYPERPARAMS = files("agents") / "hyperparams" / "ppo.yml"
+"""The shipped hyperparameters (package data: found in an installed wheel as in the source tree)."""
 MODE_ENV_IDS = {"w3": ENV_ID, "pid_gains": GAINS_ENV_ID}
 PPO_KEYS = {
     "learning_rate",

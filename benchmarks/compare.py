@@ -21,6 +21,7 @@ import json
 import pathlib
 import time
 from collections.abc import Callable
+from importlib.resources import files
 
 import numpy as np
 
@@ -31,10 +32,10 @@ from pour_env.cli import UserError
 from pour_env.control import PAPER_GAINS
 from pour_env.evaluation import Controller
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-TUNED = ROOT / "baselines" / "tuned"
-"""Shipped ``pour tune`` results, one JSON per method (README gives the commands that wrote them)."""
-PRETRAINED = ROOT / "agents" / "pretrained"
+TUNED = files("baselines") / "tuned"
+"""Shipped ``pour tune`` results, one JSON per method (README gives the commands that wrote them); package data,
+so found in an installed wheel as in the source tree."""
+PRETRAINED = files("agents") / "pretrained"
 JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
 TABLE_METRICS = (
     "success",
@@ -57,7 +58,7 @@ def _pid(name: str, gains, description: str) -> Controller:
 def _tuned(method: str) -> Callable[[], Controller]:
     def make() -> Controller:
         path = TUNED / f"{method}.json"
-        if not path.exists():
+        if not path.is_file():
             raise UserError(f"{path} is missing (pour tune --method {method} --json {path} writes it)")
         gains = json.loads(path.read_text())["gains"]
         return _pid(f"{method}_pid", gains, f"PID with {method}-tuned gains {describe_gains(gains)}")
