@@ -58,7 +58,10 @@ COMMANDS = [
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
+    from pour_env import __version__
+
     parser = argparse.ArgumentParser(prog="pour", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(name).add_command(sub)
