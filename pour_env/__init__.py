@@ -11,7 +11,7 @@ from gymnasium.envs.registration import register, registry
 
 from pour_env.params import PAPER, PourParams
 
-__version__ = "0.1.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
+__version__ = "0.2.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
 ENV_ID = "Pour-v0"
 MAX_EPISODE_STEPS = 1500
 """15 s at the default 10 ms control period."""
