@@ -398,27 +398,6 @@ def _store(X, i, x):
         X[i, j] = x[j]
 
 
-@njit(cache=True)
-def rk4_substep(X, i, h, w3, control, K, P, Pc):
-    """Advance env i by one RK4 step of h [s] (K, P, Pc: env i's rows), then apply the outflow ratchet
-    to h_s (at the step's end, or at eta's peak inside the step, located on the cubic Hermite interpolant)."""
-    lp0c = pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
-    _store(
-        X,
-        i,
-        _rk4(
-            to_fixed_tuple(X[i], N_STATE),
-            h,
-            w3,
-            control,
-            to_fixed_tuple(K, N_CTRL),
-            to_fixed_tuple(P, N_PARAMS),
-            to_fixed_tuple(Pc, N_PARAMS),
-            lp0c,
-        ),
-    )
-
-
 @njit(**KERNEL)
 def _advance_one(X, i, w3, control, K, P, Pc, dt, n_sub):
     """Advance env i by dt [s] in n_sub RK4 substeps with w3 [rad] held (one env at a time)."""
