@@ -90,6 +90,7 @@ def run(quick: bool = False) -> dict:
     from pour_env import model, sim, task
     from pour_env.control import PAPER_GAINS
     from pour_env.params import PAPER
+    from pour_env.reference import reference_solve
     from pour_env.vector import PourVectorEnv
 
     n_single = 5_000 if quick else 30_000
@@ -123,7 +124,7 @@ def run(quick: bool = False) -> dict:
     K = paper_controller_row(p)
     x0 = sim.initial_state(p)
     t0 = time.perf_counter()
-    sim.reference_solve(p, x0, 30.0, K=K)
+    reference_solve(p, x0, 30.0, K=K)
     ref_wall = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim.simulate(p, x0, K, 30.0, dt=0.01, n_sub=1)

@@ -22,6 +22,21 @@ import math
 import numpy as np
 from numba import njit, prange, vectorize
 
+from pour_env.lanes import (
+    LANES,
+    LANES_MIN,
+    MAX_CHUNKS,
+    N_ROWS,
+    lane_chunk,
+    lane_chunks,
+    lanes_copy,
+    lanes_load,
+    lanes_new,
+    lanes_pad,
+    lanes_reload,
+    lanes_run,
+    lanes_store,
+)
 from pour_env.model import I_C, I_HS0, I_HT, I_MP0, I_MT, I_RT
 from pour_env.observations import (
     O_DQ1,
@@ -59,28 +74,15 @@ from pour_env.sim import (
     K_QD1,
     K_QD2,
     K_QDT,
-    LANES,
-    LANES_MIN,
-    MAX_CHUNKS,
     N_CTRL,
     N_PARAMS,
-    N_ROWS,
     N_STATE,
     Q1,
     Q2,
     QL,
     QT,
     Z,
-    _advance_one,
-    lane_chunk,
-    lane_chunks,
-    lanes_copy,
-    lanes_load,
-    lanes_new,
-    lanes_pad,
-    lanes_reload,
-    lanes_run,
-    lanes_store,
+    advance_one,
     pid_sample,
 )
 
@@ -202,7 +204,7 @@ def control_step(X, i, w3, K, P, Pc, TASK, terms):
     """
     before = _state_row(X, i)
     for _ in range(int(TASK[i, T_REPEAT])):
-        _advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+        advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
     status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5] = _score(X, i, before, P, TASK)
     return status
 
@@ -295,7 +297,7 @@ def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k):
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         before = _state_row(X, i)
         for _ in range(int(TASK[i, T_REPEAT])):
-            _advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+            advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
         score = _score(X, i, before, P, TASK)
         X[i, Z] += TASK[i, T_DT] * TASK[i, T_REPEAT] * e
         status = _track_step(X, i, h, score, tr, k, out)

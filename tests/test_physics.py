@@ -11,7 +11,9 @@ from baselines.paper import paper_controller_row
 from pour_env import model, sim
 from pour_env._generated import dynamics_terms
 from pour_env.control import PAPER_GAINS
+from pour_env.lanes import advance
 from pour_env.params import PAPER
+from pour_env.reference import reference_solve
 
 
 def _energy(X, p):
@@ -25,7 +27,7 @@ def _swinging_state(p):
 
 def test_energy_is_conserved_without_viscosity_outflow_or_input():
     p = PAPER.replace(c=0.0)
-    tr = sim.reference_solve(p, _swinging_state(p), 10.0, control=sim.OPEN_LOOP, outflow=False)
+    tr = reference_solve(p, _swinging_state(p), 10.0, control=sim.OPEN_LOOP, outflow=False)
     E = _energy(tr.X, p)
     assert np.ptp(E) / abs(E[0]) < 1e-6
     # and the motion is not trivial: the arm swings through a large angle
@@ -36,7 +38,7 @@ def test_viscous_dissipation_balances_the_energy_loss():
     """E(t) - E(0) = -int c l_p^2 cos^2(q_l) deta^2 dt (the reaction on the tank makes it dissipative)."""
     p = PAPER
     t = np.linspace(0, 3.0, 30001)
-    tr = sim.reference_solve(p, _swinging_state(p), 3.0, control=sim.OPEN_LOOP, outflow=False, t_eval=t)
+    tr = reference_solve(p, _swinging_state(p), 3.0, control=sim.OPEN_LOOP, outflow=False, t_eval=t)
     E = _energy(tr.X, p)
     P = p.as_array()
     loss = np.array([model.viscous_power(x[sim.QL], x[sim.DQT], x[sim.DQL], x[sim.HS], P) for x in tr.X])
@@ -50,7 +52,7 @@ def test_power_balance_with_constant_torques():
     p = PAPER
     u = (3.0, -2.0, 0.4)
     t = np.linspace(0, 2.0, 20001)
-    tr = sim.reference_solve(p, _swinging_state(p), 2.0, torques=lambda t, y: u, outflow=False, t_eval=t)
+    tr = reference_solve(p, _swinging_state(p), 2.0, torques=lambda t, y: u, outflow=False, t_eval=t)
     E = _energy(tr.X, p)
     P = p.as_array()
     power = np.array(
@@ -94,7 +96,7 @@ def paper_runs():
     K = paper_controller_row(p)
     x0 = sim.initial_state(p)
     t = np.round(np.arange(3001) * 0.01, 10)
-    ref = sim.reference_solve(p, x0, 30.0, K=K, t_eval=t)
+    ref = reference_solve(p, x0, 30.0, K=K, t_eval=t)
     fast = sim.simulate(p, x0, K, 30.0, dt=0.01, n_sub=1, pid="continuous")  # the env default: 10 ms RK4
     return ref, fast
 
@@ -112,7 +114,7 @@ def test_reference_level_from_eq6_equals_the_ratchet():
 
     The solver's own points include every event, hence every maximum of eta."""
     p = PAPER
-    ref = sim.reference_solve(p, sim.initial_state(p), 10.0, K=paper_controller_row(p))
+    ref = reference_solve(p, sim.initial_state(p), 10.0, K=paper_controller_row(p))
     rim = np.array([p.rim_level(x[sim.QL] - x[sim.QT]) for x in ref.X])
     ratchet = np.minimum.accumulate(np.minimum(rim, p.h_s0))
     np.testing.assert_allclose(ref.X[:, sim.HS], ratchet, atol=1e-8)
@@ -132,7 +134,7 @@ def test_rk4_convergence_order_is_four():
     p = PAPER
     K = sim.controller_row(p, -0.2, PAPER_GAINS)
     x0 = sim.initial_state(p, q=(math.pi / 2, -math.pi / 2, 0.0, 0.05), dq=(0.0, 0.0, 0.3, 0.0))
-    ref = sim.reference_solve(p, x0, 2.0, K=K, t_eval=np.array([2.0]))
+    ref = reference_solve(p, x0, 2.0, K=K, t_eval=np.array([2.0]))
     assert not ref.switches
     errs = []
     for n_sub in (2, 4, 8):
@@ -161,7 +163,7 @@ def test_mass_bookkeeping_under_random_tank_commands():
     Pb = p.as_array()[None, :]
     h = [X[0, sim.HS]]
     for w3 in rng.uniform(-1.45, 0.3, 600).repeat(5):
-        sim.advance(X, np.array([w3]), False, K[None, :], Pb, Pb, 0.01, 4)
+        advance(X, np.array([w3]), False, K[None, :], Pb, Pb, 0.01, 4)
         h.append(X[0, sim.HS])
     h = np.array(h)
     assert np.all(np.diff(h) <= 0) and h[-1] > 0 and h[-1] < 0.7 * p.h_s0

@@ -125,11 +125,11 @@ def test_ppo_trains_identically_through_the_adapter_and_make_vec_env():
 def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
     """100 envs: 4 lane sets (the last short), one thread chunk each; the threaded step, the threaded
     RK4 advance and the batched PID rollouts must give the serial numbers exactly."""
-    from pour_env import sim
+    from pour_env import lanes, sim
     from pour_env.core import PARALLEL_MIN_ENVS
 
     n = 100
-    assert n >= PARALLEL_MIN_ENVS and n % sim.LANES
+    assert n >= PARALLEL_MIN_ENVS and n % lanes.LANES
     threaded, serial = (PourVectorEnv(n, randomize="default") for _ in range(2))
     assert threaded.core.parallel
     serial.core.parallel = False
@@ -146,8 +146,8 @@ def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
     b = threaded.core
     w3 = rng.uniform(-1.0, 0.0, n)
     X1, X2 = b.X.copy(), b.X.copy()
-    sim.advance_parallel(X1, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
-    sim.advance(X2, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
+    lanes.advance_parallel(X1, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
+    lanes.advance(X2, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
     np.testing.assert_array_equal(X1, X2)
     X0 = b.X.copy()
     batch = task.rollout_pid_batch(X0.copy(), b.K, b.P, b.Pc, b.T, 200, -1.5, 0.1)
