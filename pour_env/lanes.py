@@ -37,12 +37,12 @@ from pour_env.sim import (
 # Lanes: LANES envs stepped together, each RK stage as loops over the lanes that LLVM vectorises.
 # A lane set is one float array W of N_ROWS rows x LANES lanes (structure of arrays, row r of lane j
 # at W[r * LANES + j]); constant row offsets and trip counts let LLVM prove the rows independent:
-#   R_X   the state at the substep's start (rows as the columns of X)
-#   R_P   the env's constants: P (N_PARAMS rows), Pc, K, then l_p(h_s0) of Pc and the held w3
-#   R_S   the stage's state (9 rows), sin/cos of q1, q1 + q2, q_t, q_l, and rim_level's 3 values
-#   R_L   the stage's outflow mode: h_s, l_p and its 2 derivatives, pouring (0/1); l_p(h_prev) (3 rows)
-#   R_K   the rates: the previous stage's (10 rows; zeros for the first), the stage's own, then the 4
-#         stages' for the RK4 update
+#   R_X    the state at the substep's start (rows as the columns of X)
+#   R_P    the env's constants: P (N_PARAMS rows), Pc, K, then l_p(h_s0) of Pc and the held w3
+#   R_S    the stage's state (9 rows), sin/cos of q1, q1 + q2, q_t, q_l, and rim_level's 3 values
+#   R_L    the stage's outflow mode: h_s, l_p and its 2 derivatives, pouring (0/1); l_p(h_prev) (3 rows)
+#   R_RATE the RK stage rates: the previous stage's (10 rows; zeros for the first), the stage's own, then
+#          the 4 stages' for the RK4 update
 # Only the outflow mode (a tanh while pouring) and the ratchet run lane by lane. Lanes past the
 # set's envs repeat lane 0 (computed, never stored).
 LANES = 32
@@ -58,9 +58,9 @@ R_S = R_P + P_W3 + 1
 S_TRIG, S_RIM = 9, 17
 R_L = R_S + 20
 L_HS, L_LP, L_POUR, L_LPPREV = 0, 1, 4, 5
-R_K = R_L + 8
-K_PREV, K_CUR, K_STAGES = 0, 10, 20
-N_ROWS = R_K + 60
+R_RATE = R_L + 8
+RATE_PREV, RATE_CUR, RATE_STAGES = 0, 10, 20
+N_ROWS = R_RATE + 60
 assert N_PARAMS == 19 and N_CTRL == 9 and N_STATE == 11, "update _params_at, _ctrl_at, _lanes_finish"
 
 
@@ -177,14 +177,14 @@ def lanes_store(W, j, X, i):
 
 
 @njit(**INLINED)
-def _lanes_stage_state(W, c, h):
-    """Vectorised: the stage's state x + c h k (k: the previous stage's rates), its trig and rim level."""
-    rk = R_K + K_PREV
+def _lanes_stage_state(W, c, dt_sub):
+    """Vectorised: the stage's state x + c dt_sub rate (rate: the previous stage's rates), its trig and rim level."""
+    rr = R_RATE + RATE_PREV
     for j in range(LANES):
-        q1 = W[(R_X + Q1) * LANES + j] + c * h * W[rk * LANES + j]
-        q2 = W[(R_X + Q2) * LANES + j] + c * h * W[(rk + 1) * LANES + j]
-        qt = W[(R_X + QT) * LANES + j] + c * h * W[(rk + 2) * LANES + j]
-        ql = W[(R_X + QL) * LANES + j] + c * h * W[(rk + 3) * LANES + j]
+        q1 = W[(R_X + Q1) * LANES + j] + c * dt_sub * W[rr * LANES + j]
+        q2 = W[(R_X + Q2) * LANES + j] + c * dt_sub * W[(rr + 1) * LANES + j]
+        qt = W[(R_X + QT) * LANES + j] + c * dt_sub * W[(rr + 2) * LANES + j]
+        ql = W[(R_X + QL) * LANES + j] + c * dt_sub * W[(rr + 3) * LANES + j]
         s1, c1 = sincos(q1)
         s12, c12 = sincos(q1 + q2)
         st, ct = sincos(qt)
@@ -194,11 +194,11 @@ def _lanes_stage_state(W, c, h):
         W[(R_S + 1) * LANES + j] = q2
         W[(R_S + 2) * LANES + j] = qt
         W[(R_S + 3) * LANES + j] = ql
-        W[(R_S + 4) * LANES + j] = W[(R_X + DQ1) * LANES + j] + c * h * W[(rk + 4) * LANES + j]
-        W[(R_S + 5) * LANES + j] = W[(R_X + DQ2) * LANES + j] + c * h * W[(rk + 5) * LANES + j]
-        W[(R_S + 6) * LANES + j] = W[(R_X + DQT) * LANES + j] + c * h * W[(rk + 6) * LANES + j]
-        W[(R_S + 7) * LANES + j] = W[(R_X + DQL) * LANES + j] + c * h * W[(rk + 7) * LANES + j]
-        W[(R_S + 8) * LANES + j] = W[(R_X + Z) * LANES + j] + c * h * W[(rk + 8) * LANES + j]
+        W[(R_S + 4) * LANES + j] = W[(R_X + DQ1) * LANES + j] + c * dt_sub * W[(rr + 4) * LANES + j]
+        W[(R_S + 5) * LANES + j] = W[(R_X + DQ2) * LANES + j] + c * dt_sub * W[(rr + 5) * LANES + j]
+        W[(R_S + 6) * LANES + j] = W[(R_X + DQT) * LANES + j] + c * dt_sub * W[(rr + 6) * LANES + j]
+        W[(R_S + 7) * LANES + j] = W[(R_X + DQL) * LANES + j] + c * dt_sub * W[(rr + 7) * LANES + j]
+        W[(R_S + 8) * LANES + j] = W[(R_X + Z) * LANES + j] + c * dt_sub * W[(rr + 8) * LANES + j]
         W[(R_S + S_TRIG) * LANES + j] = s1
         W[(R_S + S_TRIG + 1) * LANES + j] = c1
         W[(R_S + S_TRIG + 2) * LANES + j] = s12
@@ -299,7 +299,7 @@ def _rhs_lanes(
 @njit(**INLINED)
 def _lanes_rates(W, control):
     """Vectorised: the closed loop's rates at the stage."""
-    rk = R_K + K_CUR
+    rr = R_RATE + RATE_CUR
     L = LANES
     for j in range(LANES):
         o = R_S * L + j  # the stage's state (9 rows), then its trig (8 rows)
@@ -336,11 +336,11 @@ def _lanes_rates(W, control):
             W[(R_P + P_LP0C) * L + j],
         )
         for q in range(10):
-            W[(rk + q) * LANES + j] = r[q]
+            W[(rr + q) * LANES + j] = r[q]
 
 
 @njit(**KERNEL)
-def _lanes_finish(W, h):
+def _lanes_finish(W, dt_sub):
     """Lane by lane: the RK4 update and the ratchet (:func:`rk4_finish`)."""
     L = LANES
     for j in range(LANES):
@@ -358,14 +358,14 @@ def _lanes_finish(W, h):
             W[o + 9 * L],
             W[o + 10 * L],
         )
-        k = R_K + K_STAGES
+        rr = R_RATE + RATE_STAGES
         y = rk4_finish(
             x,
-            _rates_at(W, k, j),
-            _rates_at(W, k + 10, j),
-            _rates_at(W, k + 20, j),
-            _rates_at(W, k + 30, j),
-            h,
+            _rates_at(W, rr, j),
+            _rates_at(W, rr + 10, j),
+            _rates_at(W, rr + 20, j),
+            _rates_at(W, rr + 30, j),
+            dt_sub,
             W[(R_P + I_RT) * L + j],
             W[(R_P + I_HT) * L + j],
         )
@@ -377,14 +377,14 @@ def _lanes_finish(W, h):
 def _lanes_keep_rates(W, m):
     """The stage's rates become stage m's (m = 0..3) and the next stage's input."""
     for r in range(10 * LANES):
-        v = W[(R_K + K_CUR) * LANES + r]
-        W[(R_K + K_STAGES + 10 * m) * LANES + r] = v
-        W[(R_K + K_PREV) * LANES + r] = v
+        v = W[(R_RATE + RATE_CUR) * LANES + r]
+        W[(R_RATE + RATE_STAGES + 10 * m) * LANES + r] = v
+        W[(R_RATE + RATE_PREV) * LANES + r] = v
 
 
 @njit(**KERNEL)
-def lanes_run(W, h, n, control):
-    """Advance every lane by n RK4 substeps of h [s] (the same numbers as :func:`advance_one`)."""
+def lanes_run(W, dt_sub, n, control):
+    """Advance every lane by n RK4 substeps of dt_sub [s] (the same numbers as :func:`advance_one`)."""
     for _ in range(n):
         for j in range(LANES):
             lp, dlp_dh, d2lp_dh2 = pendulum_length(W[(R_X + HS) * LANES + j], W[(R_P + I_RT) * LANES + j])
@@ -392,13 +392,13 @@ def lanes_run(W, h, n, control):
             W[(R_L + L_LPPREV + 1) * LANES + j] = dlp_dh
             W[(R_L + L_LPPREV + 2) * LANES + j] = d2lp_dh2
         for r in range(10 * LANES):
-            W[(R_K + K_PREV) * LANES + r] = 0.0
+            W[(R_RATE + RATE_PREV) * LANES + r] = 0.0
         for m in range(4):
-            _lanes_stage_state(W, 0.0 if m == 0 else (1.0 if m == 3 else 0.5), h)
+            _lanes_stage_state(W, 0.0 if m == 0 else (1.0 if m == 3 else 0.5), dt_sub)
             _lanes_outflow(W)
             _lanes_rates(W, control)
             _lanes_keep_rates(W, m)
-        _lanes_finish(W, h)
+        _lanes_finish(W, dt_sub)
 
 
 @njit(**KERNEL)
@@ -408,13 +408,13 @@ def _advance_range(X, w3, control, K, P, Pc, dt, n_sub, lo, hi, lanes):
         for i in range(lo, hi):
             advance_one(X, i, w3[i], control, K, P, Pc, dt, n_sub)
         return
-    h = dt / n_sub
+    dt_sub = dt / n_sub
     for b0 in range(lo, hi, LANES):
         nb = min(LANES, hi - b0)
         for j in range(nb):
             lanes_load(lanes, j, X, b0 + j, w3[b0 + j], K, P, Pc)
         lanes_pad(lanes, nb)
-        lanes_run(lanes, h, n_sub, control)
+        lanes_run(lanes, dt_sub, n_sub, control)
         for j in range(nb):
             lanes_store(lanes, j, X, b0 + j)
 

@@ -108,7 +108,7 @@ def _ldl_solve(l21, l31, l41, l32, l42, l43, i1, i2, i3, i4, r1, r2, r3, r4):
 
 @njit(**INLINED)
 def _solve_rank1(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2, b3, b4, beta, r1, r2, r3, r4):
-    """Solve (M + beta * b k^T) x = r for SPD M (upper triangle given), k = [0, 0, -1, 1].
+    """Solve (M + beta * b e^T) x = r for SPD M (upper triangle given), e = [0, 0, -1, 1] (eta = e^T q).
 
     LDL^T factorisation of M, then Sherman-Morrison for the rank-one term that the implicit
     outflow acceleration adds while pouring.

@@ -18,7 +18,7 @@ from numba import njit
 KERNEL = {"cache": True, "error_model": "numpy"}
 """Compile flags of the simulator's hot path: a division by zero gives inf/NaN (which task.in_domain catches)
 instead of raising inside a kernel, and no fastmath (strict IEEE arithmetic), so the one-env-at-a-time path
-and the SIMD lane path (pour_env/sim.py) give the same numbers bit for bit. Set explicitly on every hot
+and the SIMD lane path (pour_env/lanes.py) give the same numbers bit for bit. Set explicitly on every hot
 function: numba's flag inheritance depends on which caller compiles a function first."""
 INLINED = {**KERNEL, "forceinline": True}
 """KERNEL, and always inlined (so the RK stage is one function and the lane loops vectorise)."""
@@ -159,8 +159,8 @@ def rim_level_tan(t: float, R: float, h_t: float) -> tuple[float, float, float]:
     sec2 = 1.0 + t * t
     if t * R <= h_t:
         return h_t - 0.5 * R * t, -0.5 * R * sec2, -R * sec2 * t
-    k = h_t * h_t / (2.0 * R)
-    return k / t, -k * sec2 / (t * t), 2.0 * k * sec2 / (t * t * t)
+    a = h_t * h_t / (2.0 * R)  # h = a / tan(eta)
+    return a / t, -a * sec2 / (t * t), 2.0 * a * sec2 / (t * t * t)
 
 
 @njit(cache=True)

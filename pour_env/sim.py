@@ -191,26 +191,27 @@ def outflow_mode(dql, dqt, rim, h_prev, R, lp_prev):
 
 
 @njit(**INLINED)
-def _stage(x, c, k, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
-    """One RK stage at x + c h k (x: the state tuple, k: rates of q, dq, z, effort); outflow mode from the
-    stage's own state. ``lp_prev`` is pendulum_length(h_prev), ``lp0c`` the controller's l_p(h_s0) [m];
-    K, P, Pc are tuples (no array traffic in the hot path)."""
-    q1 = x[Q1] + c * h * k[0]
-    q2 = x[Q2] + c * h * k[1]
-    qt = x[QT] + c * h * k[2]
-    ql = x[QL] + c * h * k[3]
-    dq1 = x[DQ1] + c * h * k[4]
-    dq2 = x[DQ2] + c * h * k[5]
-    dqt = x[DQT] + c * h * k[6]
-    dql = x[DQL] + c * h * k[7]
-    z = x[Z] + c * h * k[8]
+def _stage(x, c, rate, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
+    """One RK stage at x + c dt_sub rate (x: the state tuple, rate: the previous stage's rates of q, dq, z,
+    effort; dt_sub: the RK4 step [s]); outflow mode from the stage's own state. ``lp_prev`` is
+    pendulum_length(h_prev), ``lp0c`` the controller's l_p(h_s0) [m]; K, P, Pc are tuples (no array traffic
+    in the hot path). Returns the stage's rates."""
+    q1 = x[Q1] + c * dt_sub * rate[0]
+    q2 = x[Q2] + c * dt_sub * rate[1]
+    qt = x[QT] + c * dt_sub * rate[2]
+    ql = x[QL] + c * dt_sub * rate[3]
+    dq1 = x[DQ1] + c * dt_sub * rate[4]
+    dq2 = x[DQ2] + c * dt_sub * rate[5]
+    dqt = x[DQT] + c * dt_sub * rate[6]
+    dql = x[DQL] + c * dt_sub * rate[7]
+    z = x[Z] + c * dt_sub * rate[8]
     s1, c1 = sincos(q1)
     s12, c12 = sincos(q1 + q2)
     st, ct = sincos(qt)
     sl, cl = sincos(ql)
     rim, dh_deta, d2h_deta2 = rim_level_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
     pouring, h_s, lp, dlp_dh, d2lp_dh2 = outflow_mode(dql, dqt, rim, h_prev, P[I_RT], lp_prev)
-    r = _rhs_sc(
+    rates = _rhs_sc(
         s1,
         c1,
         s12,
@@ -241,7 +242,7 @@ def _stage(x, c, k, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
         Pc,
         lp0c,
     )
-    return r[:10]
+    return rates[:10]
 
 
 @njit(**INLINED)
@@ -253,13 +254,13 @@ def _rim_at(ql, qt, R, h_t):
 
 
 @njit(**INLINED)
-def _hermite_peak(y0, dy0, y1, dy1, h):
-    """Maximum over the step of the cubic Hermite interpolant through (y0, dy0), (y1, dy1), given
+def _hermite_peak(y0, dy0, y1, dy1, dt_sub):
+    """Maximum over the step of dt_sub [s] of the cubic Hermite interpolant through (y0, dy0), (y1, dy1), given
     dy0 > 0 > dy1 (exactly one stationary point inside)."""
     d = y0 - y1
-    a = 6.0 * d + 3.0 * h * (dy0 + dy1)
-    b = -6.0 * d - h * (4.0 * dy0 + 2.0 * dy1)
-    c = h * dy0
+    a = 6.0 * d + 3.0 * dt_sub * (dy0 + dy1)
+    b = -6.0 * d - dt_sub * (4.0 * dy0 + 2.0 * dy1)
+    c = dt_sub * dy0
     if abs(a) < 1e-14 * (abs(b) + abs(c)):
         s = -c / b
     else:  # the stable quadratic formula; take the root inside [0, 1]
@@ -269,29 +270,34 @@ def _hermite_peak(y0, dy0, y1, dy1, h):
             s = c / q
     s = min(max(s, 0.0), 1.0)
     s2, s3 = s * s, s * s * s
-    return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * dy0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * dy1
+    return (
+        (2 * s3 - 3 * s2 + 1) * y0
+        + (s3 - 2 * s2 + s) * dt_sub * dy0
+        + (-2 * s3 + 3 * s2) * y1
+        + (s3 - s2) * dt_sub * dy1
+    )
 
 
 @njit(**INLINED)
-def rk4_finish(x, k1, k2, k3, k4, h, R, h_t):
+def rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, R, h_t):
     """The RK4 update of the state tuple x from the stage rates, then the outflow ratchet on h_s: the
     level of the largest eta reached, at the step's end or at eta's peak inside the step (located on the
     cubic Hermite interpolant). Returns the new state tuple."""
-    w = h / 6.0
-    q1 = x[Q1] + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-    q2 = x[Q2] + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-    qt = x[QT] + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-    ql = x[QL] + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-    dq1 = x[DQ1] + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-    dq2 = x[DQ2] + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-    dqt = x[DQT] + w * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
-    dql = x[DQL] + w * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
-    z = x[Z] + w * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
-    effort = x[EFFORT] + w * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+    w = dt_sub / 6.0
+    q1 = x[Q1] + w * (rate1[0] + 2.0 * rate2[0] + 2.0 * rate3[0] + rate4[0])
+    q2 = x[Q2] + w * (rate1[1] + 2.0 * rate2[1] + 2.0 * rate3[1] + rate4[1])
+    qt = x[QT] + w * (rate1[2] + 2.0 * rate2[2] + 2.0 * rate3[2] + rate4[2])
+    ql = x[QL] + w * (rate1[3] + 2.0 * rate2[3] + 2.0 * rate3[3] + rate4[3])
+    dq1 = x[DQ1] + w * (rate1[4] + 2.0 * rate2[4] + 2.0 * rate3[4] + rate4[4])
+    dq2 = x[DQ2] + w * (rate1[5] + 2.0 * rate2[5] + 2.0 * rate3[5] + rate4[5])
+    dqt = x[DQT] + w * (rate1[6] + 2.0 * rate2[6] + 2.0 * rate3[6] + rate4[6])
+    dql = x[DQL] + w * (rate1[7] + 2.0 * rate2[7] + 2.0 * rate3[7] + rate4[7])
+    z = x[Z] + w * (rate1[8] + 2.0 * rate2[8] + 2.0 * rate3[8] + rate4[8])
+    effort = x[EFFORT] + w * (rate1[9] + 2.0 * rate2[9] + 2.0 * rate3[9] + rate4[9])
     eta1, deta0, deta1 = ql - qt, x[DQL] - x[DQT], dql - dqt
     peaked = False
     if deta0 > 0.0 and deta1 < 0.0:  # eta peaked inside the step: pour up to the peak, not the endpoint
-        peak = _hermite_peak(x[QL] - x[QT], deta0, eta1, deta1, h)
+        peak = _hermite_peak(x[QL] - x[QT], deta0, eta1, deta1, dt_sub)
         peaked = peak > eta1
     if peaked:
         sp, cp = sincos(peak)
@@ -302,16 +308,16 @@ def rk4_finish(x, k1, k2, k3, k4, h, R, h_t):
 
 
 @njit(**KERNEL)
-def _rk4(x, h, w3, control, K, P, Pc, lp0c):
-    """One RK4 step of h [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple."""
+def _rk4(x, dt_sub, w3, control, K, P, Pc, lp0c):
+    """One RK4 step of dt_sub [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple."""
     h_prev = x[HS]
     lp_prev = pendulum_length(h_prev, P[I_RT])
     zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    k1 = _stage(x, 0.0, zero, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    k2 = _stage(x, 0.5, k1, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    k3 = _stage(x, 0.5, k2, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    k4 = _stage(x, 1.0, k3, h, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    return rk4_finish(x, k1, k2, k3, k4, h, P[I_RT], P[I_HT])
+    rate1 = _stage(x, 0.0, zero, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    rate2 = _stage(x, 0.5, rate1, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    rate3 = _stage(x, 0.5, rate2, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    rate4 = _stage(x, 1.0, rate3, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    return rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, P[I_RT], P[I_HT])
 
 
 @njit(**INLINED)
@@ -323,12 +329,12 @@ def _store(X, i, x):
 @njit(**KERNEL)
 def advance_one(X, i, w3, control, K, P, Pc, dt, n_sub):
     """Advance env i by dt [s] in n_sub RK4 substeps with w3 [rad] held (one env at a time)."""
-    h = dt / n_sub
+    dt_sub = dt / n_sub
     Ki, Pi, Pci = to_fixed_tuple(K[i], N_CTRL), to_fixed_tuple(P[i], N_PARAMS), to_fixed_tuple(Pc[i], N_PARAMS)
     lp0c = pendulum_length(Pci[I_HS0], Pci[I_RT])[0]
     x = to_fixed_tuple(X[i], N_STATE)
     for _ in range(n_sub):
-        x = _rk4(x, h, w3, control, Ki, Pi, Pci, lp0c)
+        x = _rk4(x, dt_sub, w3, control, Ki, Pi, Pci, lp0c)
     _store(X, i, x)
 
 
