@@ -9,8 +9,13 @@ kernels (pour_env/task.py) drive the ``lanes_*`` functions themselves.
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core.errors import RequireLiteralValue
+from numba.core.typing import signature
+from numba.extending import intrinsic
 
 from pour_env.model import I_HS0, I_HT, I_RT, accelerations_sc_lanes, rim_level_sc, sincos
 from pour_env.params import INLINED, KERNEL, pendulum_length
@@ -22,6 +27,7 @@ from pour_env.sim import (
     HS,
     N_CTRL,
     N_PARAMS,
+    N_RATES,
     N_STATE,
     Q1,
     Q2,
@@ -41,7 +47,7 @@ from pour_env.sim import (
 #   R_P    the env's constants: P (N_PARAMS rows), Pc, K, then l_p(h_s0) of Pc and the held w3
 #   R_S    the stage's state (9 rows), sin/cos of q1, q1 + q2, q_t, q_l, and rim_level's 3 values
 #   R_L    the stage's outflow mode: h_s, l_p and its 2 derivatives, pouring (0/1); l_p(h_prev) (3 rows)
-#   R_RATE the RK stage rates: the previous stage's (10 rows; zeros for the first), the stage's own, then
+#   R_RATE the RK stage rates: the previous stage's (N_RATES rows; zeros for the first), the stage's own, then
 #          the 4 stages' for the RK4 update
 # Only the outflow mode (a tanh while pouring) and the ratchet run lane by lane. Lanes past the
 # set's envs repeat lane 0 (computed, never stored).
@@ -59,71 +65,39 @@ S_TRIG, S_RIM = 9, 17
 R_L = R_S + 20
 L_HS, L_LP, L_POUR, L_LPPREV = 0, 1, 4, 5
 R_RATE = R_L + 8
-RATE_PREV, RATE_CUR, RATE_STAGES = 0, 10, 20
-N_ROWS = R_RATE + 60
-assert N_PARAMS == 19 and N_CTRL == 9 and N_STATE == 11, "update _params_at, _ctrl_at, _lanes_finish"
+RATE_PREV, RATE_CUR, RATE_STAGES = 0, N_RATES, 2 * N_RATES
+N_ROWS = R_RATE + 6 * N_RATES
+
+
+@intrinsic
+def _lane_rows(typingctx, W, o, n):
+    """The n-tuple (W[o], W[o + LANES], ..., W[o + (n - 1) LANES]), n a compile-time constant.
+
+    Straight-line code, one load per element, as if written out by hand: the tuple follows N_PARAMS,
+    N_CTRL, N_STATE, N_RATES and costs nothing (``to_fixed_tuple`` of a strided view instead made the
+    lane kernels 2-3x slower)."""
+    if not isinstance(n, types.IntegerLiteral):
+        raise RequireLiteralValue("_lane_rows: n must be a compile-time constant")
+    count = n.literal_value
+    tuple_type = types.UniTuple(W.dtype, count)
+    getitem_sig = signature(W.dtype, W, types.intp)
+
+    def codegen(context, builder, sig, args):
+        getitem = context.get_function(operator.getitem, getitem_sig)
+        o = context.cast(builder, args[1], sig.args[1], types.intp)
+        out = context.get_constant_undef(tuple_type)
+        for q in range(count):
+            i = builder.add(o, context.get_constant(types.intp, q * LANES))
+            out = builder.insert_value(out, getitem(builder, (args[0], i)), q)
+        return out
+
+    return tuple_type(W, o, n), codegen
 
 
 @njit(**INLINED)
-def _params_at(W, r, j):
-    o = r * LANES + j
-    L = LANES
-    return (
-        W[o],
-        W[o + L],
-        W[o + 2 * L],
-        W[o + 3 * L],
-        W[o + 4 * L],
-        W[o + 5 * L],
-        W[o + 6 * L],
-        W[o + 7 * L],
-        W[o + 8 * L],
-        W[o + 9 * L],
-        W[o + 10 * L],
-        W[o + 11 * L],
-        W[o + 12 * L],
-        W[o + 13 * L],
-        W[o + 14 * L],
-        W[o + 15 * L],
-        W[o + 16 * L],
-        W[o + 17 * L],
-        W[o + 18 * L],
-    )
-
-
-@njit(**INLINED)
-def _ctrl_at(W, r, j):
-    o = r * LANES + j
-    L = LANES
-    return (
-        W[o],
-        W[o + L],
-        W[o + 2 * L],
-        W[o + 3 * L],
-        W[o + 4 * L],
-        W[o + 5 * L],
-        W[o + 6 * L],
-        W[o + 7 * L],
-        W[o + 8 * L],
-    )
-
-
-@njit(**INLINED)
-def _rates_at(W, r, j):
-    o = r * LANES + j
-    L = LANES
-    return (
-        W[o],
-        W[o + L],
-        W[o + 2 * L],
-        W[o + 3 * L],
-        W[o + 4 * L],
-        W[o + 5 * L],
-        W[o + 6 * L],
-        W[o + 7 * L],
-        W[o + 8 * L],
-        W[o + 9 * L],
-    )
+def _rows_at(W, r, j, n):
+    """Lane j's rows r..r+n-1 as an n-tuple (n: N_PARAMS, N_CTRL, N_STATE or N_RATES)."""
+    return _lane_rows(W, r * LANES + j, n)
 
 
 @njit(**KERNEL)
@@ -330,12 +304,12 @@ def _lanes_rates(W, control):
             W[(R_S + S_RIM + 2) * L + j],
             W[(R_P + P_W3) * L + j],
             control,
-            _ctrl_at(W, R_P + P_K, j),
-            _params_at(W, R_P, j),
-            _params_at(W, R_P + P_PC, j),
+            _rows_at(W, R_P + P_K, j, N_CTRL),
+            _rows_at(W, R_P, j, N_PARAMS),
+            _rows_at(W, R_P + P_PC, j, N_PARAMS),
             W[(R_P + P_LP0C) * L + j],
         )
-        for q in range(10):
+        for q in range(N_RATES):
             W[(rr + q) * LANES + j] = r[q]
 
 
@@ -345,26 +319,14 @@ def _lanes_finish(W, dt_sub):
     L = LANES
     for j in range(LANES):
         o = R_X * L + j
-        x = (
-            W[o],
-            W[o + L],
-            W[o + 2 * L],
-            W[o + 3 * L],
-            W[o + 4 * L],
-            W[o + 5 * L],
-            W[o + 6 * L],
-            W[o + 7 * L],
-            W[o + 8 * L],
-            W[o + 9 * L],
-            W[o + 10 * L],
-        )
+        x = _rows_at(W, R_X, j, N_STATE)
         rr = R_RATE + RATE_STAGES
         y = rk4_finish(
             x,
-            _rates_at(W, rr, j),
-            _rates_at(W, rr + 10, j),
-            _rates_at(W, rr + 20, j),
-            _rates_at(W, rr + 30, j),
+            _rows_at(W, rr, j, N_RATES),
+            _rows_at(W, rr + N_RATES, j, N_RATES),
+            _rows_at(W, rr + 2 * N_RATES, j, N_RATES),
+            _rows_at(W, rr + 3 * N_RATES, j, N_RATES),
             dt_sub,
             W[(R_P + I_RT) * L + j],
             W[(R_P + I_HT) * L + j],
@@ -376,9 +338,9 @@ def _lanes_finish(W, dt_sub):
 @njit(**KERNEL)
 def _lanes_keep_rates(W, m):
     """The stage's rates become stage m's (m = 0..3) and the next stage's input."""
-    for r in range(10 * LANES):
+    for r in range(N_RATES * LANES):
         v = W[(R_RATE + RATE_CUR) * LANES + r]
-        W[(R_RATE + RATE_STAGES + 10 * m) * LANES + r] = v
+        W[(R_RATE + RATE_STAGES + N_RATES * m) * LANES + r] = v
         W[(R_RATE + RATE_PREV) * LANES + r] = v
 
 
@@ -391,7 +353,7 @@ def lanes_run(W, dt_sub, n, control):
             W[(R_L + L_LPPREV) * LANES + j] = lp
             W[(R_L + L_LPPREV + 1) * LANES + j] = dlp_dh
             W[(R_L + L_LPPREV + 2) * LANES + j] = d2lp_dh2
-        for r in range(10 * LANES):
+        for r in range(N_RATES * LANES):
             W[(R_RATE + RATE_PREV) * LANES + r] = 0.0
         for m in range(4):
             _lanes_stage_state(W, 0.0 if m == 0 else (1.0 if m == 3 else 0.5), dt_sub)

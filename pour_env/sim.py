@@ -40,6 +40,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 N_STATE = 11
 Q1, Q2, QT, QL, DQ1, DQ2, DQT, DQL, HS, Z, EFFORT = range(N_STATE)
+N_RATES = N_STATE - 1
+"""An RK stage's rates: of q, dq, z and the effort, not of h_s (the ratchet sets it)."""
+_NO_RATES = (0.0,) * N_RATES
 N_CTRL = 9
 K_K1, K_K2, K_QD1, K_QD2, K_QDT, K_W3OP, K_F1, K_F2, K_F3 = range(N_CTRL)
 N_PARAMS = len(PourParams.field_names())
@@ -242,7 +245,7 @@ def _stage(x, c, rate, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
         Pc,
         lp0c,
     )
-    return rates[:10]
+    return rates[:N_RATES]
 
 
 @njit(**INLINED)
@@ -312,8 +315,7 @@ def _rk4(x, dt_sub, w3, control, K, P, Pc, lp0c):
     """One RK4 step of dt_sub [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple."""
     h_prev = x[HS]
     lp_prev = pendulum_length(h_prev, P[I_RT])
-    zero = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    rate1 = _stage(x, 0.0, zero, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+    rate1 = _stage(x, 0.0, _NO_RATES, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
     rate2 = _stage(x, 0.5, rate1, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
     rate3 = _stage(x, 0.5, rate2, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
     rate4 = _stage(x, 1.0, rate3, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
