@@ -73,9 +73,10 @@ N_ROWS = R_RATE + 6 * N_RATES
 def _lane_rows(typingctx, W, o, n):
     """The n-tuple (W[o], W[o + LANES], ..., W[o + (n - 1) LANES]), n a compile-time constant.
 
-    Straight-line code, one load per element, as if written out by hand: the tuple follows N_PARAMS,
-    N_CTRL, N_STATE, N_RATES and costs nothing (``to_fixed_tuple`` of a strided view instead made the
-    lane kernels 2-3x slower)."""
+    Straight-line code, one load per element, as if written out by hand (lanes_run's machine code is the
+    same as with the tuples unrolled in the source), so the tuples follow N_PARAMS, N_CTRL, N_STATE and
+    N_RATES at no cost; ``to_fixed_tuple`` of a strided view kept LLVM from vectorising the lane loops
+    (2-4x slower)."""
     if not isinstance(n, types.IntegerLiteral):
         raise RequireLiteralValue("_lane_rows: n must be a compile-time constant")
     count = n.literal_value
