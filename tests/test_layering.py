@@ -36,8 +36,8 @@ def test_controllers_never_import_the_jobs(package, forbidden):
     assert bad == []
 
 
-ALLOWED_PRIVATE = {("baselines/objective.py", "pour_env.sim", "_advance_one")}
-"""Left to the sim's owner, who renames it advance_one."""
+ALLOWED_PRIVATE: set[tuple[str, str, str]] = set()
+"""(file, module, name) exceptions: none left (sim's advance_one is public now)."""
 
 
 def test_no_private_name_is_imported_across_modules():
