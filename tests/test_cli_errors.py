@@ -1,8 +1,9 @@
 """The ``pour`` CLI on bad input (issue 8, item 3): one clear line on stderr, exit status 2, no traceback.
 
-Every case runs the console script's entry point in a fresh process
-(``python -c "from pour_env.cli import main; sys.exit(main())"``, which is what the
-installed ``pour`` script executes) inside a temporary folder. Two kinds of error:
+Every case runs ``pour_env.cli.main`` in-process (conftest's ``pour`` fixture: the exit status,
+stdout and stderr captured at the descriptor level; an exception escaping ``main``, a traceback
+for a user, fails the test) inside a temporary folder. The last cases run real processes: the
+installed ``pour`` console script and ``python -m pour_env.cli``. Two kinds of error:
 
 * problems with the inputs (missing/corrupt files, unknown names, infeasible values):
   ``pour CMD: error: ...``, the only line on stderr;
@@ -14,26 +15,14 @@ Bugs are kept as strict xfails whose reason says where the fix belongs.
 """
 
 import json
-import os
 import pathlib
 import shutil
-import subprocess
-import sys
 
 import pytest
 import yaml
 
-ENTRY = "import sys; from pour_env.cli import main; sys.exit(main())"
-TIMEOUT = 600
 
-
-def pour(*args, cwd, module: bool = False) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "pour_env.cli", *args] if module else [sys.executable, "-c", ENTRY, *args]
-    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
-    return subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT)
-
-
-def assert_user_error(r: subprocess.CompletedProcess, command: str, *needles: str) -> str:
+def assert_user_error(r, command: str, *needles: str) -> str:
     """Exit 2, no traceback, exactly one line on stderr: ``pour COMMAND: error: ...`` containing the needles."""
     err = r.stderr
     assert "Traceback" not in err, f"traceback (exit {r.returncode}):\n{err[-3000:]}"
@@ -47,7 +36,7 @@ def assert_user_error(r: subprocess.CompletedProcess, command: str, *needles: st
     return line
 
 
-def assert_usage_error(r: subprocess.CompletedProcess, command: str | None, *needles: str) -> str:
+def assert_usage_error(r, command: str | None, *needles: str) -> str:
     """argparse's error: exit 2, no traceback, usage lines and one ``error:`` line naming the problem."""
     err = r.stderr
     assert "Traceback" not in err, err[-3000:]
@@ -65,18 +54,6 @@ def assert_usage_error(r: subprocess.CompletedProcess, command: str | None, *nee
 
 # Files ----------------------------------------------------------------------------------
 
-TINY_HP = {
-    "n_envs": 2,
-    "n_timesteps": 128,
-    "policy": "MlpPolicy",
-    "normalize": True,
-    "n_steps": 16,
-    "batch_size": 32,
-    "n_epochs": 1,
-    "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
-    "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5},
-}
-
 
 def write_config(path: pathlib.Path, entry, env_id: str = "Pour-v0") -> pathlib.Path:
     path.write_text(yaml.safe_dump({env_id: entry}))
@@ -84,7 +61,7 @@ def write_config(path: pathlib.Path, entry, env_id: str = "Pour-v0") -> pathlib.
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> pathlib.Path:
+def run_dir(tmp_path_factory, tiny_ppo) -> pathlib.Path:
     """A valid run folder as ``pour train`` writes it (untrained tiny PPO): config.yml, model.zip,
     vecnormalize.pkl and one checkpoint, ppo_64_steps.zip with ppo_vecnormalize_64_steps.pkl."""
     pytest.importorskip("stable_baselines3")
@@ -92,13 +69,14 @@ def run_dir(tmp_path_factory) -> pathlib.Path:
 
     from agents.train import PPO_KEYS, make_envs
 
+    hp = tiny_ppo()
     d = tmp_path_factory.mktemp("run")
-    env = make_envs("w3", TINY_HP["n_envs"], 0, TINY_HP["env_kwargs"], normalize=True)
-    model = PPO("MlpPolicy", env, device="cpu", seed=0, **{k: v for k, v in TINY_HP.items() if k in PPO_KEYS})
+    env = make_envs("w3", hp["n_envs"], 0, hp["env_kwargs"], normalize=True)
+    model = PPO("MlpPolicy", env, device="cpu", seed=0, **{k: v for k, v in hp.items() if k in PPO_KEYS})
     model.num_timesteps = 64
     model.save(str(d / "model.zip"))
     env.save(str(d / "vecnormalize.pkl"))
-    (d / "config.yml").write_text(yaml.safe_dump(TINY_HP))
+    (d / "config.yml").write_text(yaml.safe_dump(hp))
     (d / "checkpoints").mkdir()
     shutil.copy(d / "model.zip", d / "checkpoints" / "ppo_64_steps.zip")
     shutil.copy(d / "vecnormalize.pkl", d / "checkpoints" / "ppo_vecnormalize_64_steps.pkl")
@@ -122,81 +100,81 @@ def copy_run(
 # pour train -------------------------------------------------------------------------------
 
 
-def test_train_missing_config(tmp_path):
+def test_train_missing_config(pour, tmp_path):
     assert_user_error(pour("train", "--config", "nope.yml", cwd=tmp_path), "train", "nope.yml", "does not exist")
 
 
 @pytest.mark.parametrize("text", ["Pour-v0: [unclosed\n  n_envs: 2\n", "\x00\x01 binary", "a: b: c\n"])
-def test_train_corrupt_yaml(tmp_path, text):
+def test_train_corrupt_yaml(pour, tmp_path, text):
     (tmp_path / "bad.yml").write_text(text)
     assert_user_error(pour("train", "--config", "bad.yml", cwd=tmp_path), "train", "bad.yml", "not valid YAML")
 
 
-def test_train_config_without_the_env_entry(tmp_path):
-    write_config(tmp_path / "c.yml", TINY_HP, env_id="CartPole-v1")
+def test_train_config_without_the_env_entry(pour, tmp_path, tiny_ppo):
+    write_config(tmp_path / "c.yml", tiny_ppo(), env_id="CartPole-v1")
     assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "c.yml", "Pour-v0")
 
 
-def test_train_config_with_unknown_hyperparameter(tmp_path):
-    write_config(tmp_path / "c.yml", {**TINY_HP, "learning_rat": 0.1})
+def test_train_config_with_unknown_hyperparameter(pour, tmp_path, tiny_ppo):
+    write_config(tmp_path / "c.yml", {**tiny_ppo(), "learning_rat": 0.1})
     assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "learning_rat")
 
 
-def test_train_config_with_unknown_env_argument(tmp_path):
-    write_config(tmp_path / "c.yml", {**TINY_HP, "env_kwargs": {"frame_skipp": 5}})
+def test_train_config_with_unknown_env_argument(pour, tmp_path, tiny_ppo):
+    write_config(tmp_path / "c.yml", {**tiny_ppo(), "env_kwargs": {"frame_skipp": 5}})
     assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "frame_skipp")
 
 
-def test_train_config_entry_that_is_not_a_mapping(tmp_path):
+def test_train_config_entry_that_is_not_a_mapping(pour, tmp_path):
     (tmp_path / "c.yml").write_text("Pour-v0: 5\n")
     assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "c.yml", "Pour-v0")
 
 
-def test_train_config_with_invalid_env_argument(tmp_path):
-    write_config(tmp_path / "c.yml", {**TINY_HP, "env_kwargs": {"frame_skip": 0}})
+def test_train_config_with_invalid_env_argument(pour, tmp_path, tiny_ppo):
+    write_config(tmp_path / "c.yml", {**tiny_ppo(), "env_kwargs": {"frame_skip": 0}})
     r = pour("train", "--config", "c.yml", "--out", "runs", cwd=tmp_path)
     assert_user_error(r, "train", "frame_skip")
     assert not list((tmp_path / "runs").glob("*")), "a failed start left a run folder behind"
 
 
-def test_train_negative_n_envs(tmp_path):
-    write_config(tmp_path / "c.yml", TINY_HP)
+def test_train_negative_n_envs(pour, tmp_path, tiny_ppo):
+    write_config(tmp_path / "c.yml", tiny_ppo())
     r = pour("train", "--config", "c.yml", "--n-envs", "-1", "--timesteps", "10", cwd=tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert "--n-envs" in r.stderr.strip().splitlines()[-1] or "num_envs" in r.stderr
 
 
-def test_train_unknown_mode(tmp_path):
+def test_train_unknown_mode(pour, tmp_path):
     assert_usage_error(pour("train", "--mode", "w4", cwd=tmp_path), "train", "--mode", "w4")
 
 
-def test_train_resume_not_a_run_folder(tmp_path):
+def test_train_resume_not_a_run_folder(pour, tmp_path):
     assert_user_error(pour("train", "--resume", "nowhere", cwd=tmp_path), "train", "nowhere", "not a run folder")
 
 
-def test_train_resume_without_checkpoints(tmp_path):
+def test_train_resume_without_checkpoints(pour, tmp_path, tiny_ppo):
     (tmp_path / "r" / "checkpoints").mkdir(parents=True)
-    (tmp_path / "r" / "config.yml").write_text(yaml.safe_dump(TINY_HP))
+    (tmp_path / "r" / "config.yml").write_text(yaml.safe_dump(tiny_ppo()))
     assert_user_error(pour("train", "--resume", "r", cwd=tmp_path), "train", "no checkpoint")
 
 
 @pytest.mark.parametrize(
     "corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_vecnormalize_64_steps.pkl", "config.yml"]
 )
-def test_train_resume_corrupt_file(run_dir, tmp_path, corrupt):
+def test_train_resume_corrupt_file(pour, run_dir, tmp_path, corrupt):
     d = copy_run(run_dir, tmp_path, corrupt, b"a: [\n" if corrupt.endswith(".yml") else b"PK\x03\x04 truncated")
     r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
     assert_user_error(r, "train", pathlib.Path(corrupt).name)
 
 
-def test_train_resume_checkpoint_without_its_vecnormalize(run_dir, tmp_path):
+def test_train_resume_checkpoint_without_its_vecnormalize(pour, run_dir, tmp_path):
     d = copy_run(run_dir, tmp_path)
     (d / "checkpoints" / "ppo_vecnormalize_64_steps.pkl").unlink()
     r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
     assert_user_error(r, "train", "vecnormalize")
 
 
-def test_train_resume_valid_run_continues(run_dir, tmp_path):
+def test_train_resume_valid_run_continues(pour, run_dir, tmp_path):
     """The fixture's run folder is valid: --resume continues it (so the corrupt-file cases test only the corruption)."""
     d = copy_run(run_dir, tmp_path)
     r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", "--eval-freq", "100000", cwd=tmp_path)
@@ -207,11 +185,11 @@ def test_train_resume_valid_run_continues(run_dir, tmp_path):
 # pour evaluate ---------------------------------------------------------------------------
 
 
-def test_evaluate_missing_run_folder(tmp_path):
+def test_evaluate_missing_run_folder(pour, tmp_path):
     assert_user_error(pour("evaluate", "--model", "nowhere", cwd=tmp_path), "evaluate", "nowhere")
 
 
-def test_evaluate_folder_without_model(tmp_path):
+def test_evaluate_folder_without_model(pour, tmp_path):
     (tmp_path / "r").mkdir()
     assert_user_error(pour("evaluate", "--model", "r", cwd=tmp_path), "evaluate", "model.zip")
 
@@ -223,23 +201,23 @@ def test_evaluate_folder_without_model(tmp_path):
         "vecnormalize.pkl",
     ],
 )
-def test_evaluate_corrupt_checkpoint(run_dir, tmp_path, corrupt):
+def test_evaluate_corrupt_checkpoint(pour, run_dir, tmp_path, corrupt):
     d = copy_run(run_dir, tmp_path, corrupt)
     assert_user_error(
         pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", corrupt, "cannot load"
     )
 
 
-def test_evaluate_corrupt_config(run_dir, tmp_path):
+def test_evaluate_corrupt_config(pour, run_dir, tmp_path):
     d = copy_run(run_dir, tmp_path, "config.yml", b"a: [\n")
     assert_user_error(pour("evaluate", "--model", d, "--episodes", "2", cwd=tmp_path), "evaluate", "config.yml")
 
 
-def test_evaluate_zero_episodes(run_dir, tmp_path):
+def test_evaluate_zero_episodes(pour, run_dir, tmp_path):
     assert_user_error(pour("evaluate", "--model", run_dir, "--episodes", "0", cwd=tmp_path), "evaluate", "--episodes")
 
 
-def test_evaluate_valid_run(run_dir, tmp_path):
+def test_evaluate_valid_run(pour, run_dir, tmp_path):
     r = pour("evaluate", "--model", run_dir, "--episodes", "2", "--json", "e.json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
@@ -248,36 +226,36 @@ def test_evaluate_valid_run(run_dir, tmp_path):
 # pour compare ------------------------------------------------------------------------------
 
 
-def test_compare_unknown_controller(tmp_path):
+def test_compare_unknown_controller(pour, tmp_path):
     line = assert_user_error(
         pour("compare", "--controllers", "pid_of_doom", "--quick", cwd=tmp_path), "compare", "pid_of_doom"
     )
     assert "paper_pid" in line  # lists the known names
 
 
-def test_compare_controller_module_that_does_not_import(tmp_path):
+def test_compare_controller_module_that_does_not_import(pour, tmp_path):
     assert_user_error(
         pour("compare", "--controllers", "no_such_module:make", cwd=tmp_path), "compare", "no_such_module"
     )
 
 
-def test_compare_controller_factory_that_returns_something_else(tmp_path):
+def test_compare_controller_factory_that_returns_something_else(pour, tmp_path):
     assert_user_error(
         pour("compare", "--controllers", "os:getcwd", "--scenarios", "paper", cwd=tmp_path), "compare", "os:getcwd"
     )
 
 
-def test_compare_unknown_scenario(tmp_path):
+def test_compare_unknown_scenario(pour, tmp_path):
     assert_user_error(pour("compare", "--scenarios", "moon", cwd=tmp_path), "compare", "moon")
 
 
-def test_compare_negative_seeds(tmp_path):
+def test_compare_negative_seeds(pour, tmp_path):
     assert_user_error(
         pour("compare", "--seeds", "-1", "--controllers", "paper_pid", cwd=tmp_path), "compare", "--seeds"
     )
 
 
-def test_compare_zero_seeds(tmp_path):
+def test_compare_zero_seeds(pour, tmp_path):
     r = pour(
         "compare", "--seeds", "0", "--controllers", "paper_pid", "--scenarios", "targets", "--out", "o", cwd=tmp_path
     )
@@ -287,35 +265,35 @@ def test_compare_zero_seeds(tmp_path):
 # pour tune -------------------------------------------------------------------------------
 
 
-def test_tune_infeasible_target(tmp_path):
+def test_tune_infeasible_target(pour, tmp_path):
     assert_user_error(pour("tune", "--target-mass", "100", "--budget", "5", cwd=tmp_path), "tune", "target_mass")
 
 
-def test_tune_unknown_method(tmp_path):
+def test_tune_unknown_method(pour, tmp_path):
     assert_usage_error(pour("tune", "--method", "gradient_descent", cwd=tmp_path), "tune", "--method")
 
 
-def test_tune_zero_budget(tmp_path):
+def test_tune_zero_budget(pour, tmp_path):
     assert_usage_error(pour("tune", "--budget", "0", cwd=tmp_path), "tune", "--budget")
 
 
 # pour paper ------------------------------------------------------------------------------
 
 
-def test_paper_negative_time(tmp_path):
+def test_paper_negative_time(pour, tmp_path):
     assert_usage_error(pour("paper", "--t-end", "-1", cwd=tmp_path), "paper", "--t-end")
 
 
-def test_paper_non_numeric_gains(tmp_path):
+def test_paper_non_numeric_gains(pour, tmp_path):
     assert_usage_error(pour("paper", "--gains", "a", "b", "c", cwd=tmp_path), "paper", "--gains")
 
 
-def test_paper_non_finite_gains(tmp_path):
+def test_paper_non_finite_gains(pour, tmp_path):
     assert_usage_error(pour("paper", "--gains", "nan", "1", "1", "--t-end", "0.5", cwd=tmp_path), "paper", "--gains")
 
 
 @pytest.mark.parametrize("args", [("--gains", "-5", "-5", "-5"), ("--control-period", "1.0")])
-def test_paper_never_writes_nan(tmp_path, args):
+def test_paper_never_writes_nan(pour, tmp_path, args):
     r = pour("paper", *args, "--t-end", "5", "--out", "o", cwd=tmp_path)
     if r.returncode == 2:  # refused: as a usage error or a user error, either way one error line, no traceback
         assert "Traceback" not in r.stderr and r.stderr.strip().splitlines()[-1].startswith("pour paper: error: ")
@@ -329,14 +307,14 @@ def test_paper_never_writes_nan(tmp_path, args):
 
 
 @pytest.mark.parametrize("option", ["--out", "--json"])
-def test_paper_output_path_blocked_by_a_file(tmp_path, option):
+def test_paper_output_path_blocked_by_a_file(pour, tmp_path, option):
     (tmp_path / "blocker").write_text("a file, not a folder")
     target = "blocker" if option == "--out" else "blocker/paper.json"
     assert_user_error(pour("paper", option, target, "--t-end", "0.1", cwd=tmp_path), "paper", "blocker")
 
 
 @pytest.mark.parametrize("args", [("--t-end", "1e9"), ("--control-period", "1e-12", "--t-end", "0.1")])
-def test_paper_absurd_horizon(tmp_path, args):
+def test_paper_absurd_horizon(pour, tmp_path, args):
     r = pour("paper", *args, cwd=tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
 
@@ -344,13 +322,28 @@ def test_paper_absurd_horizon(tmp_path, args):
 # The entry point itself --------------------------------------------------------------------
 
 
-def test_no_subcommand(tmp_path):
+def test_no_subcommand(pour, tmp_path):
     assert_usage_error(pour(cwd=tmp_path), None, "command")
 
 
-def test_unknown_subcommand(tmp_path):
+def test_unknown_subcommand(pour, tmp_path):
     assert_usage_error(pour("pur", cwd=tmp_path), None, "pur")
 
 
-def test_module_entry_point_reports_user_errors_in_one_line(tmp_path):
-    assert_user_error(pour("train", "--config", "nope.yml", cwd=tmp_path, module=True), "train", "nope.yml")
+# Real processes: what a user runs --------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "args, command, needle", [(("train", "--config", "nope.yml"), "train", "nope.yml"), (("pur",), None, "pur")]
+)
+def test_console_script_reports_errors_in_one_line(run_pour, tmp_path, args, command, needle):
+    """The installed ``pour`` script, in a fresh process: a user error, and argparse's usage error."""
+    r = run_pour(*args, cwd=tmp_path, how="script")
+    if command is None:
+        assert_usage_error(r, command, needle)
+    else:
+        assert_user_error(r, command, needle)
+
+
+def test_module_entry_point_reports_user_errors_in_one_line(run_pour, tmp_path):
+    assert_user_error(run_pour("train", "--config", "nope.yml", cwd=tmp_path, how="module"), "train", "nope.yml")
