@@ -16,7 +16,6 @@ import os
 import pathlib
 import signal
 import subprocess
-import sys
 import time
 import zipfile
 
@@ -25,46 +24,11 @@ import yaml
 
 from pour_env import files
 
-ENTRY = "import sys; from pour_env.cli import main; sys.exit(main())"
-# A child that handles Ctrl-C even when the test runner was started with SIGINT ignored (background jobs)
-SIGINT_ENTRY = (
-    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-    "from pour_env.cli import main; sys.exit(main())"
-)
 OLD = b"the good old file\n" * 100
-TINY = {
-    "Pour-v0": {
-        "n_envs": 2,
-        "n_timesteps": 128,
-        "policy": "MlpPolicy",
-        "normalize": True,
-        "n_steps": 32,
-        "batch_size": 64,
-        "n_epochs": 1,
-        "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
-        "env_kwargs": {"action_mode": "w3", "randomize": "default", "frame_skip": 5},
-    },
-    "PourGains-v0": {
-        "n_envs": 2,
-        "n_timesteps": 16,
-        "policy": "MlpPolicy",
-        "normalize": True,
-        "n_steps": 8,
-        "batch_size": 16,
-        "n_epochs": 1,
-        "gamma": 0.0,
-        "policy_kwargs": {"net_arch": {"pi": [8], "vf": [8]}},
-        "env_kwargs": {"action_mode": "pid_gains", "randomize": "default", "episode_time": 3.0},
-    },
-}
 
 
 def temp_files(folder: pathlib.Path) -> list[pathlib.Path]:
     return [p for p in folder.rglob("*") if p.name.endswith(".tmp")]
-
-
-def child_env() -> dict:
-    return {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
 
 
 @pytest.fixture
@@ -118,9 +82,6 @@ def test_json_that_cannot_be_serialised_keeps_the_old_file(old_file):
 
 
 def test_figure_that_fails_to_render_keeps_the_old_file(tmp_path, monkeypatch):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     png = tmp_path / "fig.png"
@@ -151,7 +112,7 @@ def test_successful_write_replaces_and_has_open_permissions(old_file):
     assert (old_file.stat().st_mode & 0o777) == (0o666 & ~umask)
 
 
-def test_hard_kill_mid_write_keeps_the_old_file(old_file):
+def test_hard_kill_mid_write_keeps_the_old_file(old_file, run_python):
     """The process dies (os._exit: no finally, no cleanup) half-way through writing: the target is untouched."""
     code = (
         "import os, sys; from pour_env.files import atomic_write\n"
@@ -159,7 +120,7 @@ def test_hard_kill_mid_write_keeps_the_old_file(old_file):
         "    f = open(tmp, 'wb'); f.write(b'half'); f.flush(); os._exit(9)\n"
         "atomic_write(sys.argv[1], w)\n"
     )
-    r = subprocess.run([sys.executable, "-c", code, str(old_file)], capture_output=True, timeout=60)
+    r = run_python("-c", code, old_file, timeout=60)
     assert r.returncode == 9
     assert old_file.read_bytes() == OLD
     leftovers = temp_files(old_file.parent)
@@ -192,96 +153,64 @@ def not_renamed(folder: pathlib.Path, renamed: set, skip=("tb",)) -> list[str]:
     return sorted(out)
 
 
-def run_cli(*argv) -> int:
-    from pour_env.cli import main
-
-    return main([str(a) for a in argv])
-
-
-def test_pour_paper_writes_every_output_by_rename(tmp_path, renames):
+def test_pour_paper_writes_every_output_by_rename(tmp_path, renames, pour):
     out = tmp_path / "o"
-    assert run_cli("paper", "--out", out, "--t-end", "0.2") == 0
+    assert pour("paper", "--out", out, "--t-end", "0.2").returncode == 0
     assert len(list(out.glob("*.png"))) >= 10 and (out / "paper.json").exists()
     assert not_renamed(tmp_path, renames) == []
 
 
-def test_pour_tune_writes_every_output_by_rename(tmp_path, renames):
-    assert (
-        run_cli(
-            "tune",
-            "--method",
-            "metaheuristic",
-            "--budget",
-            "20",
-            "--json",
-            tmp_path / "t.json",
-            "--gains-out",
-            tmp_path / "t.gains",
-            "--no-progress",
-        )
-        == 0
+def test_pour_tune_writes_every_output_by_rename(tmp_path, renames, pour):
+    r = pour(
+        "tune",
+        "--method",
+        "metaheuristic",
+        "--budget",
+        "20",
+        "--json",
+        tmp_path / "t.json",
+        "--gains-out",
+        tmp_path / "t.gains",
+        "--no-progress",
     )
+    assert r.returncode == 0
     assert not_renamed(tmp_path, renames) == []
 
 
-def test_pour_compare_writes_every_output_by_rename(tmp_path, renames):
+def test_pour_compare_writes_every_output_by_rename(tmp_path, renames, pour):
     out = tmp_path / "o"
-    assert run_cli("compare", "--controllers", "paper_pid", "--scenarios", "paper", "--out", out) == 0
+    assert pour("compare", "--controllers", "paper_pid", "--scenarios", "paper", "--out", out).returncode == 0
     assert {"compare.md", "compare.csv", "compare.json"} <= {p.name for p in out.iterdir()}
     assert not_renamed(tmp_path, renames) == []
 
 
-def test_pour_bench_writes_its_json_by_rename(tmp_path, renames, monkeypatch):
+def test_pour_bench_writes_its_json_by_rename(tmp_path, renames, monkeypatch, pour):
     import benchmarks.bench as bench
 
     monkeypatch.setattr(bench, "run", lambda quick=False: {"quick": quick})  # the figures are not the point
     monkeypatch.setattr(bench, "report", lambda res: "")
-    assert run_cli("bench", "--quick", "--json", tmp_path / "b.json") == 0
+    assert pour("bench", "--quick", "--json", tmp_path / "b.json").returncode == 0
     assert not_renamed(tmp_path, renames) == []
 
 
-def _tiny_config(tmp_path) -> pathlib.Path:
-    p = tmp_path / "tiny.yml"
-    p.write_text(yaml.safe_dump(TINY))
-    return p
+TRAIN_ARGS = ("--timesteps", "128", "--checkpoint-freq", "64", "--eval-freq", "64", "--no-progress")
+"""A tiny finished run: checkpoints every 64 steps, one evaluation, 128 steps."""
 
 
 @pytest.fixture(scope="module")
-def train_run(tmp_path_factory) -> pathlib.Path:
-    """A tiny finished run: checkpoints every 64 steps, one evaluation, 128 steps (subprocess)."""
+def train_run(tmp_path_factory, tiny_ppo) -> pathlib.Path:
+    """A tiny finished run (TRAIN_ARGS), trained in-process before the test traces os.replace."""
     pytest.importorskip("stable_baselines3")
+    from pour_env.cli import main
+
     d = tmp_path_factory.mktemp("train")
-    cfg = _tiny_config(d)
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            ENTRY,
-            "train",
-            "--config",
-            cfg,
-            "--timesteps",
-            "128",
-            "--out",
-            d / "runs",
-            "--checkpoint-freq",
-            "64",
-            "--eval-freq",
-            "64",
-            "--no-progress",
-        ],
-        cwd=d,
-        env=child_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
+    cfg = tiny_ppo.write(d / "tiny.yml")
+    assert main(["train", "--config", str(cfg), "--out", str(d / "runs"), *TRAIN_ARGS]) == 0
     return next((d / "runs").iterdir())
 
 
-def test_pour_evaluate_writes_its_json_by_rename(tmp_path, renames, train_run):
-    assert run_cli("evaluate", "--model", train_run, "--episodes", "2", "--json", tmp_path / "e.json") == 0
+def test_pour_evaluate_writes_its_json_by_rename(tmp_path, renames, train_run, pour):
+    assert pour("evaluate", "--model", train_run, "--episodes", "2", "--json", tmp_path / "e.json").returncode == 0
     assert not_renamed(tmp_path, renames) == []
 
 
@@ -292,31 +221,15 @@ def test_pour_evaluate_writes_its_json_by_rename(tmp_path, renames, train_run):
     "best/best_model.zip) call model.save / np.savez on the final path. Fix in agents/train.py: "
     "subclass them to save through pour_env.files.atomic_write (or save to a temp name and os.replace)",
 )
-def test_pour_train_writes_every_output_by_rename(tmp_path, renames):
-    cfg = _tiny_config(tmp_path)
-    assert (
-        run_cli(
-            "train",
-            "--config",
-            cfg,
-            "--timesteps",
-            "128",
-            "--out",
-            tmp_path / "runs",
-            "--checkpoint-freq",
-            "64",
-            "--eval-freq",
-            "64",
-            "--no-progress",
-        )
-        == 0
-    )
+def test_pour_train_writes_every_output_by_rename(tmp_path, renames, pour, tiny_ppo):
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
+    assert pour("train", "--config", cfg, "--out", tmp_path / "runs", *TRAIN_ARGS).returncode == 0
     run = next((tmp_path / "runs").iterdir())
     assert {"model.zip", "vecnormalize.pkl", "train.yml", "config.yml", "args.yml"} <= {p.name for p in run.iterdir()}
     assert not_renamed(run, renames) == []
 
 
-def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tmp_path, monkeypatch):
+def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tmp_path, monkeypatch, pour, tiny_ppo):
     from stable_baselines3.common.base_class import BaseAlgorithm
 
     from agents import train as train_mod
@@ -333,9 +246,9 @@ def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tm
             raise Crash("power cut while writing a checkpoint")
 
     monkeypatch.setattr(BaseAlgorithm, "save", save)
-    cfg = _tiny_config(tmp_path)
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
     with pytest.raises(Crash):
-        run_cli(
+        pour(
             "train",
             "--config",
             cfg,
@@ -355,33 +268,25 @@ def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tm
     assert zipfile.is_zipfile(latest), f"the latest checkpoint {latest.name} is corrupt"
 
 
-# Ctrl-C, hard kill and --resume --------------------------------------------------------------
+# Ctrl-C, hard kill and --resume: real processes (slow: each starts Python, torch and a training) ----
 
 
-def _start_training(tmp_path, *extra, entry=SIGINT_ENTRY) -> subprocess.Popen:
-    cfg = _tiny_config(tmp_path)
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            entry,
-            "train",
-            "--config",
-            str(cfg),
-            "--timesteps",
-            "10000000",
-            "--out",
-            str(tmp_path / "runs"),
-            "--eval-freq",
-            "10000000",
-            "--no-progress",
-            *[str(e) for e in extra],
-        ],
+def _start_training(start_pour, tiny_ppo, tmp_path, *extra, sigint=True) -> subprocess.Popen:
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
+    return start_pour(
+        "train",
+        "--config",
+        cfg,
+        "--timesteps",
+        "10000000",
+        "--out",
+        tmp_path / "runs",
+        "--eval-freq",
+        "10000000",
+        "--no-progress",
+        *extra,
         cwd=tmp_path,
-        env=child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        sigint=sigint,
     )
 
 
@@ -395,27 +300,18 @@ def _wait_for_checkpoint(tmp_path, proc, timeout=60.0) -> None:
     assert proc.poll() is None, proc.communicate()[1][-3000:]
 
 
-def _resume(run: pathlib.Path, timesteps: int, tmp_path, *extra) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            ENTRY,
-            "train",
-            "--resume",
-            str(run),
-            "--timesteps",
-            str(timesteps),
-            "--no-progress",
-            "--eval-freq",
-            "10000000",
-            *extra,
-        ],
+def _resume(run_pour, run: pathlib.Path, timesteps: int, tmp_path, *extra) -> subprocess.CompletedProcess:
+    return run_pour(
+        "train",
+        "--resume",
+        run,
+        "--timesteps",
+        timesteps,
+        "--no-progress",
+        "--eval-freq",
+        "10000000",
+        *extra,
         cwd=tmp_path,
-        env=child_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
     )
 
 
@@ -423,8 +319,9 @@ def _steps(ckpt: pathlib.Path) -> int:
     return int(ckpt.stem.split("_")[1])
 
 
-def test_sigint_saves_a_checkpoint_that_resume_continues(tmp_path):
-    proc = _start_training(tmp_path, "--checkpoint-freq", "256")
+@pytest.mark.slow
+def test_sigint_saves_a_checkpoint_that_resume_continues(tmp_path, start_pour, run_pour, tiny_ppo):
+    proc = _start_training(start_pour, tiny_ppo, tmp_path, "--checkpoint-freq", "256")
     try:
         _wait_for_checkpoint(tmp_path, proc)
         proc.send_signal(signal.SIGINT)
@@ -443,15 +340,16 @@ def test_sigint_saves_a_checkpoint_that_resume_continues(tmp_path):
     assert (run / "checkpoints" / f"ppo_vecnormalize_{n}_steps.pkl").exists()
     assert temp_files(run) == []
 
-    r = _resume(run, n + 128, tmp_path)
+    r = _resume(run_pour, run, n + 128, tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] >= n + 128
     assert max(_steps(p) for p in (run / "checkpoints").glob("ppo_*_steps.zip")) >= n + 128
     assert zipfile.is_zipfile(run / "model.zip")
 
 
-def test_hard_kill_leaves_checkpoints_that_resume_continues(tmp_path):
-    proc = _start_training(tmp_path, "--checkpoint-freq", "256", entry=ENTRY)
+@pytest.mark.slow
+def test_hard_kill_leaves_checkpoints_that_resume_continues(tmp_path, start_pour, run_pour, tiny_ppo):
+    proc = _start_training(start_pour, tiny_ppo, tmp_path, "--checkpoint-freq", "256", sigint=False)
     try:
         _wait_for_checkpoint(tmp_path, proc)
         time.sleep(1.0)
@@ -465,38 +363,31 @@ def test_hard_kill_leaves_checkpoints_that_resume_continues(tmp_path):
     ckpts = sorted((run / "checkpoints").glob("ppo_*_steps.zip"), key=_steps)
     assert ckpts
     n = _steps(ckpts[-1])
-    r = _resume(run, n + 128, tmp_path)
+    r = _resume(run_pour, run, n + 128, tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
 
 
-def test_resume_alone_continues_a_pid_gains_run(tmp_path):
-    cfg = _tiny_config(tmp_path)
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            ENTRY,
-            "train",
-            "--mode",
-            "pid_gains",
-            "--config",
-            str(cfg),
-            "--timesteps",
-            "16",
-            "--out",
-            str(tmp_path / "runs"),
-            "--eval-freq",
-            "10000000",
-            "--no-progress",
-        ],
+@pytest.mark.slow
+def test_resume_alone_continues_a_pid_gains_run(tmp_path, run_pour, tiny_ppo):
+    """Both runs in fresh processes: the resumed one knows only the run folder."""
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
+    r = run_pour(
+        "train",
+        "--mode",
+        "pid_gains",
+        "--config",
+        cfg,
+        "--timesteps",
+        "16",
+        "--out",
+        tmp_path / "runs",
+        "--eval-freq",
+        "10000000",
+        "--no-progress",
         cwd=tmp_path,
-        env=child_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     run = next((tmp_path / "runs").iterdir())
-    r = _resume(run, 32, tmp_path)
+    r = _resume(run_pour, run, 32, tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] >= 32
