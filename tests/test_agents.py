@@ -1,8 +1,6 @@
 """PPO training (pour train), resuming, determinism, rl-zoo3, and the shipped checkpoints."""
 
 import pathlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -39,6 +37,7 @@ def _params(run):
     return np.concatenate([p.detach().numpy().ravel() for p in m.policy.parameters()]), m.num_timesteps
 
 
+@pytest.mark.slow
 def test_train_writes_a_run_folder_and_never_overwrites_one(tmp_path):
     a = train(_args(tmp_path))
     b = train(_args(tmp_path))
@@ -64,6 +63,7 @@ def test_train_writes_a_run_folder_and_never_overwrites_one(tmp_path):
     assert not np.array_equal(_params(c)[0], pa)
 
 
+@pytest.mark.slow
 def test_resume_continues_from_the_last_checkpoint(tmp_path):
     run = train(_args(tmp_path))
     resumed = train(_args(tmp_path, resume=str(run), timesteps=4096))
@@ -72,6 +72,7 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path):
     assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] == 4096
 
 
+@pytest.mark.slow
 def test_pid_gains_mode_trains(tmp_path):
     run = train(_args(tmp_path, mode="pid_gains", timesteps=256, eval_freq=128, checkpoint_freq=128))
     assert (run / "model.zip").exists()
@@ -144,32 +145,28 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
         train(_args(tmp_path, config=str(bad), timesteps=512))
 
 
-def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path):
+@pytest.mark.slow
+def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path, run_python):
     pytest.importorskip("rl_zoo3")
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rl_zoo3.train",
-            "--algo",
-            "ppo",
-            "--env",
-            "Pour-v0",
-            "--gym-packages",
-            "pour_env",
-            "-conf",
-            str(HYPERPARAMS),
-            "-n",
-            "1024",
-            "--eval-freq",
-            "-1",
-            "-f",
-            str(tmp_path),
-            "--n-eval-envs",
-            "1",
-        ],
-        capture_output=True,
-        text=True,
+    out = run_python(
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        "ppo",
+        "--env",
+        "Pour-v0",
+        "--gym-packages",
+        "pour_env",
+        "-conf",
+        str(HYPERPARAMS),
+        "-n",
+        "1024",
+        "--eval-freq",
+        "-1",
+        "-f",
+        str(tmp_path),
+        "--n-eval-envs",
+        "1",
         timeout=300,
     )
     assert out.returncode == 0, out.stderr[-2000:]

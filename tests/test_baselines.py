@@ -2,8 +2,6 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import gymnasium as gym
 import numpy as np
@@ -304,12 +302,13 @@ def test_pour_tune_writes_json_and_gains_for_pour_paper(tmp_path):
     assert main(["tune", "--target-mass", "5.0", "--no-progress", "--budget", "10"]) == 2
 
 
-def test_baselines_import_no_torch():
+def test_baselines_import_no_torch(run_python):
     code = (
         "import sys, baselines.policy, baselines.objective, baselines.tuners, baselines.tune, baselines.paper; "
         "sys.exit(int('torch' in sys.modules or 'stable_baselines3' in sys.modules))"
     )
-    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+    r = run_python("-c", code)
+    assert r.returncode == 0, r.stderr
 
 
 def test_settling_time_is_continuous_in_the_gains():

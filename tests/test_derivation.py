@@ -15,6 +15,7 @@ def derived():
     return _derive.derive()
 
 
+@pytest.mark.slow
 def test_generated_file_is_up_to_date(derived):
     text = pathlib.Path(_generated.__file__).read_text()
     assert text == _derive.generate(derived), "run `python -m pour_env._derive` to regenerate pour_env/_generated.py"
@@ -31,6 +32,7 @@ def _random_states(n, seed=0):
         yield q, dq, mp, lp, dmp, dlp, ddlp, p
 
 
+@pytest.mark.slow
 def test_rederived_terms_match_the_generated_code(derived):
     d = derived
     syms = [

@@ -2,19 +2,12 @@
 the docstring against the spaces and the signature, observations, rewards, the pid_gains identity,
 the paper's controller through the env, rendering and frame skip."""
 
-import os
-
-os.environ["SDL_VIDEODRIVER"] = "dummy"
-os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-
 import ast
 import copy
 import inspect
 import math
 import pickle
 import re
-import subprocess
-import sys
 import warnings
 
 import gymnasium as gym
@@ -151,7 +144,7 @@ def _wrappers(env):
         env = env.env
 
 
-def test_make_with_module_prefix_in_fresh_process():
+def test_make_with_module_prefix_in_fresh_process(run_python):
     code = (
         "import sys, gymnasium as gym\n"
         "assert 'pour_env' not in sys.modules\n"
@@ -160,14 +153,7 @@ def test_make_with_module_prefix_in_fresh_process():
         "obs, r, term, trunc, info = env.step(env.action_space.sample())\n"
         "print(type(env.unwrapped).__name__, env.spec.max_episode_steps, obs.shape, obs.dtype)\n"
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={**os.environ, "SDL_VIDEODRIVER": "dummy"},
-    )
+    res = run_python("-c", code, timeout=120)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["PourEnv", "1500", "(10,)", "float32"]
 

@@ -24,10 +24,7 @@ time. Cases that fuzzing shrank to are kept below as regression tests.
 
 import inspect
 import math
-import os
 import re
-
-os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 import numpy as np
 import pytest
@@ -253,6 +250,7 @@ def w3_cases(draw):
 PAPER_OPTS = {"h_s0": PAPER.h_s0, "target_mass": scenarios.PAPER_TARGET_MASS}
 
 
+@pytest.mark.slow
 @fuzz(1500)
 @given(case=w3_cases())
 @example(case={"params": PAPER, "kwargs": {"observation": "full"}, "options": PAPER_OPTS, "actions": [-1.0] * 200})
@@ -295,6 +293,7 @@ def gains_cases(draw):
     }
 
 
+@pytest.mark.slow
 @fuzz(500)
 @given(case=gains_cases())
 @example(
@@ -379,6 +378,7 @@ def vector_cases(draw):
     }
 
 
+@pytest.mark.slow
 @fuzz(300)
 @given(case=vector_cases())
 def test_vector_env_invariants(case):

@@ -1,10 +1,6 @@
-"""Headless tests of the pygame renderer (SDL's dummy video driver)."""
+"""Headless tests of the pygame renderer (SDL's dummy video driver, set by conftest.py)."""
 
 import itertools
-import os
-
-os.environ["SDL_VIDEODRIVER"] = "dummy"
-os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 import numpy as np
 import pytest
