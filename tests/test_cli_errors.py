@@ -334,7 +334,7 @@ def test_unknown_subcommand(pour, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "args, command, needle", [(("train", "--config", "nope.yml"), "train", "nope.yml"), (("pur",), None, "pur")]
+    "args, command, needle", [(("compare", "--scenarios", "moon"), "compare", "moon"), (("pur",), None, "pur")]
 )
 def test_console_script_reports_errors_in_one_line(run_pour, tmp_path, args, command, needle):
     """The installed ``pour`` script, in a fresh process: a user error, and argparse's usage error."""
