@@ -8,7 +8,7 @@ Fixtures (all built on public APIs only: ``pour_env.cli.main``, the ``pour`` con
   ``PYTHONPATH`` starting with this repository's root, so a child imports the tree under
   test, never whatever ``pour_env`` happens to be installed;
 * ``run_python(*args, cwd=None, timeout=...)``: ``python ARGS`` in a child, output captured as text;
-* ``pour(*args, cwd=None)``: ``pour ARGS`` in-process through ``pour_env.cli.main``, stdout and
+* ``pour(*args, cwd=tmp_path)``: ``pour ARGS`` in-process through ``pour_env.cli.main``, stdout and
   stderr captured at the file-descriptor level; returns a :class:`CliResult` shaped like a
   ``subprocess.CompletedProcess`` (``returncode``, ``stdout``, ``stderr``). An exception that
   escapes ``main`` (what a user would see as a traceback) fails the test with its traceback;
@@ -166,8 +166,9 @@ def exit_status(code) -> int:
 
 
 @pytest.fixture
-def pour(capfd, monkeypatch):
-    """``pour(*args, cwd=None)``: ``pour ARGS`` in-process (``pour_env.cli.main``), in folder cwd.
+def pour(capfd, monkeypatch, tmp_path):
+    """``pour(*args, cwd=None)``: ``pour ARGS`` in-process (``pour_env.cli.main``), in folder cwd
+    (default: the test's tmp_path, so default output folders never land in the repository).
 
     Returns a :class:`CliResult` with main's status (argparse's ``SystemExit`` becomes its status,
     as in a process) and what the call wrote to stdout and stderr, captured at the descriptor level
@@ -177,8 +178,7 @@ def pour(capfd, monkeypatch):
 
     def run(*args, cwd=None) -> CliResult:
         argv = [str(a) for a in args]
-        if cwd is not None:
-            monkeypatch.chdir(cwd)
+        monkeypatch.chdir(tmp_path if cwd is None else cwd)
         capfd.readouterr()  # only this call's output
         try:
             status = main(argv)
