@@ -13,9 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from baselines.metrics import settling_time
+from baselines.policy import GAIN_LABELS, describe_gains
 from pour_env import sim
 from pour_env.control import PAPER_GAINS, inverse_dynamics, pid_w3
-from pour_env.params import PAPER, PourParams
+from pour_env.evaluation import outflow_interruptions
+from pour_env.params import PAPER, PourParams, poured_mass
 
 PAPER_REPORTED = {"h_s_final": 0.1214, "m_p_final": 2.3785}
 """What Section 4 reports: final level [m] and final liquid mass [kg]."""
@@ -67,7 +70,7 @@ def signals(run: PaperRun) -> dict[str, np.ndarray]:
         "h_s": h,
         "m_p": p.m_p0 * h / p.h_s0,
         "l_p": np.array([p.pendulum_length(v) for v in h]),
-        "poured_mass": p.m_p0 * (1 - h / p.h_s0),
+        "poured_mass": poured_mass.py_func(h, p.m_p0, p.h_s0),
         "w3": w3,
         "u3": u3,
     }
@@ -81,25 +84,23 @@ def _v(x, K, w3):
     )
 
 
-def count_interruptions(h_s: np.ndarray) -> int:
-    """How often outflow stops and later restarts, read off the sampled level h_s [m]."""
-    falling = np.diff(h_s) < 0
-    poured_before = np.cumsum(falling) > 0
-    return int(np.sum(falling[1:] & ~falling[:-1] & poured_before[:-1]))  # flow again after a pause
-
-
-def settling_time(t, y, target, band=0.02) -> float:
-    """First time [s] after which |y - target| stays within band * |target|."""
-    outside = np.flatnonzero(np.abs(y - target) > band * abs(target))
-    if len(outside) == 0:
-        return float(t[0])
-    if outside[-1] == len(t) - 1:
-        return math.inf
-    return float(t[outside[-1] + 1])
-
-
 def summary(run: PaperRun) -> dict:
-    """The JSON summary of ``pour paper``."""
+    """The JSON summary of ``pour paper`` (SI units; ``s`` below is :func:`signals`):
+
+    | key | meaning |
+    |---|---|
+    | h_s_final, m_p_final, poured_mass_final | level [m], liquid mass [kg] and poured mass [kg] at the end |
+    | eta_max, eta_dot_min | largest eta [rad], smallest eta_dot [rad/s] (eta_dot_min_after_1s: from t = 1 s) |
+    | q_l_abs_max | largest abs(q_l) [rad] |
+    | arm_deviation_max | largest deviation of q1, q2 from (pi/2, -pi/2) [rad] |
+    | q_t_settling_time | ``baselines.metrics.settling_time`` of q_t in the 2 % band around q_dt [s] |
+    | outflow_interruptions | ``pour_env.evaluation.outflow_interruptions`` of the level, as ``pour compare`` counts them: sampled at the control period, or every 1 ms for the continuous PID (7 either way with the paper's gains) |
+    | q_dt | the tank's command [rad] |
+    | gains | [f1 (P), f2 (D) [s], f3 (I) [1/s]] of the PID (9) |
+    | control_period | the PID's sampling period [s], null for the continuous PID |
+    | t_end | simulated time [s] |
+    | paper_reported | what Section 4 reports (``PAPER_REPORTED``) |
+    """
     s = signals(run)
     return {
         "h_s_final": float(s["h_s"][-1]),
@@ -111,7 +112,7 @@ def summary(run: PaperRun) -> dict:
         "q_l_abs_max": float(np.abs(s["q_l"]).max()),
         "arm_deviation_max": float(max(np.abs(s["q1"] - math.pi / 2).max(), np.abs(s["q2"] + math.pi / 2).max())),
         "q_t_settling_time": settling_time(s["t"], s["q_t"], run.q_dt),
-        "outflow_interruptions": count_interruptions(s["h_s"]),
+        "outflow_interruptions": outflow_interruptions(s["h_s"]),
         "q_dt": run.q_dt,
         "gains": list(run.gains),
         "control_period": run.control_period,
@@ -164,7 +165,7 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle(f"Section 4 scenario, gains {run.gains}")
+    fig.suptitle(f"Section 4 scenario, gains {describe_gains(run.gains)}")
     paths.append(save_figure(fig, out / "paper_overview.png", dpi=90))
     plt.close(fig)
     return paths
@@ -190,7 +191,7 @@ def write_animation(
         k = int(np.searchsorted(t, ts))
         x = X[k]
         flowing = k > 0 and x[sim.HS] < X[max(k - 10, 0), sim.HS]
-        img = r.draw(x, PAPER_TARGET_MASS, p.m_p0 * (1 - x[sim.HS] / p.h_s0), bool(flowing), float(t[k]))
+        img = r.draw(x, PAPER_TARGET_MASS, p.poured_mass(x[sim.HS]), bool(flowing), float(t[k]))
         frames.append(Image.fromarray(img).quantize(colors=64))
     r.close()
     return atomic_write(
@@ -217,7 +218,9 @@ def add_command(sub) -> None:
         nargs=3,
         metavar=("F1", "F2", "F3"),
         default=PAPER_GAINS,
-        help="PID gains f1 f2 f3 (default: the paper's 1.8566 2.4191 0.5634)",
+        help=f"PID gains of eq. (9): {', '.join(GAIN_LABELS)} (default: the paper's "
+        + " ".join(map(str, PAPER_GAINS))
+        + ")",
     )
     p.add_argument(
         "--control-period",
@@ -245,7 +248,7 @@ def main(args) -> int:
     bad = ~np.all(np.isfinite(result.traj.X), axis=1)
     if bad.any():
         raise UserError(
-            f"the closed loop with gains {list(args.gains)} diverged (non-finite state at "
+            f"the closed loop with gains {describe_gains(args.gains)} diverged (non-finite state at "
             f"t = {result.traj.t[np.argmax(bad)]:.3g} s); nothing written"
         )
     wall = time.perf_counter() - t0

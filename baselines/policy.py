@@ -4,7 +4,7 @@ Pour-v0 (``action_mode="w3"``) always runs the inverse-dynamics law (8); its act
 the auxiliary input w3. :class:`IDPIDPolicy` supplies w3 as the paper's PID, sampled
 like ``pour_env.task.pid_step`` (docs/MODEL.md, item 9):
 
-    w3_k = w3_op + f1 e_k + f2 de_k + f3 z_k,   e = q_dt - q_t,  de = -dq_t,
+    w3_k = w3_op + f1 e_k + f2 de_k + f3 z_k,   e = q_dt - q_t,  de = -dq_t,   (f1 P, f2 D, f3 I)
     z_{k+1} = z_k + T e_k                        (after computing w3_k),
 
 w3 clipped to ``W3_RANGE`` and mapped to the normalised action with
@@ -39,31 +39,39 @@ import pathlib
 import numpy as np
 
 from pour_env.control import PAPER_GAINS, W3_RANGE
-from pour_env.env import OBSERVATION_LAYOUTS, PourEnv, decode_observation
+from pour_env.env import PourEnv
+from pour_env.observations import LAYOUTS, W3_LAYOUTS, decode_observation
 from pour_env.params import PAPER
 
-_E_T = "e_t = q_dt - q_t [rad]"
-_DQ_T = "dq_t [rad/s]"
+GAIN_LABELS = ("f1 (P)", "f2 (D) [s]", "f3 (I) [1/s]")
+"""How the gains (f1, f2, f3) of the PID (9) are shown to a user: proportional, derivative and integral
+gain, with their units (w3 and e in rad)."""
+
+
+def describe_gains(gains, digits: int = 4) -> str:
+    """The gains as a control engineer reads them: ``"f1 (P) 1.8566, f2 (D) 2.4191 s, f3 (I) 0.5634 1/s"``."""
+    f1, f2, f3 = (round(float(g), digits) for g in gains)
+    return f"f1 (P) {f1}, f2 (D) {f2} s, f3 (I) {f3} 1/s"
 
 
 class IDPIDPolicy:
-    """The paper's PID (9) with ``gains`` (f1 [-], f2 [s], f3 [1/s]) as a Pour-v0 w3-mode policy."""
+    """The paper's PID (9) with ``gains`` (f1 (P) [-], f2 (D) [s], f3 (I) [1/s]) as a Pour-v0 w3-mode policy."""
 
     def __init__(
         self, gains=PAPER_GAINS, step_time: float = 0.01, observation: str = "measured", w3_op: float | None = None
     ):
         g = np.asarray(gains, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ValueError(f"gains = {gains!r}: must be three finite numbers (f1, f2, f3)")
-        if observation not in OBSERVATION_LAYOUTS:
-            raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATION_LAYOUTS)}")
+            raise ValueError(f"gains = {gains!r}: must be three finite numbers ({', '.join(GAIN_LABELS)})")
+        if observation not in W3_LAYOUTS:
+            raise ValueError(f"observation = {observation!r}: must be one of {list(W3_LAYOUTS)}")
         if not (isinstance(step_time, (int, float)) and math.isfinite(step_time) and step_time > 0):
             raise ValueError(f"step_time = {step_time!r}: must be a finite number > 0 [s]")
         self.gains = g
         self.step_time = float(step_time)
         self.observation = observation
         self.w3_op = -PAPER.eta_c0 if w3_op is None else float(w3_op)
-        self._n_obs = len(OBSERVATION_LAYOUTS[observation])
+        self._n_obs = len(LAYOUTS[observation])
         self._z: np.ndarray | None = None
 
     @classmethod
@@ -90,15 +98,10 @@ class IDPIDPolicy:
         """Forget the integrators (the next call starts every env at z = 0)."""
         self._z = None
 
-    @property
-    def integrator(self) -> np.ndarray | None:
-        """The integrators z [rad s] after the last call (one per env), or None."""
-        return None if self._z is None else self._z.copy()
-
     def w3(self, observation, z) -> tuple[np.ndarray, np.ndarray]:
         """w3 [rad] (clipped to W3_RANGE) and e [rad] for a batch of observations and integrators."""
         d = decode_observation(observation, self.observation)
-        e, dqt = d[_E_T], d[_DQ_T]
+        e, dqt = d["e_t"], d["dq_t"]
         f1, f2, f3 = self.gains
         w3 = self.w3_op + f1 * e - f2 * dqt + f3 * z
         return np.clip(w3, *W3_RANGE), e
@@ -138,7 +141,7 @@ class IDPIDPolicy:
 
 
 def load_gains(path) -> np.ndarray:
-    """Gains (f1, f2, f3) from a ``pour tune`` JSON (its ``gains``) or a text file of three numbers."""
+    """Gains (f1 (P), f2 (D), f3 (I)) from a ``pour tune`` JSON (its ``gains``) or a text file of three numbers."""
     p = pathlib.Path(path)
     text = p.read_text()
     try:
@@ -180,7 +183,7 @@ class GainScheduledPID:
     def begin(self, venv) -> None:
         actions, _ = self.gain_policy.predict(venv.scenario_observations(), deterministic=True)
         self.gains = PourEnv.action_to_gains(np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0))
-        self.step_time = venv.env.step_time
+        self.step_time = venv.config.step_time
         self._pids = [IDPIDPolicy.for_scenario(s, g, self.step_time) for s, g in zip(venv.scenarios, self.gains)]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):

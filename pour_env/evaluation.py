@@ -26,12 +26,15 @@ Metrics per episode (SI units):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from pour_env import sim, task
+from pour_env import observations, sim, task
+from pour_env.config import PourConfig
+from pour_env.env import PourEnv
 from pour_env.vector import PourVectorEnv
 
 METRICS = (
@@ -62,29 +65,12 @@ class EpisodeBatch:
     traj: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-SENSED_ANGLES = (
-    "q1 - q_d1 [rad]",
-    "q2 - q_d2 [rad]",
-    "q_t [rad]",
-    "dq1 [rad/s]",
-    "dq2 [rad/s]",
-    "dq_t [rad/s]",
-    "e_t = q_dt - q_t [rad]",
-    "q_l [rad]",
-    "dq_l [rad/s]",
-)
-"""Observation entries that come from angle and rate sensors (the joints, and the liquid's in ``"full"``)."""
-
-
-def measured_noise(
-    obs: np.ndarray, std: float, rng: np.random.Generator, observation_space, observation: str = "measured"
-) -> np.ndarray:
-    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the angle and rate entries of ``observation``'s layout."""
-    from pour_env.env import OBSERVATION_LAYOUTS
-
-    layout = OBSERVATION_LAYOUTS[observation]
-    idx = [j for j, (name, _, _, _) in enumerate(layout) if name in SENSED_ANGLES]
-    scale = np.array([layout[j][1] for j in idx])
+def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observation_space,
+                   observation: str = "measured") -> np.ndarray:  # fmt: skip
+    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the entries of ``observation``'s layout that the
+    angle and rate sensors measure (``observations.NOISY_SENSORS``)."""
+    idx = observations.sensor_indices(observation)
+    scale = observations.arrays(observation)[0][idx]
     noisy = obs.copy()
     noisy[:, idx] += (rng.normal(0.0, std, (obs.shape[0], len(idx))) / scale).astype(np.float32)
     return np.clip(noisy, observation_space.low, observation_space.high)
@@ -93,29 +79,31 @@ def measured_noise(
 def run_episodes(
     controller: PolicyPredictor,
     seeds,
-    env_kwargs: dict | None = None,
+    env_kwargs: dict | PourConfig | None = None,
     options: list | None = None,
     obs_noise: float = 0.0,
     record: bool = False,
 ) -> EpisodeBatch:
     """Run one episode per seed (scenario drawn by the env from that seed, or set by ``options[i]``),
-    each at most the env's ``episode_time`` long."""
-    env_kwargs = {**(env_kwargs or {}), "action_mode": "w3"}
+    each at most the env's ``episode_time`` long, on the task ``env_kwargs`` (PourEnv's keyword arguments,
+    or a PourConfig) in action_mode="w3"."""
+    config = env_kwargs if isinstance(env_kwargs, PourConfig) else PourConfig(**(env_kwargs or {}))
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    venv = PourVectorEnv(n, **env_kwargs)
-    venv.max_episode_steps = max_episode_steps = venv.env.episode_steps
+    venv = PourVectorEnv(n, config=config.replace(action_mode="w3"))
+    cfg = venv.config
+    venv.max_episode_steps = max_episode_steps = cfg.episode_steps
     obs, _ = venv.reset(seed=seeds)
     if options is not None:
         for i, opt in enumerate(options):
             if opt:
-                venv.reset_env(i, opt)
-        obs = venv.batch.obs.copy()
-    b = venv.batch
+                venv.reset_envs([i], opt)
+        obs = venv.core.obs.copy()
+    b = venv.core
     if hasattr(controller, "begin"):  # e.g. a gain-scheduled PID that reads the scenarios
         controller.begin(venv)
     rng = np.random.default_rng([s + 7919 for s in seeds])
-    poured = [b.poured_all()]
+    poured = [b.poured()]
     q_l = [b.X[:, sim.QL].copy()]
     h = [b.X[:, sim.HS].copy()]
     w3s, qts = [], [b.X[:, sim.QT].copy()]
@@ -127,29 +115,25 @@ def run_episodes(
     state = None
     episode_start = np.ones(n, dtype=bool)
     for _ in range(max_episode_steps):
-        seen = (
-            measured_noise(obs, obs_noise, rng, venv.single_observation_space, venv.env.observation_mode)
-            if obs_noise > 0
-            else obs
-        )
+        seen = measured_noise(obs, obs_noise, rng, venv.single_observation_space, cfg.layout) if obs_noise > 0 else obs
         actions, state = controller.predict(seen, state=state, episode_start=episode_start, deterministic=True)
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)
-        w3s.append(np.where(alive, venv.env.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
+        w3s.append(np.where(alive, PourEnv.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
         rewards, terminated, truncated = venv.step_raw(actions)
         obs = b.obs.copy()
         returns += np.where(alive, rewards, 0.0)
         length += alive
         success |= alive & (b.status == task.SUCCESS)
         effort = np.where(alive, b.X[:, sim.EFFORT], effort)
-        poured.append(np.where(alive, b.poured_all(), poured[-1]))
+        poured.append(np.where(alive, b.poured(), poured[-1]))
         q_l.append(np.where(alive, b.X[:, sim.QL], np.nan))
         h.append(np.where(alive, b.X[:, sim.HS], h[-1]))
         qts.append(np.where(alive, b.X[:, sim.QT], np.nan))
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
-    step_time = venv.env.step_time
+    step_time = cfg.step_time
     poured, q_l, h = np.array(poured), np.array(q_l), np.array(h)
     t = step_time * np.arange(len(poured))
     final = poured[-1]
@@ -158,9 +142,6 @@ def run_episodes(
     tail = t[:, None] >= (length * step_time - 1.0)[None, :]
     within = np.abs(poured - final[None, :]) <= 0.01 * np.maximum(final[None, :], 1e-9)
     last_out = np.array([np.flatnonzero(~within[:, i])[-1] if (~within[:, i]).any() else -1 for i in range(n)])
-    falling = np.diff(h, axis=0) < 0
-    poured_before = np.cumsum(falling, axis=0) > 0
-    restarts = (falling[1:] & ~falling[:-1] & poured_before[:-1]).sum(axis=0)  # the first start is no restart
     metrics = {
         "success": success.astype(float),
         "mass_error_kg": np.abs(err),
@@ -169,7 +150,7 @@ def run_episodes(
         "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
         "residual_slosh": np.array([np.nanmax(np.abs(np.where(tail[:, i], q_l[:, i], np.nan))) for i in range(n)]),
         "pouring_time_s": (last_out + 1) * step_time,
-        "outflow_interruptions": restarts.astype(float),
+        "outflow_interruptions": outflow_interruptions(h).astype(float),
         "control_effort": effort,
         "episode_return": returns,
         "episode_time_s": length * step_time,
@@ -195,3 +176,41 @@ def summarize(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
 def as_row(metrics: dict[str, Any]) -> dict[str, float]:
     """Means only, keyed by metric (``success`` becomes ``success_rate``)."""
     return {("success_rate" if k == "success" else k): float(np.mean(v)) for k, v in metrics.items()}
+
+
+EVAL_SEED0 = 1000
+"""Evaluation scenarios are drawn from seeds EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training's
+(``pour train --seed S`` seeds env i of its vector env with S + i, 0-31 for S = 0 and 32 envs, and its
+EvalCallback's envs from S + 10,000). ``pour compare`` and ``pour evaluate`` both draw from them, so their
+episodes are the same scenarios."""
+
+
+def eval_seeds(n: int) -> range:
+    """The first ``n`` evaluation seeds: EVAL_SEED0, ..., EVAL_SEED0 + n - 1."""
+    return range(EVAL_SEED0, EVAL_SEED0 + n)
+
+
+@dataclass
+class Controller:
+    """A named controller: ``make_policy()`` returns a fresh PolicyPredictor; ``env_kwargs`` are the
+    Pour-v0 arguments it runs with (merged over the scenario's)."""
+
+    name: str
+    make_policy: Callable[[], PolicyPredictor]
+    env_kwargs: dict = field(default_factory=dict)
+    description: str = ""
+
+
+def outflow_interruptions(h_s, axis: int = 0) -> np.ndarray | int:
+    """How often outflow stopped and restarted, read off the level h_s [m] sampled once per control period
+    (along ``axis``): outflow is on over a period in which h_s fell; a restart is a period with outflow after
+    one without (any stop of at least one period); the first start is not a restart.
+
+    The metric ``outflow_interruptions`` of :func:`run_episodes` and of ``pour paper``; an int for a 1-D
+    ``h_s``, else an array over the other axes.
+    """
+    falling = np.diff(np.asarray(h_s), axis=axis) < 0
+    falling = np.moveaxis(falling, axis, 0)
+    poured_before = np.cumsum(falling, axis=0) > 0
+    n = (falling[1:] & ~falling[:-1] & poured_before[:-1]).sum(axis=0)
+    return int(n) if np.ndim(n) == 0 else n

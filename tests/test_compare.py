@@ -9,6 +9,8 @@ from baselines.policy import IDPIDPolicy
 from benchmarks import compare
 from pour_env import scenarios
 from pour_env.cli import main
+from pour_env.control import PAPER_GAINS
+from pour_env.evaluation import Controller
 
 
 def test_compare_quick_end_to_end(tmp_path):
@@ -28,8 +30,8 @@ def test_compare_quick_end_to_end(tmp_path):
 
 def test_changing_a_controllers_gains_changes_its_row():
     ctrls = [
-        compare.Controller("a", lambda: IDPIDPolicy(gains=(1.8566, 2.4191, 0.5634))),
-        compare.Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9))),
+        Controller("a", lambda: IDPIDPolicy(gains=PAPER_GAINS)),
+        Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9))),
     ]
     res = compare.run(ctrls, [scenarios.SUITE["paper"]], seeds=1, progress=False)
     a, b = res["controllers"]["a"], res["controllers"]["b"]
@@ -42,16 +44,45 @@ def test_unknown_controller_is_a_user_error(capsys):
 
 
 def test_sensor_noise_reaches_every_angle_and_rate_sensor_and_nothing_else():
-    from pour_env.env import OBSERVATION_LAYOUTS, PourEnv
-    from pour_env.evaluation import SENSED_ANGLES, measured_noise
+    from pour_env.env import PourEnv
+    from pour_env.evaluation import measured_noise
+    from pour_env.observations import LAYOUTS
 
-    assert set(SENSED_ANGLES) <= {name for name, _, _, _ in OBSERVATION_LAYOUTS["full"]}  # no label is stale
     for observation, noisy in [("measured", range(7)), ("load_cell", range(7)), ("full", [*range(7), 11, 12])]:
         space = PourEnv(observation=observation).observation_space
         obs = np.zeros((4000, space.shape[0]), dtype=np.float32)
         out = measured_noise(obs, 0.005, np.random.default_rng(0), space, observation)
-        scale = np.array([s for _, s, _, _ in OBSERVATION_LAYOUTS[observation]])
+        scale = np.array([e.scale for e in LAYOUTS[observation]])
         std = (out * scale).std(axis=0)  # physical units
         quiet = [j for j in range(space.shape[0]) if j not in noisy]
         np.testing.assert_allclose(std[list(noisy)], 0.005, rtol=0.05)
         assert np.all(out[:, quiet] == 0.0), observation
+
+
+def test_outflow_interruptions_counts_restarts_after_any_stop():
+    from pour_env.evaluation import outflow_interruptions
+
+    h = np.array([0.14, 0.14, 0.13, 0.12, 0.12, 0.11, 0.11, 0.11, 0.10, 0.10])  # start, stop, restart, stop, restart
+    assert outflow_interruptions(h) == 2  # the first start is not a restart
+    assert outflow_interruptions(h[:5]) == 0  # a stop that never restarts is the end of pouring
+    assert outflow_interruptions(np.full(6, 0.14)) == 0
+    np.testing.assert_array_equal(outflow_interruptions(np.stack([h, h[::-1]], axis=1)), [2, 0])
+
+
+def test_outflow_interruptions_mean_the_same_in_pour_compare_and_pour_paper(tmp_path):
+    """On the paper's scenario, the paper's ID+PID sampled every 10 ms (as Pour-v0 runs it): pour compare's
+    JSON and pour paper's JSON count the same restarts of outflow, and run_episodes' count is the shared one
+    applied to the poured mass it records."""
+    from pour_env import evaluation
+
+    assert main(["compare", "--controllers", "paper_pid", "--scenarios", "paper", "--out", str(tmp_path / "c")]) == 0
+    cmp = json.loads((tmp_path / "c" / "compare.json").read_text())
+    from_compare = cmp["controllers"]["paper_pid"]["by_scenario"]["paper"]["outflow_interruptions"]["mean"]
+    args = ["paper", "--control-period", "0.01", "--t-end", "15", "--out", str(tmp_path / "p")]
+    assert main(args) == 0
+    from_paper = json.loads((tmp_path / "p" / "paper.json").read_text())["outflow_interruptions"]
+    assert from_compare == from_paper == 7
+    batch = evaluation.run_episodes(
+        IDPIDPolicy(), [evaluation.EVAL_SEED0], scenarios.SUITE["paper"].env_kwargs, record=True
+    )
+    assert batch.metrics["outflow_interruptions"][0] == evaluation.outflow_interruptions(-batch.traj["poured_mass"])[0]

@@ -19,6 +19,7 @@ import pour_env
 from pour_env import control, sim
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.env import PourEnv, decode_observation
+from pour_env.evaluation import outflow_interruptions
 
 ACTION_MODES = ("w3", "pid_gains")
 OBS_MODES = ("measured", "load_cell", "full")
@@ -444,6 +445,7 @@ def test_docstring_has_the_sections():
         "Observation Space",
         "Rewards",
         "Starting State",
+        "Info",
         "Episode End",
         "Arguments",
         "Version History",
@@ -461,9 +463,9 @@ def test_observation_tables_match_the_space(mode):
     assert [int(r["Num"]) for r in rows] == list(range(len(rows)))
     np.testing.assert_array_equal(space.low, np.array([float(r["min"]) for r in rows], dtype=np.float32))
     np.testing.assert_array_equal(space.high, np.array([float(r["max"]) for r in rows], dtype=np.float32))
-    # decode_observation is keyed by the table's names and multiplies by its scales
+    # decode_observation is keyed by the table's keys and multiplies by its scales
     decoded = env.decode_observation(np.ones(len(rows), dtype=np.float32))
-    assert list(decoded) == [r["meaning"] for r in rows]
+    assert list(decoded) == [r["key"] for r in rows]
     np.testing.assert_allclose([float(v) for v in decoded.values()], [float(r["scale"]) for r in rows], rtol=0)
 
 
@@ -561,7 +563,7 @@ def test_observations_are_float32_finite_inside_the_space_and_decode(observation
         x = env.unwrapped.state
         assert obs[2] == np.float32(x[sim.QT])  # q_t: scale 1
         decoded = env.unwrapped.decode_observation(obs)
-        assert decoded["q_t [rad]"] == pytest.approx(x[sim.QT], rel=2**-24, abs=1e-30)
+        assert decoded["q_t"] == pytest.approx(x[sim.QT], rel=2**-24, abs=1e-30)
         phys = _physical_values(env, info, action)
         got = np.array(list(decoded.values()))
         inside = (obs > space.low) & (obs < space.high)  # clipped entries do not decode
@@ -654,8 +656,8 @@ def test_paper_scenario_target():
 @pytest.mark.parametrize("gains", [PAPER_GAINS, OTHER_GAINS], ids=["paper_gains", "other_gains"])
 @pytest.mark.parametrize(
     "randomize, seed",
-    [(None, 0), ("default", 1), ("default", 2), ("default", 3)],
-    ids=["paper", "random1", "random2", "random3"],
+    [(None, 0), ("default", 1), ("default", 2), ("default", 3), ("default", 10)],
+    ids=["paper", "random1", "random2", "random3", "random10_not_yet_pouring"],
 )
 def test_pid_gains_reward_is_the_stepwise_pid_return_in_w3_mode(randomize, seed, gains):
     g_env = gym.make("Pour-v0", action_mode="pid_gains", randomize=randomize)
@@ -667,8 +669,10 @@ def test_pid_gains_reward_is_the_stepwise_pid_return_in_w3_mode(randomize, seed,
     w_env = gym.make("Pour-v0", randomize=randomize)  # TimeLimit 1500 steps = the pid_gains horizon of 15 s
     w_env.reset(seed=seed)
     assert w_env.unwrapped.scenario.values == g_env.unwrapped.scenario.values
-    total, n, w_info, _ = stepwise_pid(w_env, gains)
+    total, n, w_info, states = stepwise_pid(w_env, gains)
     assert n == info["steps"], (n, info["steps"], w_info["status"], info["status"])
+    # the rollout kernel counts outflow interruptions as the evaluation does, from the level per step
+    assert info["outflow_interruptions"] == outflow_interruptions(states[:, sim.HS])
     assert w_info["status"] == info["status"]
     assert total == pytest.approx(r_gains, rel=1e-9), (total, r_gains, abs(total - r_gains))
     assert w_info["poured_mass"] == pytest.approx(info["final_poured_mass"], rel=1e-9)
