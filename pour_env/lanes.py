@@ -33,6 +33,7 @@ from pour_env.sim import (
     Q2,
     QL,
     QT,
+    ROW0,
     Z,
     advance_one,
     control_forces,
@@ -385,7 +386,7 @@ def _advance_range(X, w3, control, K, P, Pc, dt, n_sub, lo, hi, lanes):
 @njit(**KERNEL)
 def advance(X, w3, control, K, P, Pc, dt, n_sub):
     """Advance every env (rows of X) by dt [s] in n_sub RK4 substeps, w3[i] [rad] held."""
-    _advance_range(X, w3, control, K, P, Pc, dt, n_sub, 0, X.shape[0], lanes_new())
+    _advance_range(X, w3, control, K, P, Pc, dt, n_sub, ROW0, X.shape[0], lanes_new())
 
 
 @njit(**INLINED)

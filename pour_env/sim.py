@@ -51,6 +51,9 @@ HOLD_W3, CONTINUOUS_PID, OPEN_LOOP = 0, 1, 2
 HOLD = np.int64(HOLD_W3)
 """HOLD_W3 as the kernels pass it internally: an int64, not a literal, so numba compiles the stepping code
 once for all modes instead of once more for the literal 0."""
+ROW0 = np.int64(0)
+"""Row 0 (or a range's start) as the kernels pass it: an int64, not the literal 0, so a kernel called with it
+compiles the same specialisation as for any other row (a literal argument makes numba compile one more)."""
 
 # The scalar path (one env at a time, here) and the lane path (LANES envs at a time, SIMD: pour_env.lanes)
 # call the same functions in the same order under model.KERNEL's flags (strict IEEE), so they agree bit for

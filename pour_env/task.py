@@ -81,6 +81,7 @@ from pour_env.sim import (
     Q2,
     QL,
     QT,
+    ROW0,
     Z,
     advance_one,
     pid_sample,
@@ -107,9 +108,6 @@ N_TASK = 17
     T_DQL_TOL,
 ) = range(N_TASK)
 
-ROW0 = np.int64(0)
-"""Row 0 as the kernels pass it: an int64, not the literal 0, so a kernel called with it compiles the same
-specialisation as for any other row (a literal argument makes numba compile one more; see sim.HOLD)."""
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Episode status codes returned by :func:`control_step`."""
 N_TERMS = 6
@@ -531,7 +529,7 @@ def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale
         high,
         w3_lo,
         w3_hi,
-        0,
+        ROW0,
         X.shape[0],
         lanes_new(),
     )
