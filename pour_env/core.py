@@ -7,6 +7,8 @@ steps, rolls out pid_gains episodes, and builds ``info`` with the keys of :data:
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -82,11 +84,21 @@ class PourCore:
         """Env i's scenario generator (the scalar env's np_random, or the vector env's i-th)."""
         self.parallel = n >= PARALLEL_MIN_ENVS
         self._obs_args = (config.obs_code, *config.obs_arrays)
+        self._rows: list[tuple | None] = [None] * n
+
+    def __getstate__(self) -> dict:
+        """Pickle and deepcopy without the cached row views (they would come back as copies, not views)."""
+        return {**self.__dict__, "_rows": [None] * self.n}
 
     def rows(self, i: int) -> tuple[np.ndarray, ...]:
-        """Views of env i's rows (X, K, P, Pc, T, E, terms, obs) as 1-row arrays, for the scalar kernels."""
-        r = slice(i, i + 1)
-        return self.X[r], self.K[r], self.P[r], self.Pc[r], self.T[r], self.E[r], self.terms[r], self.obs[r]
+        """Views of env i's rows (X, K, P, Pc, T, E, terms, status, outflowing, obs) as 1-row arrays, for the
+        scalar kernels (made once per env: the arrays are never reallocated)."""
+        views = self._rows[i]
+        if views is None:
+            r = slice(i, i + 1)
+            arrays = (self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.outflowing)
+            views = self._rows[i] = tuple(a[r] for a in (*arrays, self.obs))
+        return views
 
     # Resets ---------------------------------------------------------------------------------
     def reset(self, envs, options: dict | None = None) -> None:
@@ -126,13 +138,11 @@ class PourCore:
         self.outflowing[:] = self.X[:, sim.HS] < h_before
         return self.terms.sum(axis=1), self.status != task.RUNNING
 
-    def step_w3_single(self, i: int, action: float) -> tuple:
-        """Env i's w3 step in one compiled call: task.step_w3_single's tuple (status, reward, poured_mass,
-        h_s, eta, q_l, time, outflowing)."""
-        X, K, P, Pc, T, E, terms, obs = self.rows(i)
-        out = task.step_w3_single(action, X, K, P, Pc, T, E, terms, obs, *self._obs_args, *W3_RANGE)
-        self.status[i], self.outflowing[i] = out[0], out[7]
-        return out
+    def w3_stepper(self, i: int) -> Callable[[float], tuple]:
+        """Env i's w3 step as one compiled call of its action (the scalar env's hot path): returns
+        task.step_w3_single's tuple (status, reward, poured_mass, target_mass, h_s, eta, q_l, time, outflowing,
+        the reward terms)."""
+        return functools.partial(task.step_w3_single, *self.rows(i), *self._obs_args, *W3_RANGE)
 
     def rollout_gains(self, gains: np.ndarray, envs=None) -> np.ndarray:
         """Run each env's (or each of ``envs``') scenario to its end under the sampled PID with gains[j] = (f1, f2,
@@ -223,17 +233,31 @@ class PourCore:
         return [_item(arrays, i) for i in envs]
 
 
-def info_dict(poured, target, h_s, eta, q_l, outflowing, time, status: int, terms) -> dict[str, Any]:
-    """One env's :data:`INFO` entries from Python scalars (the scalar env's fast path; ``terms``: the row)."""
-    return dict(
-        zip(
-            INFO,
-            (
-                poured, target, h_s, eta, q_l, outflowing, time, STATUS_NAMES[status], status == task.SUCCESS,
-                status == task.OVERPOUR, status == task.OUT_OF_DOMAIN, dict(zip(task.TERM_NAMES, terms.tolist())),
-            ),
-        )
-    )  # fmt: skip
+def info_dict(step: tuple) -> dict[str, Any]:
+    """One env's :data:`INFO` entries from :meth:`PourCore.w3_stepper`'s tuple (the scalar env's fast path;
+    the keys are INFO's, which a test holds against every adapter)."""
+    status = step[0]
+    return {
+        "poured_mass": step[2],
+        "target_mass": step[3],
+        "h_s": step[4],
+        "eta": step[5],
+        "q_l": step[6],
+        "outflowing": step[8],
+        "time": step[7],
+        "status": STATUS_NAMES[status],
+        "is_success": status == task.SUCCESS,
+        "overpour": status == task.OVERPOUR,
+        "out_of_domain": status == task.OUT_OF_DOMAIN,
+        "reward_terms": {
+            "mass": step[9],
+            "excess": step[10],
+            "slosh": step[11],
+            "time": step[12],
+            "success": step[13],
+            "failure": step[14],
+        },  # task.TERM_NAMES, spelled out: this dict is built at every scalar step
+    }
 
 
 def _item(arrays: dict, i: int) -> dict[str, Any]:

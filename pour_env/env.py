@@ -217,7 +217,21 @@ class PourEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.config.step_time}
         self.action_space = self.config.action_space
         self.observation_space = self.config.observation_space
+        self._w3 = self.config.action_mode == "w3"
+        self._w3_step = core.w3_stepper(index)
+        self._obs = core.obs[index]
         self._renderer = None
+
+    def __getstate__(self) -> dict:
+        """Pickle and deepcopy without the cached views of the core's rows (they would come back as copies)."""
+        state = dict(self.__dict__)
+        del state["_w3_step"], state["_obs"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._w3_step = self.core.w3_stepper(self.index)
+        self._obs = self.core.obs[self.index]
 
     def __getattr__(self, name: str):
         """The config's fields and derived values (``env.frame_skip``, ``env.step_time``, ...) read through."""
@@ -290,28 +304,26 @@ class PourEnv(gym.Env):
         self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
         if self.render_mode == "human":
             self.render()
-        return self.core.obs[i].copy(), self.core.info_dicts([i])[0]
+        return self._obs.copy(), self.core.info_dicts([i])[0]
 
     def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> scenarios.Scenario:
         """The next episode's scenario (``PourConfig.draw_scenario``)."""
         return self.config.draw_scenario(rng, options)
 
     def step(self, action):
-        if self.scenario is None:
-            raise RuntimeError("call reset() before step()")
         core, i = self.core, self.index
-        if self.config.action_mode == "w3":
-            status, reward, poured, h_s, eta, q_l, time, flowing = core.step_w3_single(i, _check_w3_action(action))
-            info = info_dict(poured, float(core.targets[i]), h_s, eta, q_l, flowing, time, status, core.terms[i])
-            terminated = status != task.RUNNING
-        else:
-            a = _check_action(action, self.action_space.shape)
-            summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
-            info = core.info_dicts([i], summary=True)[0]
-            reward, terminated = float(summary[0, task.S_RETURN]), True
+        if core.scenarios[i] is None:
+            raise RuntimeError("call reset() before step()")
+        if self._w3:
+            step = self._w3_step(_check_w3_action(action))
+            if self.render_mode == "human":
+                self.render()
+            return self._obs.copy(), step[1], step[0] != task.RUNNING, False, info_dict(step)
+        a = _check_action(action, self.action_space.shape)  # pid_gains: one step is the whole episode
+        summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
         if self.render_mode == "human":
             self.render()
-        return core.obs[i].copy(), reward, bool(terminated), False, info
+        return self._obs.copy(), float(summary[0, task.S_RETURN]), True, False, core.info_dicts([i], summary=True)[0]
 
     @property
     def state(self) -> np.ndarray:

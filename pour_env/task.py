@@ -548,22 +548,31 @@ def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mo
 
 
 @njit(cache=True)
-def step_w3_single(action, X, K, P, Pc, TASK, E, terms, obs, mode, scale, low, high, w3_lo, w3_hi):
-    """The scalar env's w3 step in one compiled call: returns (status, reward, poured_mass [kg],
-    h_s [m], eta [rad], q_l [rad], time [s], outflowing)."""
+def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, action):
+    """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
+    returns (status, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad], time [s],
+    outflowing, then the N_TERMS reward terms)."""
     h_before = X[0, HS]
-    status = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi)
+    status[0] = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi)
+    outflowing[0] = X[0, HS] < h_before
     _observe(X, ROW0, K, P, Pc, TASK, E, mode, scale, low, high, obs, ROW0)
-    reward = terms[0, 0] + terms[0, 1] + terms[0, 2] + terms[0, 3] + terms[0, 4] + terms[0, 5]
+    t = terms[0]
     return (
-        status,
-        reward,
+        status[0],
+        t[0] + t[1] + t[2] + t[3] + t[4] + t[5],
         poured_mass(X[0, HS], P[0, I_MP0], P[0, I_HS0]),
+        TASK[0, T_TARGET],
         X[0, HS],
         X[0, QL] - X[0, QT],
         X[0, QL],
         E[0, E_TIME],
-        X[0, HS] < h_before,
+        outflowing[0],
+        t[0],
+        t[1],
+        t[2],
+        t[3],
+        t[4],
+        t[5],
     )
 
 
