@@ -87,6 +87,10 @@ class PourConfig:
         for name in (*_BOUNDED, *_WEIGHTS):
             object.__setattr__(self, name, float(getattr(self, name)))
 
+    def __hash__(self) -> int:
+        return hash(tuple((k, tuple(sorted(v.items())) if isinstance(v, dict) else v) for k, v in vars(self).items()
+                          if k in self.field_names()))  # fmt: skip
+
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
@@ -118,10 +122,6 @@ class PourConfig:
     def layout(self) -> str:
         """The observation layout's name: ``observation`` in w3 mode, "scenario" in pid_gains mode."""
         return self.observation if self.action_mode == "w3" else "scenario"
-
-    @cached_property
-    def obs_entries(self) -> tuple[observations.ObsEntry, ...]:
-        return observations.layout(self.layout)
 
     @cached_property
     def obs_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from pour_env import sim, task
+from pour_env import observations, sim, task
 from pour_env.config import PourConfig
 from pour_env.control import W3_RANGE
 from pour_env.model import I_HS0, I_MP0
@@ -77,8 +77,16 @@ class PourCore:
         self.outflowing = np.zeros(n, dtype=bool)
         self.obs = np.zeros((n,) + config.observation_space.shape, dtype=np.float32)
         self.targets = np.zeros(n)
-        self.summaries: np.ndarray | None = None
-        """The last pid_gains rollout's summary rows (task.S_* columns), or None."""
+        self.summaries = np.zeros((n, task.N_SUMMARY))
+        """The pid_gains rollout summary of each env's current episode (task.S_* columns), valid where
+        ``rolled_out``."""
+        self.rolled_out = np.zeros(n, dtype=bool)
+        self.steps = np.zeros(n, dtype=np.int64)
+        """Agent steps of each env since its reset (the vector envs' time limit counts them)."""
+        self.done = np.zeros(n, dtype=bool)
+        """Whether each env's episode ended at its last step (the vector env's NEXT_STEP autoreset)."""
+        self.seeds: list[int | None] = [None] * n
+        """The seed each env's generator was made from (None: unseeded)."""
         self.scenarios: list[Scenario | None] = [None] * n
         self.rngs: list[np.random.Generator | None] = [None] * n
         """Env i's scenario generator (the scalar env's np_random, or the vector env's i-th)."""
@@ -120,7 +128,10 @@ class PourCore:
             R, src = np.stack([s.reset_row for s in drawn]), np.arange(len(envs), dtype=np.int64)
         for i, s in zip(envs, drawn):
             self.scenarios[i] = s
-        self.targets[envs] = R[src, -1]
+        self.steps[envs] = 0
+        self.done[envs] = False
+        self.rolled_out[envs] = False
+        self.targets[envs] = R[src, task.R_TARGET]
         task.reset_rows(
             envs, src, R, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.outflowing,
             self.obs, *self._obs_args,
@@ -165,12 +176,8 @@ class PourCore:
         self.outflowing[sel] = False
         for i in range(self.n)[sel]:
             task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, *self._obs_args, self.obs[i])
-        if envs is None:
-            self.summaries = summaries
-        else:
-            if self.summaries is None:
-                self.summaries = np.zeros((self.n, task.N_SUMMARY))
-            self.summaries[sel] = summaries
+        self.summaries[sel] = summaries
+        self.rolled_out[sel] = True
         return summaries
 
     # Readings -------------------------------------------------------------------------------
@@ -180,10 +187,10 @@ class PourCore:
 
     def scenario_observations(self) -> np.ndarray:
         """Each env's scenario as pid_gains mode observes it (n x 5, float32)."""
-        cfg = self.config.replace(action_mode="pid_gains")
-        out = np.zeros((self.n,) + cfg.observation_space.shape, dtype=np.float32)
+        arrays = observations.arrays("scenario")
+        out = np.zeros((self.n, len(arrays[0])), dtype=np.float32)
         for i in range(self.n):
-            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, cfg.obs_code, *cfg.obs_arrays, out[i])
+            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, observations.OBS_SCENARIO, *arrays, out[i])
         return out
 
     def info_arrays(self) -> dict[str, Any]:
@@ -206,7 +213,8 @@ class PourCore:
         return dict(zip(INFO, values))
 
     def summary_arrays(self, step_time: float) -> dict[str, Any]:
-        """The :data:`SUMMARY_INFO` entries of the last pid_gains rollout, one array per key."""
+        """The :data:`SUMMARY_INFO` entries of each env's pid_gains rollout, one array per key (valid where
+        ``rolled_out``)."""
         s = self.summaries
         values = (
             s[:, task.S_RETURN].copy(),
@@ -227,10 +235,14 @@ class PourCore:
         """Per-env info dicts (Python types, as :data:`INFO` lists them) of ``envs`` (default: all), with
         the pid_gains summary when ``summary``."""
         arrays = self.info_arrays()
-        if summary:
-            arrays.update(self.summary_arrays(self.config.step_time))
         envs = range(self.n) if envs is None else envs
-        return [_item(arrays, i) for i in envs]
+        infos = [_item(arrays, i) for i in envs]
+        if summary and self.rolled_out.any():
+            summaries = self.summary_arrays(self.config.step_time)
+            for info, i in zip(infos, envs):
+                if self.rolled_out[i]:
+                    info.update(_item(summaries, i))
+        return infos
 
 
 def info_dict(step: tuple) -> dict[str, Any]:

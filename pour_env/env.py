@@ -192,15 +192,15 @@ class PourEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
-    def __init__(self, render_mode: str | None = None, config: PourConfig | None = None, **kwargs: Any):
+    def __init__(self, *args: Any, **kwargs: Any):
+        """The parameters of the Arguments table, positional or by name (``inspect.signature`` lists them):
+        PourConfig's fields, then render_mode and config (whose fields the others override)."""
+        given = _SIGNATURE.bind(self, *args, **kwargs).arguments
+        del given["self"]
+        render_mode, config = given.pop("render_mode", None), given.pop("config", None)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: must be None or one of {self.metadata['render_modes']}")
-        unknown = sorted(set(kwargs) - set(PourConfig.field_names()))
-        if unknown:
-            raise TypeError(
-                f"PourEnv got unexpected keyword argument(s) {unknown}; allowed: {list(PourConfig.field_names())}"
-            )
-        config = PourConfig(**kwargs) if config is None else config.replace(**kwargs)
+        config = PourConfig(**given) if config is None else config.replace(**given)
         self._bind(PourCore(config, 1), 0, render_mode)
 
     @classmethod
@@ -252,15 +252,20 @@ class PourEnv(gym.Env):
     @property
     def np_random(self) -> np.random.Generator:
         """This env's scenario generator (shared with the core, so a vector env's env i draws from it too)."""
-        rngs = self.core.rngs
-        if rngs[self.index] is None:
-            rngs[self.index], self._np_random_seed = seeding.np_random()
-        return rngs[self.index]
+        core, i = self.core, self.index
+        if core.rngs[i] is None:
+            core.rngs[i], core.seeds[i] = seeding.np_random()
+        return core.rngs[i]
 
     @np_random.setter
     def np_random(self, value: np.random.Generator) -> None:
-        self.core.rngs[self.index] = value
-        self._np_random_seed = -1
+        self.core.rngs[self.index], self.core.seeds[self.index] = value, -1
+
+    @property
+    def np_random_seed(self) -> int:
+        """The seed of :attr:`np_random` (-1 if a generator was set directly), as Gymnasium's Env gives it."""
+        self.np_random  # noqa: B018  (makes a seeded generator if there is none)
+        return self.core.seeds[self.index]
 
     # Public maps between normalised actions and physical values -------------------
     @staticmethod
@@ -299,16 +304,12 @@ class PourEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if seed is not None:
-            self.core.rngs[self.index] = self._np_random
+            self.core.rngs[self.index], self.core.seeds[self.index] = self._np_random, self._np_random_seed
         i = self.index
         self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
         if self.render_mode == "human":
             self.render()
         return self._obs.copy(), self.core.info_dicts([i])[0]
-
-    def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> scenarios.Scenario:
-        """The next episode's scenario (``PourConfig.draw_scenario``)."""
-        return self.config.draw_scenario(rng, options)
 
     def step(self, action):
         core, i = self.core, self.index

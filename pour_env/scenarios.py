@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pour_env import sim
+from pour_env import sim, task
 from pour_env.control import tank_angle_for_mass
 from pour_env.params import PAPER, PourParams
 
@@ -145,14 +145,8 @@ def build(values: dict, base: PourParams = PAPER) -> Scenario:
         )
     q_dt = tank_angle_for_mass(v["target_mass"], nominal)
     x0 = sim.initial_state(plant, dq=(0.0, 0.0, v["dq_t0"], v["dq_l0"]))
-    row = np.concatenate(
-        [
-            x0,
-            plant.as_array(),
-            nominal.as_array(),
-            sim.controller_row(nominal, q_dt, (0.0, 0.0, 0.0)),
-            [v["target_mass"]],
-        ]
+    row = task.scenario_row(
+        x0, plant.as_array(), nominal.as_array(), sim.controller_row(nominal, q_dt, (0.0, 0.0, 0.0)), v["target_mass"]
     )
     return Scenario(v, plant, nominal, float(v["target_mass"]), q_dt, x0, row)
 

@@ -578,7 +578,12 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
 
 N_SCENARIO_ROW = N_STATE + 2 * N_PARAMS + N_CTRL + 1
 """A scenario as one row (``Scenario.reset_row``): initial state, plant, nominal model, controller row, target."""
-_R_P, _R_PC, _R_K, _R_TARGET = N_STATE, N_STATE + N_PARAMS, N_STATE + 2 * N_PARAMS, N_STATE + 2 * N_PARAMS + N_CTRL
+_R_P, _R_PC, _R_K, R_TARGET = N_STATE, N_STATE + N_PARAMS, N_STATE + 2 * N_PARAMS, N_STATE + 2 * N_PARAMS + N_CTRL
+
+
+def scenario_row(x0, plant, nominal, controller, target_mass: float) -> np.ndarray:
+    """The reset row of a scenario (layout N_SCENARIO_ROW) from its state, model and controller rows and target [kg]."""
+    return np.concatenate([x0, plant, nominal, controller, [target_mass]])
 
 
 @njit(cache=True)
@@ -594,7 +599,7 @@ def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, ob
             Pc[i, c] = R[r, _R_PC + c]
         for c in range(N_CTRL):
             K[i, c] = R[r, _R_K + c]
-        TASK[i, T_TARGET] = R[r, _R_TARGET]
+        TASK[i, T_TARGET] = R[r, R_TARGET]
         for c in range(N_EPISODE):
             E[i, c] = 0.0
         for c in range(N_TERMS):

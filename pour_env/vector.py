@@ -49,9 +49,6 @@ class PourVectorEnv(VectorEnv):
             raise ValueError(f"max_episode_steps = {max_episode_steps!r}: must be None or an integer >= 1")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode = {render_mode!r}: PourVectorEnv renders only 'rgb_array' (or None)")
-        unknown = sorted(set(kwargs) - set(PourConfig.field_names()))
-        if unknown:
-            raise TypeError(f"PourVectorEnv got unexpected keyword argument(s) {unknown}")
         self.config = PourConfig(**kwargs) if config is None else config.replace(**kwargs)
         self.num_envs = int(num_envs)
         self.max_episode_steps = max_episode_steps
@@ -63,8 +60,6 @@ class PourVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.core = PourCore(self.config, self.num_envs)
         self._seeded = False
-        self._steps = np.zeros(self.num_envs, dtype=np.int64)
-        self._done = np.zeros(self.num_envs, dtype=bool)
         self._mask = np.ones(self.num_envs, dtype=bool)
         self._renderers = None
 
@@ -83,32 +78,49 @@ class PourVectorEnv(VectorEnv):
             if len(seeds) != self.num_envs:
                 raise ValueError(f"reset(seed=...) got {len(seeds)} seeds for {self.num_envs} envs")
         if not self._seeded or seed is not None:
-            self.core.rngs[:] = [seeding.np_random(s)[0] for s in seeds]
+            self.core.rngs[:], self.core.seeds[:] = zip(*(seeding.np_random(s) for s in seeds))
             self._seeded = True
         self._np_random = self.core.rngs[0]
         self.reset_envs(np.arange(self.num_envs), options)
-        self._done[:] = False
         return self.core.obs.copy(), self._infos()
 
     def step(self, actions):
-        done_before = self._done.copy()
-        rewards, terminated, truncated = self.step_raw(actions)
+        core = self.core
+        done_before = core.done.copy()
+        if self.config.action_mode == "pid_gains" and done_before.all():  # every episode ended: restart, no rollout
+            self._check_actions(actions)
+            rewards, terminated, truncated = (np.zeros(self.num_envs), *np.zeros((2, self.num_envs), dtype=bool))
+        else:
+            rewards, terminated, truncated = self.step_raw(actions)
         # NEXT_STEP autoreset: envs that ended on the previous step restart now
         self.reset_envs(np.flatnonzero(done_before))
         rewards[done_before] = 0.0
         terminated[done_before] = False
         truncated[done_before] = False
-        self._done = terminated | truncated
-        return self.core.obs.copy(), rewards, terminated, truncated, self._infos()
+        core.done[:] = terminated | truncated
+        return core.obs.copy(), rewards, terminated, truncated, self._infos()
 
     def reset_envs(self, envs, options: dict | None = None) -> None:
         """Start each env of ``envs`` on its next scenario (drawn from its own generator), in one batched call."""
         self.core.reset(envs, options)
-        self._steps[envs] = 0
 
     def step_raw(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Step every env once, with no autoreset: (rewards, terminated, truncated); observations in
         ``self.core.obs``. The SB3 adapter (pour_env/sb3.py) builds its same-step autoreset on it."""
+        a = self._check_actions(actions)
+        if self.config.action_mode == "w3":
+            rewards, terminated = self.core.step_w3(a[:, 0])
+        else:
+            rewards = self.rollout_gains(PourEnv.action_to_gains(np.clip(a, -1.0, 1.0)))
+            terminated = np.ones(self.num_envs, dtype=bool)
+        self.core.steps += 1
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = ~terminated & (self.core.steps >= self.max_episode_steps)
+        return rewards, terminated, truncated
+
+    def _check_actions(self, actions) -> np.ndarray:
+        """The actions as a float64 array of the action space's shape; ValueError naming what is wrong."""
         if not self._seeded:
             raise RuntimeError("call reset() before step()")
         try:
@@ -120,16 +132,7 @@ class PourVectorEnv(VectorEnv):
         if not np.all(np.isfinite(a)):
             bad = np.flatnonzero(~np.all(np.isfinite(a.reshape(self.num_envs, -1)), axis=1))
             raise ValueError(f"actions of envs {bad.tolist()} contain NaN or inf")
-        if self.config.action_mode == "w3":
-            rewards, terminated = self.core.step_w3(a[:, 0])
-        else:
-            rewards = self.rollout_gains(PourEnv.action_to_gains(np.clip(a, -1.0, 1.0)))
-            terminated = np.ones(self.num_envs, dtype=bool)
-        self._steps += 1
-        truncated = np.zeros(self.num_envs, dtype=bool)
-        if self.max_episode_steps is not None:
-            truncated = ~terminated & (self._steps >= self.max_episode_steps)
-        return rewards, terminated, truncated
+        return a
 
     def rollout_gains(self, gains: np.ndarray) -> np.ndarray:
         """Run each env's current scenario to its end under the sampled PID with gains[i] = (f1, f2, f3);
@@ -141,13 +144,15 @@ class PourVectorEnv(VectorEnv):
         return self.core.scenario_observations()
 
     def _infos(self) -> dict[str, Any]:
-        values = self.core.info_arrays()
-        if self.config.action_mode == "pid_gains" and self.core.summaries is not None:
-            values.update(self.core.summary_arrays(self.config.step_time))
+        core = self.core
         infos: dict[str, Any] = {}
-        for k, v in values.items():
-            infos[k] = {**v, **{"_" + n: self._mask for n in v}} if isinstance(v, dict) else v
-            infos["_" + k] = self._mask
+        groups = [(core.info_arrays(), self._mask)]
+        if core.rolled_out.any():  # pid_gains: the summaries of the episodes that ended in this step
+            groups.append((core.summary_arrays(self.config.step_time), core.rolled_out.copy()))
+        for values, mask in groups:
+            for k, v in values.items():
+                infos[k] = {**v, **{"_" + n: mask for n in v}} if isinstance(v, dict) else v
+                infos["_" + k] = mask
         return infos
 
     def render(self):

@@ -175,3 +175,49 @@ def test_config_is_validated_frozen_and_shared():
     assert PourCore(cfg, 4).T.shape == (4, len(cfg.task_row))
     with pytest.raises(TypeError):
         PourEnv(frame_skipp=5)
+
+
+def test_constructor_takes_the_arguments_table_positionally_and_by_name():
+    assert PourEnv("pid_gains").config == PourEnv(action_mode="pid_gains").config
+    assert PourEnv("w3", "full").config.observation == "full"
+    with pytest.raises(TypeError):
+        PourEnv("w3", action_mode="w3")  # given twice
+
+
+def test_an_env_reset_through_sb3_restarts_its_time_limit_and_keeps_its_seed():
+    sb3 = PourSB3VecEnv(2, max_episode_steps=5)
+    sb3.seed(3)
+    sb3.reset()
+    assert sb3.get_attr("np_random_seed") == [3, 4]
+    zeros = np.zeros((2, 1))
+    for _ in range(3):
+        sb3.step_async(zeros)
+        sb3.step_wait()
+    sb3.env_method("reset", indices=[0])
+    dones = []
+    for _ in range(5):
+        sb3.step_async(zeros)
+        dones.append(sb3.step_wait()[2].tolist())
+    assert dones == [[False, False], [False, True], [False, False], [False, False], [True, False]]
+
+
+def test_pid_gains_vector_infos_hold_only_the_episodes_of_this_step():
+    venv = PourVectorEnv(2, action_mode="pid_gains", randomize="default")
+    _, infos = venv.reset(seed=0)
+    assert set(infos) == set(INFO) | {"_" + k for k in INFO}  # no summary before a rollout
+    a = np.zeros((2, 3))
+    _, r, term, _, infos = venv.step(a)
+    assert term.all() and infos["_steps"].all() and infos["steps"].min() > 1
+    _, r, term, _, infos = venv.step(a)  # the autoreset step: no rollout, no stale summary
+    assert not term.any() and np.all(r == 0.0) and "steps" not in infos
+
+
+def test_every_observation_entry_names_a_known_sensor_or_none():
+    for entries in observations.LAYOUTS.values():
+        assert all(e.sensor is None or e.sensor in observations.SENSORS for e in entries)
+    assert set(observations.NOISY_SENSORS) <= set(observations.SENSORS)
+
+
+def test_config_hashes_by_value():
+    assert hash(PourConfig(randomize="default")) == hash(PourConfig(randomize="default"))
+    assert {PourConfig(frame_skip=5), PourConfig(frame_skip=5)} == {PourConfig(frame_skip=5)}
