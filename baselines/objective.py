@@ -2,7 +2,7 @@
 
 The paper tunes (9) by "an optimization under constraints problem" defined in the
 authors' reference [8], which is not available. This module defines one from the
-design requirements I-III of Section 2.3 (NOTES.md: the project decides). A
+design requirements I-III of the paper's Section 2.3 (the project decides how). A
 candidate is scored by simulating a pouring scenario (default: the paper's
 Section 4, target 0.3655 kg) on one of two models:
 
@@ -189,7 +189,7 @@ def _finish(n_steps, dt, band_abs, m, st):
 @njit(cache=True)
 def _nonlinear_row(X, i, K, P, Pc, dt, n_sub, n_steps, eta_tgt, band, w3_lo, w3_hi, m):
     """Run row i of X under the sampled PID (9) (gains in K[i]) for n_steps control periods of dt [s], as
-    Pour-v0 does (``pour_env.task.pid_step`` without the reward), recording the metrics into m online.
+    Pour-v0's pid_gains rollouts do (``pour_env.task``, without the reward), recording the metrics into m online.
     A row that leaves the model's domain stops there with M_OK = 0."""
     st = np.zeros(6)
     rim = rim_level(X[i, QL] - X[i, QT], P[i, I_RT], P[i, I_HT])[0]

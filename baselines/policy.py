@@ -2,7 +2,7 @@
 
 Pour-v0 (``action_mode="w3"``) always runs the inverse-dynamics law (8); its action is
 the auxiliary input w3. :class:`IDPIDPolicy` supplies w3 as the paper's PID, sampled
-like ``pour_env.task.pid_step`` (docs/MODEL.md, item 9):
+like the env's pid_gains rollouts (``pour_env.task``; docs/MODEL.md, item 9):
 
     w3_k = w3_op + f1 e_k + f2 de_k + f3 z_k,   e = q_dt - q_t,  de = -dq_t,   (f1 P, f2 D, f3 I)
     z_{k+1} = z_k + T e_k                        (after computing w3_k),

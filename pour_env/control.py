@@ -80,7 +80,7 @@ def pid_w3(qt, dqt, z, qdt, w3_op, f1, f2, f3):
 
 
 def operating_point_w3(p: PourParams) -> float:
-    """w3's operating point [rad]: q_t = -eta_c0 (the sign the OCR lost, NOTES.md)."""
+    """w3's operating point [rad]: q_t = -eta_c0 (the sign the paper's scanned text lost; docs/MODEL.md)."""
     return -p.eta_c0
 
 

@@ -33,7 +33,7 @@ INFO = {
     "h_s": (float, "m", "equivalent liquid level"),
     "eta": (float, "rad", "surface angle to the tank bottom, q_l - q_t"),
     "q_l": (float, "rad", "surface tilt (sloshing angle)"),
-    "outflowing": (bool, "-", "liquid poured during the last step"),
+    "outflowing": (bool, "-", "liquid poured during the last step (at reset: eta rising at the rim)"),
     "time": (float, "s", "elapsed episode time"),
     "status": (str, "-", "running, success, overpour or out_of_domain"),
     "is_success": (bool, "-", "the episode ended in success"),

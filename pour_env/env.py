@@ -118,7 +118,7 @@ class PourEnv(gym.Env):
     | h_s | float | m | equivalent liquid level |
     | eta | float | rad | surface angle to the tank bottom, q_l - q_t |
     | q_l | float | rad | surface tilt (sloshing angle) |
-    | outflowing | bool | - | liquid poured during the last step |
+    | outflowing | bool | - | liquid poured during the last step (at reset: eta rising at the rim) |
     | time | float | s | elapsed episode time |
     | status | str | - | running, success, overpour or out_of_domain |
     | is_success | bool | - | the episode ended in success |
@@ -147,7 +147,9 @@ class PourEnv(gym.Env):
     |dq_t| <= rate_tolerance, |q_l| <= q_l_tolerance, |dq_l| <= dq_l_tolerance), on over-pour
     (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
     model's domain (``info["out_of_domain"]``; the state is restored to the last
-    valid one). Truncation only by the TimeLimit (registered: 1500 steps = 15 s).
+    valid one). Truncation: ``gym.make`` adds the registered TimeLimit of 1500 steps (15 s at
+    frame_skip 1; pass ``max_episode_steps`` with another frame_skip), PourVectorEnv truncates at its
+    ``max_episode_steps``, PourSB3VecEnv and the evaluation at ``episode_time``.
     pid_gains episodes always terminate after their one step.
 
     ## Arguments

@@ -202,7 +202,7 @@ class Controller:
 
 
 def outflow_interruptions(h_s, axis: int = 0) -> np.ndarray | int:
-    """How often outflow stopped and restarted, read off the level h_s [m] sampled once per control period
+    """How often outflow stopped and restarted, read off the level h_s [m] sampled once per agent step
     (along ``axis``): outflow is on over a period in which h_s fell; a restart is a period with outflow after
     one without (any stop of at least one period); the first start is not a restart.
 

@@ -51,3 +51,25 @@ def test_no_private_name_is_imported_across_modules():
                 if (rel, module, p) not in ALLOWED_PRIVATE:
                     bad.append(f"{rel}: {module} {p}")
     assert bad == []
+
+
+LIBRARY_ORDER = [
+    "files", "params", "_generated", "_derive", "model", "control", "sim", "lanes", "reference", "observations",
+    "task", "scenarios", "config", "core", "linear", "render", "env", "vector", "sb3", "evaluation", "cli",
+]  # fmt: skip
+"""pour_env's modules in the order of README's Layout table: data flows one way, down this list."""
+
+
+def test_library_modules_import_only_those_before_them():
+    root = pathlib.Path(__file__).resolve().parents[1] / "pour_env"
+    assert sorted(LIBRARY_ORDER) == sorted(p.stem for p in root.glob("*.py") if p.stem != "__init__")
+    for k, name in enumerate(LIBRARY_ORDER):
+        tree = ast.parse((root / f"{name}.py").read_text())
+        used = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("pour_env."):
+                used.add(node.module.split(".")[1])
+            elif isinstance(node, ast.ImportFrom) and node.module == "pour_env":
+                used |= {a.name for a in node.names if a.name in LIBRARY_ORDER}
+        later = used & set(LIBRARY_ORDER[k + 1 :])
+        assert not later, f"pour_env/{name}.py imports {sorted(later)}, which come after it"
