@@ -20,7 +20,7 @@ from gymnasium.vector.utils import batch_space
 
 from pour_env import task
 from pour_env.config import PourConfig
-from pour_env.core import PourCore
+from pour_env.core import INFO, PourCore
 from pour_env.env import PourEnv
 
 
@@ -60,7 +60,10 @@ class PourVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.core = PourCore(self.config, self.num_envs)
         self._seeded = False
-        self._mask = np.ones(self.num_envs, dtype=bool)
+        mask = np.ones(self.num_envs, dtype=bool)  # every env has every INFO entry, at every step
+        self._info_masks = {"_" + k: mask for k in INFO}
+        self._term_masks = {"_" + n: mask for n in task.TERM_NAMES}
+        self._pid = self.config.action_mode == "pid_gains"
         self._renderers = None
 
     @property
@@ -87,16 +90,16 @@ class PourVectorEnv(VectorEnv):
     def step(self, actions):
         core = self.core
         done_before = core.done.copy()
-        if self.config.action_mode == "pid_gains" and done_before.all():  # every episode ended: restart, no rollout
+        if self._pid and done_before.all():  # every episode ended: restart, no rollout
             self._check_actions(actions)
             rewards, terminated, truncated = (np.zeros(self.num_envs), *np.zeros((2, self.num_envs), dtype=bool))
         else:
             rewards, terminated, truncated = self.step_raw(actions)
-        # NEXT_STEP autoreset: envs that ended on the previous step restart now
-        self.reset_envs(np.flatnonzero(done_before))
-        rewards[done_before] = 0.0
-        terminated[done_before] = False
-        truncated[done_before] = False
+        if done_before.any():  # NEXT_STEP autoreset: envs that ended on the previous step restart now
+            self.reset_envs(np.flatnonzero(done_before))
+            rewards[done_before] = 0.0
+            terminated[done_before] = False
+            truncated[done_before] = False
         core.done[:] = terminated | truncated
         return core.obs.copy(), rewards, terminated, truncated, self._infos()
 
@@ -145,12 +148,12 @@ class PourVectorEnv(VectorEnv):
 
     def _infos(self) -> dict[str, Any]:
         core = self.core
-        infos: dict[str, Any] = {}
-        groups = [(core.info_arrays(), self._mask)]
-        if core.rolled_out.any():  # pid_gains: the summaries of the episodes that ended in this step
-            groups.append((core.summary_arrays(self.config.step_time), core.rolled_out.copy()))
-        for values, mask in groups:
-            for k, v in values.items():
+        infos = core.info_arrays()
+        infos.update(self._info_masks)
+        infos["reward_terms"].update(self._term_masks)
+        if self._pid and core.rolled_out.any():  # the summaries of the episodes that ended in this step
+            mask = core.rolled_out.copy()
+            for k, v in core.summary_arrays(self.config.step_time).items():
                 infos[k] = {**v, **{"_" + n: mask for n in v}} if isinstance(v, dict) else v
                 infos["_" + k] = mask
         return infos
