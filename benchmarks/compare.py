@@ -37,18 +37,8 @@ TUNED = files("baselines") / "tuned"
 so found in an installed wheel as in the source tree."""
 PRETRAINED = files("agents") / "pretrained"
 JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
-TABLE_METRICS = (
-    "success",
-    "mass_error_kg",
-    "mass_error_pct",
-    "overpour_kg",
-    "q_l_abs_max",
-    "residual_slosh",
-    "pouring_time_s",
-    "outflow_interruptions",
-    "control_effort",
-    "episode_return",
-)
+TABLE_METRICS = tuple(m for m in evaluation.METRICS if m != "episode_time_s")
+"""The evaluation's metrics in the comparison's tables (every one but the episode length)."""
 
 
 def _pid(name: str, gains, description: str) -> Controller:
