@@ -63,15 +63,16 @@ class PourEnv(gym.Env):
     | 4 | dq2 | dq2 | rad/s | 0.5 | -100 | 100 | joint_rate |
     | 5 | dq_t | dq_t | rad/s | 1 | -50 | 50 | joint_rate |
     | 6 | e_t | e_t = q_dt - q_t | rad | 0.5 | -10 | 10 | joint_angle |
-    | 7 | target_fraction | target_mass / m_p0 | - | 1 | 0 | 1 | - |
+    | 7 | target_fraction | target_mass / nominal m_p0 | - | 1 | 0 | 1 | - |
     | 8 | time_fraction | time / episode_time | - | 1 | 0 | 10 | - |
     | 9 | previous_action | previous action | - | 1 | -1 | 1 | - |
 
-    ``observation="load_cell"`` appends the scale under the receiving vessel:
+    ``observation="load_cell"`` appends the scale under the receiving vessel, in the target's unit (both
+    over the controller's nominal m_p0, so the agent compares like with like when the plant's tank differs):
 
     | Num | key | meaning | unit | scale | min | max | sensor |
     |---|---|---|---|---|---|---|---|
-    | 10 | poured_fraction | poured_mass / m_p0 | - | 1 | 0 | 1 | load_cell |
+    | 10 | poured_fraction | poured_mass / nominal m_p0 | - | 1 | 0 | 1 | load_cell |
 
     ``observation="full"`` appends the liquid's state, what surface sensors on the tank (level probes
     on both walls: level and surface tilt) would measure and the paper's controller does not have:
@@ -185,7 +186,8 @@ class PourEnv(gym.Env):
       ``decode_observation`` is keyed by the observation spec's keys (``"q_t"``, ``"poured_fraction"``, ...),
       the success tolerances are arguments (defaults unchanged), and a pid_gains step's
       ``outflow_interruptions`` no longer counts the first start of outflow when the episode starts with the
-      surface falling back from the rim (as the evaluation counts); no observation, reward or dynamics changed.
+      surface falling back from the rim (as the evaluation counts); the load cell (obs 10) is over the nominal m_p0 like the target (obs 7), not the
+      plant's (they differed when the tank width is off, R_scale != 1); no reward or dynamics changed.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

@@ -47,11 +47,11 @@ _MEASURED = (
     ObsEntry("dq2", "dq2", "rad/s", 0.5, -100.0, 100.0, "joint_rate"),
     ObsEntry("dq_t", "dq_t", "rad/s", 1.0, -50.0, 50.0, "joint_rate"),
     ObsEntry("e_t", "e_t = q_dt - q_t", "rad", 0.5, -10.0, 10.0, "joint_angle"),
-    ObsEntry("target_fraction", "target_mass / m_p0", "-", 1.0, 0.0, 1.0, None),
+    ObsEntry("target_fraction", "target_mass / nominal m_p0", "-", 1.0, 0.0, 1.0, None),
     ObsEntry("time_fraction", "time / episode_time", "-", 1.0, 0.0, 10.0, None),
     ObsEntry("previous_action", "previous action", "-", 1.0, -1.0, 1.0, None),
 )
-_LOAD_CELL = (ObsEntry("poured_fraction", "poured_mass / m_p0", "-", 1.0, 0.0, 1.0, "load_cell"),)
+_LOAD_CELL = (ObsEntry("poured_fraction", "poured_mass / nominal m_p0", "-", 1.0, 0.0, 1.0, "load_cell"),)
 _FULL = (
     ObsEntry("q_l", "q_l", "rad", 0.05, -24.0, 24.0, "liquid_angle"),
     ObsEntry("dq_l", "dq_l", "rad/s", 0.5, -400.0, 400.0, "liquid_rate"),

@@ -422,8 +422,9 @@ def _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t):
 
 
 @njit(**INLINED)
-def _observe_load_cell(X, i, P, scale, low, high, obs, t):
-    _obs_value(obs, t, O_POURED, poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0]) / P[i, I_MP0], scale, low, high)
+def _observe_load_cell(X, i, P, Pc, scale, low, high, obs, t):
+    """The load cell in the target's unit: the plant's poured mass over the nominal m_p0 (as obs O_TARGET)."""
+    _obs_value(obs, t, O_POURED, poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0]) / Pc[i, I_MP0], scale, low, high)
 
 
 @njit(**INLINED)
@@ -441,7 +442,7 @@ def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
         return
     _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t)
     if mode >= OBS_LOAD_CELL:
-        _observe_load_cell(X, i, P, scale, low, high, obs, t)
+        _observe_load_cell(X, i, P, Pc, scale, low, high, obs, t)
     if mode == OBS_FULL:
         _observe_full(X, i, P, scale, low, high, obs, t)
 
@@ -457,7 +458,7 @@ def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
         _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, i)
     if mode >= OBS_LOAD_CELL:
         for i in range(lo, hi):
-            _observe_load_cell(X, i, P, scale, low, high, obs, i)
+            _observe_load_cell(X, i, P, Pc, scale, low, high, obs, i)
     if mode == OBS_FULL:
         for i in range(lo, hi):
             _observe_full(X, i, P, scale, low, high, obs, i)

@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from pour_env import observations
+from pour_env import observations, sim
 from pour_env.config import PourConfig
 from pour_env.core import INFO, SUMMARY_INFO, PourCore
 from pour_env.env import PourEnv
@@ -103,7 +103,7 @@ def test_observation_writers_follow_the_spec_entry_by_entry():
     f32 = lambda v: float(np.float32(v))  # noqa: E731
     assert d["q_t"] == pytest.approx(f32(x[2]), rel=1e-7)
     assert d["dq_l"] == pytest.approx(f32(x[7]), rel=1e-7)
-    assert d["poured_fraction"] == pytest.approx(info["poured_mass"] / s.plant.m_p0, rel=1e-6)
+    assert d["poured_fraction"] == pytest.approx(info["poured_mass"] / s.nominal.m_p0, rel=1e-6)
     assert d["level_fraction"] == pytest.approx(info["h_s"] / s.plant.h_s0, rel=1e-6)
 
 
@@ -221,3 +221,23 @@ def test_every_observation_entry_names_a_known_sensor_or_none():
 def test_config_hashes_by_value():
     assert hash(PourConfig(randomize="default")) == hash(PourConfig(randomize="default"))
     assert {PourConfig(frame_skip=5), PourConfig(frame_skip=5)} == {PourConfig(frame_skip=5)}
+
+
+@pytest.mark.parametrize("R_scale", [0.9, 1.1])
+def test_load_cell_and_target_share_their_unit_when_the_tank_width_is_off(R_scale):
+    env = PourEnv(observation="load_cell", randomize={"R_scale": (R_scale, R_scale)})
+    obs, info = env.reset(seed=0)
+    for _ in range(300):
+        obs, _, term, _, info = env.step(np.array([-0.4], np.float32))
+        if term:
+            break
+    s = env.scenario
+    assert s.plant.m_p0 != pytest.approx(s.nominal.m_p0)  # the plant holds more (or less) liquid than nominal
+    d = env.decode_observation(obs)
+    poured = s.plant.poured_mass(env.state[sim.HS])  # from the state
+    assert info["poured_mass"] == pytest.approx(poured, rel=1e-12)
+    unit = s.nominal.m_p0
+    assert d["poured_fraction"] == pytest.approx(poured / unit, rel=1e-6)
+    assert d["target_fraction"] == pytest.approx(s.target_mass / unit, rel=1e-6)
+    # so their difference is the mass error in one unit
+    assert (d["poured_fraction"] - d["target_fraction"]) * unit == pytest.approx(poured - s.target_mass, abs=1e-6)

@@ -544,7 +544,7 @@ def _physical_values(env, info, action):
         float(np.clip(action, -1, 1)[0]) if action is not None else 0.0,
     ]
     if u.observation_mode != "measured":
-        vals.append(info["poured_mass"] / s.plant.m_p0)
+        vals.append(info["poured_mass"] / s.nominal.m_p0)
     if u.observation_mode == "full":
         vals += [x[sim.QL], x[sim.DQL], x[sim.HS] / s.plant.h_s0]
     return np.array(vals)

@@ -223,7 +223,7 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
         d = env.decode_observation(obs)
         if env.observation_mode != "measured":
             assert math.isclose(
-                d["poured_fraction"], min(max(poured / plant.m_p0, 0.0), 1.0), rel_tol=1e-6, abs_tol=1e-7
+                d["poured_fraction"], min(max(poured / env.scenario.nominal.m_p0, 0.0), 1.0), rel_tol=1e-6, abs_tol=1e-7
             )
         if env.observation_mode == "full":
             assert math.isclose(d["level_fraction"], h / plant.h_s0, rel_tol=1e-6, abs_tol=1e-7)
