@@ -13,8 +13,8 @@ from pour_env.params import PAPER, PourParams
 
 __version__ = "0.2.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
 ENV_ID = "Pour-v0"
-MAX_EPISODE_STEPS = 1500
-"""15 s at the default 10 ms control period."""
+"""Registered without a TimeLimit: every entry point truncates at the config's ``episode_time`` (one rule,
+whatever the frame_skip)."""
 
 GAINS_ENV_ID = "PourGains-v0"
 """Pour-v0 with action_mode="pid_gains" (one decision per episode), for configs keyed by env id."""
@@ -24,7 +24,6 @@ if ENV_ID not in registry:
         id=ENV_ID,
         entry_point="pour_env.env:PourEnv",
         vector_entry_point="pour_env.vector:PourVectorEnv",
-        max_episode_steps=MAX_EPISODE_STEPS,
     )
 if GAINS_ENV_ID not in registry:
     register(

@@ -148,9 +148,10 @@ class PourEnv(gym.Env):
     |dq_t| <= rate_tolerance, |q_l| <= q_l_tolerance, |dq_l| <= dq_l_tolerance), on over-pour
     (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
     model's domain (``info["out_of_domain"]``; the state is restored to the last
-    valid one). Truncation: ``gym.make`` adds the registered TimeLimit of 1500 steps (15 s at
-    frame_skip 1; pass ``max_episode_steps`` with another frame_skip), PourVectorEnv truncates at its
-    ``max_episode_steps``, PourSB3VecEnv and the evaluation at ``episode_time``.
+    valid one). Truncated after ``episode_time`` (``episode_steps`` = episode_time / step_time agent
+    steps) by every entry point: the env itself (Pour-v0 is registered without a TimeLimit; a
+    ``max_episode_steps`` given to ``gym.make`` adds one), PourVectorEnv and PourSB3VecEnv (unless given
+    another ``max_episode_steps``) and the evaluation.
     pid_gains episodes always terminate after their one step.
 
     ## Arguments
@@ -187,7 +188,9 @@ class PourEnv(gym.Env):
       the success tolerances are arguments (defaults unchanged), and a pid_gains step's
       ``outflow_interruptions`` no longer counts the first start of outflow when the episode starts with the
       surface falling back from the rim (as the evaluation counts); the load cell (obs 10) is over the nominal m_p0 like the target (obs 7), not the
-      plant's (they differed when the tank width is off, R_scale != 1); no reward or dynamics changed.
+      plant's (they differed when the tank width is off, R_scale != 1), and every entry point truncates at
+      ``episode_time`` (Pour-v0 is registered without its 1500-step TimeLimit, which gave 75 s at frame_skip 5);
+      no reward or dynamics changed.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
@@ -222,6 +225,7 @@ class PourEnv(gym.Env):
         self.action_space = self.config.action_space
         self.observation_space = self.config.observation_space
         self._w3 = self.config.action_mode == "w3"
+        self._episode_steps = self.config.episode_steps
         self._w3_step = core.w3_stepper(index)
         self._obs = core.obs[index]
         self._renderer = None
@@ -321,9 +325,13 @@ class PourEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._w3:
             step = self._w3_step(_check_w3_action(action))
+            steps = core.steps
+            steps[i] += 1
+            terminated = step[0] != task.RUNNING
+            truncated = not terminated and int(steps[i]) >= self._episode_steps
             if self.render_mode == "human":
                 self.render()
-            return self._obs.copy(), step[1], step[0] != task.RUNNING, False, info_dict(step)
+            return self._obs.copy(), step[1], terminated, truncated, info_dict(step)
         a = _check_action(action, self.action_space.shape)  # pid_gains: one step is the whole episode
         summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
         if self.render_mode == "human":

@@ -92,7 +92,7 @@ def run_episodes(
     n = len(seeds)
     venv = PourVectorEnv(n, config=config.replace(action_mode="w3"))
     cfg = venv.config
-    venv.max_episode_steps = max_episode_steps = cfg.episode_steps
+    max_episode_steps = venv.max_episode_steps
     obs, _ = venv.reset(seed=seeds)
     if options is not None:
         for i, opt in enumerate(options):

@@ -27,10 +27,9 @@ class PourSB3VecEnv(VecEnv):
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, config: PourConfig | None = None,
                  **kwargs: Any):  # fmt: skip
         """``max_episode_steps=None`` truncates after the env's ``episode_time`` (15 s by default),
-        whatever the frame_skip."""
-        self.venv = PourVectorEnv(num_envs, config=config, **kwargs)
+        whatever the frame_skip, as every entry point does."""
+        self.venv = PourVectorEnv(num_envs, max_episode_steps, config=config, **kwargs)
         self.config = self.venv.config
-        self.venv.max_episode_steps = self.config.episode_steps if max_episode_steps is None else max_episode_steps
         self.env_kwargs = dict(kwargs)
         self._views: list[PourEnv] | None = None
         super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)

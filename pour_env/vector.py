@@ -51,7 +51,8 @@ class PourVectorEnv(VectorEnv):
             raise ValueError(f"render_mode = {render_mode!r}: PourVectorEnv renders only 'rgb_array' (or None)")
         self.config = PourConfig(**kwargs) if config is None else config.replace(**kwargs)
         self.num_envs = int(num_envs)
-        self.max_episode_steps = max_episode_steps
+        self.max_episode_steps = self.config.episode_steps if max_episode_steps is None else max_episode_steps
+        """Agent steps after which an env is truncated: the config's ``episode_steps`` unless given."""
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.config.step_time}
         self.single_action_space = self.config.action_space

@@ -241,3 +241,33 @@ def test_load_cell_and_target_share_their_unit_when_the_tank_width_is_off(R_scal
     assert d["target_fraction"] == pytest.approx(s.target_mass / unit, rel=1e-6)
     # so their difference is the mass error in one unit
     assert (d["poured_fraction"] - d["target_fraction"]) * unit == pytest.approx(poured - s.target_mass, abs=1e-6)
+
+
+@pytest.mark.parametrize("frame_skip, episode_time", [(1, 5.0), (1, 15.0), (5, 5.0), (5, 15.0)])
+def test_one_truncation_rule_for_every_entry_point(frame_skip, episode_time):
+    """gym.make, gym.make_vec and PourSB3VecEnv truncate after episode_time / step_time agent steps."""
+    import gymnasium as gym
+
+    kw = {"frame_skip": frame_skip, "episode_time": episode_time}
+    expected = round(episode_time / (0.01 * frame_skip))
+    hold = np.array([1.0], np.float32)  # w3 = 0.1 rad, tilted back: the pour stops, nothing terminates
+    env = gym.make("Pour-v0", **kw)
+    env.reset(seed=0)
+    n, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(hold)
+        n += 1
+        assert not terminated
+    assert n == expected
+    venv = gym.make_vec("Pour-v0", num_envs=2, **kw)
+    venv.reset(seed=0)
+    for k in range(1, expected + 1):
+        _, _, terminated, truncated, _ = venv.step(np.tile(hold, (2, 1)))
+        assert not terminated.any() and truncated.all() == (k == expected)
+    sb3 = PourSB3VecEnv(2, **kw)
+    sb3.reset()
+    for k in range(1, expected + 1):
+        sb3.step_async(np.tile(hold, (2, 1)))
+        _, _, dones, infos = sb3.step_wait()
+        assert dones.all() == (k == expected)
+    assert all(i["TimeLimit.truncated"] for i in infos)

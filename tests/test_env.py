@@ -134,8 +134,8 @@ def test_make_after_import_and_spec():
     assert isinstance(env.unwrapped, PourEnv)
     assert env.spec.id == pour_env.ENV_ID == "Pour-v0"
     assert env.spec.entry_point == "pour_env.env:PourEnv"
-    assert env.spec.max_episode_steps == 1500
-    assert any(isinstance(w, gym.wrappers.TimeLimit) for w in _wrappers(env))
+    assert env.spec.max_episode_steps is None  # the env truncates itself at episode_time
+    assert not any(isinstance(w, gym.wrappers.TimeLimit) for w in _wrappers(env))
     env.close()
 
 
@@ -156,7 +156,7 @@ def test_make_with_module_prefix_in_fresh_process(run_python):
     )
     res = run_python("-c", code, timeout=120)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.split() == ["PourEnv", "1500", "(10,)", "float32"]
+    assert res.stdout.split() == ["PourEnv", "None", "(10,)", "float32"]
 
 
 def test_truncation_at_1500_steps():
@@ -173,13 +173,13 @@ def test_truncation_at_1500_steps():
     env.close()
 
 
-def test_env_itself_never_truncates():
+def test_env_truncates_itself_at_episode_time():
     env = PourEnv()
     env.reset(seed=0)
     a = np.array([PourEnv.w3_to_action(operating_point(env))])
-    for _ in range(1600):
+    for k in range(1, 1501):
         _, _, term, trunc, _ = env.step(a)
-        assert not trunc and not term
+        assert not term and trunc is (k == 1500)  # 15 s of 10 ms steps
 
 
 # 2. Checkers ----------------------------------------------------------------------------
@@ -666,7 +666,7 @@ def test_pid_gains_reward_is_the_stepwise_pid_return_in_w3_mode(randomize, seed,
     assert term
     np.testing.assert_allclose(info["gains"], gains, rtol=1e-15, atol=1e-15)
 
-    w_env = gym.make("Pour-v0", randomize=randomize)  # TimeLimit 1500 steps = the pid_gains horizon of 15 s
+    w_env = gym.make("Pour-v0", randomize=randomize)  # truncated after 1500 steps = the pid_gains horizon of 15 s
     w_env.reset(seed=seed)
     assert w_env.unwrapped.scenario.values == g_env.unwrapped.scenario.values
     total, n, w_info, states = stepwise_pid(w_env, gains)

@@ -206,7 +206,7 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
         assert_obs_ok(env.observation_space, obs, where)
         assert isinstance(reward, float) and math.isfinite(reward), f"{where}: reward {reward!r}"
         assert_finite_info(info, where)
-        assert truncated is False and isinstance(terminated, bool)
+        assert isinstance(terminated, bool) and truncated is (not terminated and k + 1 >= env.episode_steps)
         assert terminated == (info["status"] != "running"), f"{where}: {info['status']} terminated={terminated}"
         assert sum(bool(info[f]) for f in STATUS_FLAGS) <= 1
         assert info["is_success"] == (info["status"] == "success")
@@ -439,8 +439,8 @@ def test_vector_env_invariants(case):
                 assert 0.0 <= h <= h_prev[i], f"{where} env {i}: h_s went {h_prev[i]!r} -> {h!r}"
                 assert poured >= poured_prev[i]
                 assert_terms(t, float(rewards[i]), status, w, f"{where} env {i}")
-                limit = case["max_episode_steps"]
-                assert truncated[i] == (limit is not None and not terminated[i] and steps[i] >= limit)
+                limit = venv.max_episode_steps  # the case's, or the config's episode_steps when None
+                assert truncated[i] == (not terminated[i] and steps[i] >= limit)
             else:
                 assert terminated[i] and 0.0 <= h <= plant.h_s0
                 assert_terms(
