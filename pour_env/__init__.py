@@ -25,12 +25,22 @@ if ENV_ID not in registry:
         entry_point="pour_env.env:PourEnv",
         vector_entry_point="pour_env.vector:PourVectorEnv",
     )
-if GAINS_ENV_ID not in registry:
-    register(
-        id=GAINS_ENV_ID,
-        entry_point="pour_env.env:PourEnv",
-        vector_entry_point="pour_env.vector:PourVectorEnv",
-        kwargs={"action_mode": "pid_gains"},
-    )
+VARIANTS = {
+    GAINS_ENV_ID: {"action_mode": "pid_gains"},
+    "PourRandom-v0": {"randomize": "default", "frame_skip": 5},
+    "PourRandomFull-v0": {"randomize": "default", "frame_skip": 5, "observation": "full"},
+}
+"""The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the pid_gains task,
+the agents' training distribution (default randomisation, 50 ms agent steps) with the joints measured, and
+the same with the liquid observed. Keyword arguments of ``gym.make`` override them."""
 
-__all__ = ["ENV_ID", "GAINS_ENV_ID", "PAPER", "PourParams", "__version__"]
+for _id, _kwargs in VARIANTS.items():
+    if _id not in registry:
+        register(
+            id=_id,
+            entry_point="pour_env.env:PourEnv",
+            vector_entry_point="pour_env.vector:PourVectorEnv",
+            kwargs=_kwargs,
+        )
+
+__all__ = ["ENV_ID", "GAINS_ENV_ID", "VARIANTS", "PAPER", "PourParams", "__version__"]

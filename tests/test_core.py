@@ -271,3 +271,21 @@ def test_one_truncation_rule_for_every_entry_point(frame_skip, episode_time):
         _, _, dones, infos = sb3.step_wait()
         assert dones.all() == (k == expected)
     assert all(i["TimeLimit.truncated"] for i in infos)
+
+
+@pytest.mark.parametrize("env_id", ["Pour-v0", "PourGains-v0", "PourRandom-v0", "PourRandomFull-v0"])
+def test_registered_variants_carry_their_kwargs_and_pass_both_checkers(env_id):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    import pour_env
+
+    env = gym.make(env_id)
+    expected = PourConfig(**pour_env.VARIANTS.get(env_id, {}))
+    assert env.unwrapped.config == expected
+    gym_check_env(env.unwrapped)
+    sb3_check_env(gym.make(env_id).unwrapped)
+    venv = gym.make_vec(env_id, num_envs=2)
+    assert venv.config == expected
+    assert gym.make(env_id, frame_skip=2).unwrapped.config.frame_skip == 2  # make's kwargs override
