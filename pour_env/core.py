@@ -196,40 +196,38 @@ class PourCore:
     def info_arrays(self) -> dict[str, Any]:
         """The :data:`INFO` entries of every env as arrays (``reward_terms``: a dict of arrays)."""
         X, status = self.X, self.status
-        values = (
-            self.poured(),
-            self.targets.copy(),
-            X[:, sim.HS].copy(),
-            X[:, sim.QL] - X[:, sim.QT],
-            X[:, sim.QL].copy(),
-            self.outflowing.copy(),
-            self.E[:, task.E_TIME].copy(),
-            _STATUS_ARRAY[status],
-            status == task.SUCCESS,
-            status == task.OVERPOUR,
-            status == task.OUT_OF_DOMAIN,
-            {name: self.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
-        )
-        return dict(zip(INFO, values))
+        return {
+            "poured_mass": self.poured(),
+            "target_mass": self.targets.copy(),
+            "h_s": X[:, sim.HS].copy(),
+            "eta": X[:, sim.QL] - X[:, sim.QT],
+            "q_l": X[:, sim.QL].copy(),
+            "outflowing": self.outflowing.copy(),
+            "time": self.E[:, task.E_TIME].copy(),
+            "status": _STATUS_ARRAY[status],
+            "is_success": status == task.SUCCESS,
+            "overpour": status == task.OVERPOUR,
+            "out_of_domain": status == task.OUT_OF_DOMAIN,
+            "reward_terms": {name: self.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
+        }
 
     def summary_arrays(self, step_time: float) -> dict[str, Any]:
         """The :data:`SUMMARY_INFO` entries of each env's pid_gains rollout, one array per key (valid where
         ``rolled_out``)."""
         s = self.summaries
-        values = (
-            s[:, task.S_RETURN].copy(),
-            s[:, task.S_STEPS].astype(np.int64),
-            s[:, task.S_STEPS] * step_time,
-            s[:, task.S_POURED].copy(),
-            s[:, task.S_QL_MAX].copy(),
-            s[:, task.S_EFFORT].copy(),
-            s[:, task.S_INTERRUPTIONS].astype(np.int64),
-            s[:, task.S_ETA_DOT_MIN].copy(),
-            s[:, task.S_STATUS] == task.SUCCESS,
-            {name: s[:, task.S_TERMS + k].copy() for k, name in enumerate(task.TERM_NAMES)},
-            self.K[:, sim.K_F1 : sim.K_F3 + 1].copy(),
-        )
-        return dict(zip(SUMMARY_INFO, values))
+        return {
+            "episode_return": s[:, task.S_RETURN].copy(),
+            "steps": s[:, task.S_STEPS].astype(np.int64),
+            "episode_time": s[:, task.S_STEPS] * step_time,
+            "final_poured_mass": s[:, task.S_POURED].copy(),
+            "q_l_abs_max": s[:, task.S_QL_MAX].copy(),
+            "control_effort": s[:, task.S_EFFORT].copy(),
+            "outflow_interruptions": s[:, task.S_INTERRUPTIONS].astype(np.int64),
+            "eta_dot_min": s[:, task.S_ETA_DOT_MIN].copy(),
+            "success": s[:, task.S_STATUS] == task.SUCCESS,
+            "episode_reward_terms": {name: s[:, task.S_TERMS + k].copy() for k, name in enumerate(task.TERM_NAMES)},
+            "gains": self.K[:, sim.K_F1 : sim.K_F3 + 1].copy(),
+        }
 
     def info_dicts(self, envs=None, summary: bool = False) -> list[dict[str, Any]]:
         """Per-env info dicts (Python types, as :data:`INFO` lists them) of ``envs`` (default: all), with
