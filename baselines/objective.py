@@ -84,7 +84,7 @@ from pour_env import linear, scenarios, sim, task
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.model import I_HT, I_RT
 from pour_env.params import rim_level
-from pour_env.sim import DQL, DQT, HOLD_W3, HS, QL, QT, Z, advance_one, pid_sample
+from pour_env.sim import DQL, DQT, HOLD_W3, HS, QL, QT, Z, advance_one, pid_integrate, pid_sample
 
 MODELS = ("linear", "nonlinear")
 LINEAR_STARTS = ("rest", "scenario")
@@ -199,7 +199,7 @@ def _nonlinear_row(X, i, K, P, Pc, dt, n_sub, n_steps, eta_tgt, band, w3_lo, w3_
         h = X[i, HS]
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         advance_one(X, i, w3, HOLD_W3, K, P, Pc, dt, n_sub)
-        X[i, Z] += dt * e
+        pid_integrate(X, i, e, dt)
         if not task.in_domain(X, i, P[i]):
             m[M_OK] = 0.0
             st[3] = n_steps

@@ -350,6 +350,13 @@ def pid_sample(X, i, K, w3_lo, w3_hi):
     return min(max(w3, w3_lo), w3_hi), K[i, K_QDT] - X[i, QT]
 
 
+@njit(**INLINED)
+def pid_integrate(X, i, e, period):
+    """The sampled PID's integrator after its sample e [rad] is held for ``period`` [s]: z += period e
+    (forward Euler, docs/MODEL.md item 9)."""
+    X[i, Z] += period * e
+
+
 @njit(cache=True)
 def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
     """One control period dt [s] of the sampled PID: w3 from the state at the sample, held; then the
@@ -357,7 +364,7 @@ def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
     for i in range(X.shape[0]):
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         advance_one(X, i, w3, HOLD, K, P, Pc, dt, n_sub)
-        X[i, Z] += dt * e
+        pid_integrate(X, i, e, dt)
 
 
 @dataclass

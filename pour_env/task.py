@@ -82,8 +82,8 @@ from pour_env.sim import (
     QL,
     QT,
     ROW0,
-    Z,
     advance_one,
+    pid_integrate,
     pid_sample,
 )
 
@@ -297,7 +297,7 @@ def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k):
         for _ in range(int(TASK[i, T_REPEAT])):
             advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
         score = _score(X, i, before, P, TASK)
-        X[i, Z] += TASK[i, T_DT] * TASK[i, T_REPEAT] * e
+        pid_integrate(X, i, e, TASK[i, T_DT] * TASK[i, T_REPEAT])
         status = _track_step(X, i, h, score, tr, k, out)
         if status != RUNNING:
             break
@@ -337,7 +337,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
             before = _state_row(X, i)
             lanes_store(Wp, p % LANES, X, i)
             score = _score(X, i, before, P, TASK)
-            X[i, Z] += TASK[i, T_DT] * TASK[i, T_REPEAT] * e[p]
+            pid_integrate(X, i, e[p], TASK[i, T_DT] * TASK[i, T_REPEAT])
             status = _track_step(X, i, h[p], score, tr, i - lo, out)
             if status == RUNNING:
                 p += 1
