@@ -165,7 +165,7 @@ class PourEnv(gym.Env):
     | control_period | float | 0.01 | control period [s]; the PID is stable when sampled only below ~0.025 s |
     | n_substeps | int | 1 | RK4 steps per control period (1: 10 ms steps, within 1e-5 rad of the reference solver) |
     | frame_skip | int | 1 | control periods per agent step (action repeat) |
-    | episode_time | float | 15.0 | horizon of a pid_gains episode and the time scale of obs 8 [s] |
+    | episode_time | float | 15.0 | the time limit of every entry point, the horizon of a pid_gains episode and the time scale of obs 8 [s] |
     | mass_tolerance | float | 0.005 | success band and over-pour limit [kg] |
     | flow_tolerance | float | 0.001 | success: outflow over the last step at most this [kg/s] |
     | rate_tolerance | float | 0.02 | success: abs(dq_t) at most this [rad/s] |
