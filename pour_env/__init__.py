@@ -13,24 +13,21 @@ from pour_env.params import PAPER, PourParams
 
 __version__ = "0.2.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
 ENV_ID = "Pour-v0"
-"""Registered without a TimeLimit: every entry point truncates at the config's ``episode_time`` (one rule,
-whatever the frame_skip)."""
+"""Registered, as every id here, without a TimeLimit: the env truncates itself at its ``episode_time`` whatever
+the frame_skip, which a registered step count would contradict as soon as ``gym.make`` changes the timing
+(``gym.make(id, max_episode_steps=N)`` still adds one, for wrappers that read the spec; it can only shorten)."""
 
 GAINS_ENV_ID = "PourGains-v0"
 """Pour-v0 with action_mode="pid_gains" (one decision per episode), for configs keyed by env id."""
 
-if ENV_ID not in registry:
-    register(
-        id=ENV_ID,
-        entry_point="pour_env.env:PourEnv",
-        vector_entry_point="pour_env.vector:PourVectorEnv",
-    )
 VARIANTS = {
+    ENV_ID: {},
     GAINS_ENV_ID: {"action_mode": "pid_gains"},
     "PourRandom-v0": {"randomize": "default", "frame_skip": 5},
     "PourRandomFull-v0": {"randomize": "default", "frame_skip": 5, "observation": "full"},
 }
-"""The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the pid_gains task,
+"""The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the paper's task, the
+pid_gains task,
 the agents' training distribution (default randomisation, 50 ms agent steps) with the joints measured, and
 the same with the liquid observed. Keyword arguments of ``gym.make`` override them."""
 
@@ -43,4 +40,11 @@ for _id, _kwargs in VARIANTS.items():
             kwargs=_kwargs,
         )
 
-__all__ = ["ENV_ID", "GAINS_ENV_ID", "VARIANTS", "PAPER", "PourParams", "__version__"]
+__all__ = [
+    "ENV_ID",
+    "GAINS_ENV_ID",
+    "VARIANTS",
+    "PAPER",
+    "PourParams",
+    "__version__",
+]

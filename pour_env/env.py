@@ -149,9 +149,9 @@ class PourEnv(gym.Env):
     (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
     model's domain (``info["out_of_domain"]``; the state is restored to the last
     valid one). Truncated after ``episode_time`` (``episode_steps`` = episode_time / step_time agent
-    steps) by every entry point: the env itself (Pour-v0 is registered without a TimeLimit; a
-    ``max_episode_steps`` given to ``gym.make`` adds one), PourVectorEnv and PourSB3VecEnv (unless given
-    another ``max_episode_steps``) and the evaluation.
+    steps) by every entry point: the env itself (registered without a TimeLimit; a ``max_episode_steps``
+    given to ``gym.make``, the vector envs or the SB3 adapter can only end an episode earlier) and the
+    evaluation.
     pid_gains episodes always terminate after their one step.
 
     ## Arguments
@@ -189,7 +189,8 @@ class PourEnv(gym.Env):
       ``outflow_interruptions`` no longer counts the first start of outflow when the episode starts with the
       surface falling back from the rim (as the evaluation counts); the load cell (obs 10) is over the nominal m_p0 like the target (obs 7), not the
       plant's (they differed when the tank width is off, R_scale != 1), and every entry point truncates at
-      ``episode_time`` (Pour-v0 is registered without its 1500-step TimeLimit, which gave 75 s at frame_skip 5);
+      ``episode_time`` (Pour-v0 is registered without its 1500-step TimeLimit, which gave 75 s at frame_skip 5;
+      ``pour_env.MAX_EPISODE_STEPS`` is gone; a ``max_episode_steps`` can only shorten an episode);
       no reward or dynamics changed.
 
     ## References

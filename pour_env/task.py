@@ -113,7 +113,7 @@ RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 N_TERMS = 6
 R_MASS, R_EXCESS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE = range(N_TERMS)
 TERM_NAMES = ("mass", "excess", "slosh", "time", "success", "failure")
-assert N_TERMS == 6, "update _score, _put_terms, control_step, _track_step and step_w3_single"
+assert N_TERMS == 6, "update _score, _put_terms, control_step, _track_step, step_w3_single and core.info_dict"
 
 H_MIN_FRACTION = 0.02
 """The model's domain ends when less than this fraction of the initial level is left."""

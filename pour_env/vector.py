@@ -51,8 +51,10 @@ class PourVectorEnv(VectorEnv):
             raise ValueError(f"render_mode = {render_mode!r}: PourVectorEnv renders only 'rgb_array' (or None)")
         self.config = PourConfig(**kwargs) if config is None else config.replace(**kwargs)
         self.num_envs = int(num_envs)
-        self.max_episode_steps = self.config.episode_steps if max_episode_steps is None else max_episode_steps
-        """Agent steps after which an env is truncated: the config's ``episode_steps`` unless given."""
+        limit = self.config.episode_steps
+        self.max_episode_steps = limit if max_episode_steps is None else min(int(max_episode_steps), limit)
+        """Agent steps after which an env is truncated: the config's ``episode_steps``, or fewer if given (as
+        gym.make's TimeLimit over the env's own limit: a larger value never lengthens an episode)."""
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.config.step_time}
         self.single_action_space = self.config.action_space

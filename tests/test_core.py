@@ -289,3 +289,23 @@ def test_registered_variants_carry_their_kwargs_and_pass_both_checkers(env_id):
     venv = gym.make_vec(env_id, num_envs=2)
     assert venv.config == expected
     assert gym.make(env_id, frame_skip=2).unwrapped.config.frame_skip == 2  # make's kwargs override
+
+
+def test_a_longer_limit_never_lengthens_and_a_registered_id_follows_its_timing():
+    import gymnasium as gym
+
+    env = gym.make("PourRandom-v0", frame_skip=1)  # 15 s at 10 ms: no registered step count to contradict it
+    env.reset(seed=0)
+    assert next(k for k in range(1, 2000) if env.step(np.array([1.0], np.float32))[3]) == 1500
+    kw = {"frame_skip": 5, "episode_time": 1.0, "max_episode_steps": 40}  # the env's own limit: 20 steps
+    hold = np.array([1.0], np.float32)
+    env = gym.make("Pour-v0", **kw)
+    env.reset(seed=0)
+    lengths = [next(k for k in range(1, 100) if env.step(hold)[3])]
+    for venv in (gym.make_vec("Pour-v0", num_envs=2, **kw), PourVectorEnv(2, **kw)):
+        venv.reset(seed=0)
+        lengths.append(next(k for k in range(1, 100) if venv.step(np.tile(hold, (2, 1)))[3].all()))
+    sb3 = PourSB3VecEnv(2, **kw)
+    sb3.reset()
+    lengths.append(next(k for k in range(1, 100) if sb3.step(np.tile(hold, (2, 1)))[2].all()))
+    assert lengths == [20, 20, 20, 20]

@@ -26,7 +26,7 @@ Pour-v0:
     frame_skip: 5
     observation: full
     w_slosh: 20.0
-    max_episode_steps: 300  # 15 s at 5 x 10 ms (a gym.make argument; rl-zoo3 passes env_kwargs to gym.make)
+    max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)
 
 PourGains-v0:
   n_envs: 16

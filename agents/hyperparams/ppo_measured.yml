@@ -21,4 +21,4 @@ Pour-v0:
     action_mode: w3
     randomize: default
     frame_skip: 5
-    max_episode_steps: 300  # 15 s at 5 x 10 ms (a gym.make argument; rl-zoo3 passes env_kwargs to gym.make)
+    max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)
