@@ -27,9 +27,8 @@ VARIANTS = {
     "PourRandomFull-v0": {"randomize": "default", "frame_skip": 5, "observation": "full"},
 }
 """The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the paper's task, the
-pid_gains task,
-the agents' training distribution (default randomisation, 50 ms agent steps) with the joints measured, and
-the same with the liquid observed. Keyword arguments of ``gym.make`` override them."""
+pid_gains task, the agents' training distribution (default randomisation, 50 ms agent steps) with the joints
+measured, and the same with the liquid observed. Keyword arguments of ``gym.make`` override them."""
 
 for _id, _kwargs in VARIANTS.items():
     if _id not in registry:
