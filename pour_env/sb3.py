@@ -30,7 +30,6 @@ class PourSB3VecEnv(VecEnv):
         whatever the frame_skip, as every entry point does."""
         self.venv = PourVectorEnv(num_envs, max_episode_steps, config=config, **kwargs)
         self.config = self.venv.config
-        self.env_kwargs = dict(kwargs)
         self._views: list[PourEnv] | None = None
         super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions = None
