@@ -11,7 +11,7 @@ from gymnasium.envs.registration import register, registry
 
 from pour_env.params import PAPER, PourParams
 
-__version__ = "0.2.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
+__version__ = "0.3.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
 ENV_ID = "Pour-v0"
 """Registered, as every id here, without a TimeLimit: the env truncates itself at its ``episode_time`` whatever
 the frame_skip, which a registered step count would contradict as soon as ``gym.make`` changes the timing
@@ -25,10 +25,18 @@ VARIANTS = {
     GAINS_ENV_ID: {"action_mode": "pid_gains"},
     "PourRandom-v0": {"randomize": "default", "frame_skip": 5},
     "PourRandomFull-v0": {"randomize": "default", "frame_skip": 5, "observation": "full"},
+    "PourHard-v0": {
+        "randomize": "hard",
+        "frame_skip": 5,
+        "observation": "load_cell",
+        "sensor_noise": "robot",
+        "sensor_delay": "robot",
+    },
 }
 """The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the paper's task, the
 pid_gains task, the agents' training distribution (default randomisation, 50 ms agent steps) with the joints
-measured, and the same with the liquid observed. Keyword arguments of ``gym.make`` override them."""
+measured, the same with the liquid observed, and the hard level (the tank width +-10 % too, seen through a
+load cell, every sensor a real robot's: docs/BENCHMARK.md). Keyword arguments of ``gym.make`` override them."""
 
 for _id, _kwargs in VARIANTS.items():
     if _id not in registry:

@@ -31,19 +31,24 @@ _BOUNDED = {
     "q_l_tolerance": (0.0, 1.0),
     "dq_l_tolerance": (0.0, 10.0),
     "q_l_ref": (1e-4, 1.0),
+    "settle_time": (0.0, 100.0),
+    "q_l_limit": (1e-4, 1.0),
 }
 _WEIGHTS = ("w_mass", "w_excess", "w_slosh", "w_time", "w_success", "w_failure")
 _INTEGERS = {"n_substeps": 1000, "frame_skip": 10000}
+MAX_DELAY = 1000
+"""Largest sensor delay [control periods]."""
 
 
 @dataclass(frozen=True)
 class PourConfig:
     """A Pour-v0 task (units SI; the Arguments table of PourEnv's docstring documents each field).
-    ``params`` is normalised to a PourParams (None: the paper's Table 1; a dict: overrides of it) and
-    ``randomize`` to a dict of ranges (None: none; "default": scenarios.DEFAULT_RANGES)."""
+    ``params`` is normalised to a PourParams (None: the paper's Table 1; a dict: overrides of it),
+    ``randomize`` to a dict of ranges (None: none; "default", "hard": scenarios.PRESETS), ``observation`` to
+    its mode's default layout when None, ``sensor_noise`` and ``sensor_delay`` to dicts over every sensor kind."""
 
     action_mode: str = "w3"
-    observation: str = "measured"
+    observation: str | None = None
     target_mass: float | None = None
     params: PourParams | dict | None = None
     randomize: str | dict | None = None
@@ -56,6 +61,10 @@ class PourConfig:
     rate_tolerance: float = 0.02
     q_l_tolerance: float = 0.01
     dq_l_tolerance: float = 0.05
+    settle_time: float = 1.0
+    terminate_on_success: bool = True
+    sensor_noise: str | dict | None = None
+    sensor_delay: str | int | dict = 0
     w_mass: float = 1.0
     w_excess: float = 1.0
     w_slosh: float = 4.0
@@ -63,12 +72,23 @@ class PourConfig:
     w_success: float = 10.0
     w_failure: float = 40.0
     q_l_ref: float = 0.02
+    q_l_limit: float = 0.02
 
     def __post_init__(self) -> None:
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode = {self.action_mode!r}: must be 'w3' or 'pid_gains'")
-        if self.observation not in observations.W3_LAYOUTS:
-            raise ValueError(f"observation = {self.observation!r}: must be one of {list(observations.W3_LAYOUTS)}")
+        allowed = observations.W3_LAYOUTS if self.action_mode == "w3" else observations.GAINS_LAYOUTS
+        if self.observation is None:
+            object.__setattr__(self, "observation", allowed[0])
+        if self.observation not in allowed:
+            raise ValueError(
+                f"observation = {self.observation!r}: must be one of {list(allowed)} in action_mode={self.action_mode!r}"
+            )
+        if not isinstance(self.terminate_on_success, (bool, np.bool_)):
+            raise ValueError(f"terminate_on_success = {self.terminate_on_success!r}: must be True or False")
+        object.__setattr__(self, "terminate_on_success", bool(self.terminate_on_success))
+        object.__setattr__(self, "sensor_noise", _as_noise(self.sensor_noise))
+        object.__setattr__(self, "sensor_delay", _as_delay(self.sensor_delay))
         object.__setattr__(self, "params", _as_params(self.params))
         object.__setattr__(self, "randomize", _as_ranges(self.randomize))
         if self.target_mass is not None:
@@ -86,6 +106,12 @@ class PourConfig:
             object.__setattr__(self, name, int(value))
         for name in (*_BOUNDED, *_WEIGHTS):
             object.__setattr__(self, name, float(getattr(self, name)))
+        for kind, periods in self.sensor_delay.items():
+            if periods % self.frame_skip:
+                raise ValueError(
+                    f"sensor_delay[{kind!r}] = {periods}: must be a multiple of frame_skip ({self.frame_skip}) control "
+                    "periods (observations are taken once per agent step)"
+                )
 
     def __hash__(self) -> int:
         return hash(tuple((k, tuple(sorted(v.items())) if isinstance(v, dict) else v) for k, v in vars(self).items()
@@ -120,8 +146,13 @@ class PourConfig:
 
     @property
     def layout(self) -> str:
-        """The observation layout's name: ``observation`` in w3 mode, "scenario" in pid_gains mode."""
-        return self.observation if self.action_mode == "w3" else "scenario"
+        """The observation layout's name (``observation``; pour_env/observations.py)."""
+        return self.observation
+
+    @property
+    def sensing(self) -> bool:
+        """Whether observations pass through sensor noise or delay (w3 mode only: pid_gains observes none)."""
+        return self.action_mode == "w3" and bool(self.sensor_noise or any(self.sensor_delay.values()))
 
     @cached_property
     def obs_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,6 +194,8 @@ class PourConfig:
                 task.T_REPEAT,
                 task.T_EPISODE_TIME,
                 task.T_W_EXCESS,
+                task.T_SETTLE_TIME,
+                task.T_TERMINATE_SUCCESS,
             ]
         ] = [
             self.mass_tolerance,
@@ -181,6 +214,8 @@ class PourConfig:
             self.frame_skip,
             self.episode_time,
             self.w_excess,
+            self.settle_time,
+            float(self.terminate_on_success),
         ]
         return row
 
@@ -229,13 +264,57 @@ def _as_params(params) -> PourParams:
     raise TypeError(f"params must be a PourParams, a dict of Table 1 overrides or None, got {type(params).__name__}")
 
 
+def _as_noise(noise) -> dict:
+    """sensor_noise as {sensor kind: standard deviation}: None (no noise), "robot" (observations.ROBOT_SENSORS)
+    or a dict over observations.SENSORS, in the unit of the kind's channels (observations.CHANNELS)."""
+    if noise is None:
+        return {}
+    if isinstance(noise, str):
+        if noise != "robot":
+            raise ValueError(f"sensor_noise = {noise!r}: must be None, 'robot' or a dict of standard deviations")
+        return dict(observations.ROBOT_SENSORS)
+    if not isinstance(noise, dict):
+        raise TypeError(f"sensor_noise must be None, 'robot' or a dict, got {type(noise).__name__}")
+    out = {}
+    for kind, std in noise.items():
+        if kind not in observations.SENSORS:
+            raise ValueError(f"sensor_noise[{kind!r}]: unknown sensor; allowed: {list(observations.SENSORS)}")
+        _check_number(f"sensor_noise[{kind!r}]", std, 0.0, 10.0)
+        if std > 0:
+            out[kind] = float(std)
+    return out
+
+
+def _as_delay(delay) -> dict:
+    """sensor_delay as {sensor kind: control periods} over every kind: an int (every sensor), "robot"
+    (observations.ROBOT_DELAY) or a dict over observations.SENSORS (missing kinds: 0)."""
+    if isinstance(delay, str):
+        if delay != "robot":
+            raise ValueError(f"sensor_delay = {delay!r}: must be an int, 'robot' or a dict of control periods")
+        delay = observations.ROBOT_DELAY
+    if not isinstance(delay, dict):
+        return dict.fromkeys(observations.SENSORS, _check_steps("sensor_delay", delay))
+    out = dict.fromkeys(observations.SENSORS, 0)
+    for kind, steps in delay.items():
+        if kind not in observations.SENSORS:
+            raise ValueError(f"sensor_delay[{kind!r}]: unknown sensor; allowed: {list(observations.SENSORS)}")
+        out[kind] = _check_steps(f"sensor_delay[{kind!r}]", steps)
+    return out
+
+
+def _check_steps(name, steps) -> int:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 0 <= steps <= MAX_DELAY:
+        raise ValueError(f"{name} = {steps!r}: must be an integer in [0, {MAX_DELAY}] control periods")
+    return int(steps)
+
+
 def _as_ranges(randomize) -> dict:
     if randomize is None:
         return {}
     if isinstance(randomize, str):
-        if randomize != "default":
-            raise ValueError(f"randomize = {randomize!r}: must be None, 'default' or a dict of ranges")
-        return dict(scenarios.DEFAULT_RANGES)
+        if randomize not in scenarios.PRESETS:
+            raise ValueError(f"randomize = {randomize!r}: must be None, one of {list(scenarios.PRESETS)} or a dict")
+        return dict(scenarios.PRESETS[randomize])
     if isinstance(randomize, dict):
         return scenarios.check_ranges(randomize)
     raise TypeError(

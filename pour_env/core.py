@@ -36,9 +36,11 @@ INFO = {
     "outflowing": (bool, "-", "liquid poured during the last step (at reset: eta rising at the rim)"),
     "time": (float, "s", "elapsed episode time"),
     "status": (str, "-", "running, success, overpour or out_of_domain"),
-    "is_success": (bool, "-", "the episode ended in success"),
+    "is_success": (bool, "-", "the pour is over: settled for settle_time, within the mass tolerance"),
+    "settled_time": (float, "s", "how long the settled conditions have held without a break"),
     "overpour": (bool, "-", "the episode ended by pouring beyond the tolerance"),
     "out_of_domain": (bool, "-", "the state left the model's domain (restored to the last valid one)"),
+    "cost": (float, "-", "constrained RL's step cost: [abs(q_l) > q_l_limit] + [over-pour]"),
     "reward_terms": (dict, "-", "the step's reward terms (mass, excess, slosh, time, success, failure; floats)"),
 }
 """Every adapter's ``info`` entries: key -> (Python type per env, unit, meaning). Vector envs hold one array
@@ -76,6 +78,10 @@ class PourCore:
         self.status = np.zeros(n, dtype=np.int64)
         self.outflowing = np.zeros(n, dtype=bool)
         self.obs = np.zeros((n,) + config.observation_space.shape, dtype=np.float32)
+        """What each env's agent observes (through the sensors when ``config.sensing``)."""
+        self.sensors = Sensors(config, n) if config.sensing else None
+        self._kernel_obs = self.obs if self.sensors is None else np.zeros_like(self.obs)
+        """The observations the kernels write: the true values (the agent's, when there are no sensors)."""
         self.targets = np.zeros(n)
         self.summaries = np.zeros((n, task.N_SUMMARY))
         """The pid_gains rollout summary of each env's current episode (task.S_* columns), valid where
@@ -105,7 +111,7 @@ class PourCore:
         if views is None:
             r = slice(i, i + 1)
             arrays = (self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.outflowing)
-            views = self._rows[i] = tuple(a[r] for a in (*arrays, self.obs))
+            views = self._rows[i] = tuple(a[r] for a in (*arrays, self._kernel_obs))
         return views
 
     # Resets ---------------------------------------------------------------------------------
@@ -134,8 +140,10 @@ class PourCore:
         self.targets[envs] = R[src, task.R_TARGET]
         task.reset_rows(
             envs, src, R, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.outflowing,
-            self.obs, *self._obs_args,
+            self._kernel_obs, *self._obs_args,
         )  # fmt: skip
+        if self.sensors is not None:
+            self.sensors.restart(envs, self)
 
     # Steps ----------------------------------------------------------------------------------
     def step_w3(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -143,11 +151,31 @@ class PourCore:
         h_before = self.X[:, sim.HS].copy()
         kernel = task.step_w3_batch_parallel if self.parallel else task.step_w3_batch
         kernel(
-            actions, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.obs,
+            actions, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self._kernel_obs,
             *self._obs_args, *W3_RANGE,
         )  # fmt: skip
         self.outflowing[:] = self.X[:, sim.HS] < h_before
-        return self.terms.sum(axis=1), self.status != task.RUNNING
+        self.steps += 1
+        if self.sensors is not None:
+            self.sensors.read(slice(None), self)
+        return self.terms.sum(axis=1), self.terminated()
+
+    def terminated(self) -> np.ndarray:
+        """Whether each env's episode ended at its last step: over-pour, out of domain, or a success when
+        ``terminate_on_success``."""
+        status = self.status
+        if self.config.terminate_on_success:
+            return status != task.RUNNING
+        return (status == task.OVERPOUR) | (status == task.OUT_OF_DOMAIN)
+
+    def sense(self, i: int) -> None:
+        """Env i's observation through its sensors, after a step of its own (the scalar env's)."""
+        self.sensors.read(slice(i, i + 1), self)
+
+    def seed_sensors(self, seeds: list[int | None]) -> None:
+        """Seed the sensor noise's generator from the envs' seeds (unseeded if any is None)."""
+        if self.sensors is not None:
+            self.sensors.rng = np.random.default_rng(None if None in seeds else [*seeds, SENSOR_STREAM])
 
     def w3_stepper(self, i: int) -> Callable[[float], tuple]:
         """Env i's w3 step as one compiled call of its action (the scalar env's hot path): returns
@@ -175,7 +203,7 @@ class PourCore:
         self.terms[sel] = summaries[:, task.S_TERMS : task.S_TERMS + task.N_TERMS]
         self.outflowing[sel] = False
         for i in range(self.n)[sel]:
-            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, *self._obs_args, self.obs[i])
+            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, *self._obs_args, self._kernel_obs[i])
         self.summaries[sel] = summaries
         self.rolled_out[sel] = True
         return summaries
@@ -185,12 +213,13 @@ class PourCore:
         """Poured mass of every env [kg], eq. (1)."""
         return poured_mass.py_func(self.X[:, sim.HS], self.P[:, I_MP0], self.P[:, I_HS0])
 
-    def scenario_observations(self) -> np.ndarray:
-        """Each env's scenario as pid_gains mode observes it (n x 5, float32)."""
-        arrays = observations.arrays("scenario")
+    def scenario_observations(self, layout: str = "scenario") -> np.ndarray:
+        """Each env's scenario as pid_gains mode observes it in ``layout`` (n x entries, float32)."""
+        arrays = observations.arrays(layout)
         out = np.zeros((self.n, len(arrays[0])), dtype=np.float32)
+        code = observations.CODES[layout]
         for i in range(self.n):
-            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, observations.OBS_SCENARIO, *arrays, out[i])
+            task.observe(self.X, i, self.K, self.P, self.Pc, self.T, self.E, code, *arrays, out[i])
         return out
 
     def info_arrays(self) -> dict[str, Any]:
@@ -206,8 +235,10 @@ class PourCore:
             "time": self.E[:, task.E_TIME].copy(),
             "status": _STATUS_ARRAY[status],
             "is_success": status == task.SUCCESS,
+            "settled_time": self.E[:, task.E_SETTLED].copy(),
             "overpour": status == task.OVERPOUR,
             "out_of_domain": status == task.OUT_OF_DOMAIN,
+            "cost": (np.abs(X[:, sim.QL]) > self.config.q_l_limit) + (status == task.OVERPOUR) * 1.0,
             "reward_terms": {name: self.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
         }
 
@@ -243,31 +274,98 @@ class PourCore:
         return infos
 
 
-def info_dict(step: tuple) -> dict[str, Any]:
+def info_dict(step: tuple, q_l_limit: float) -> dict[str, Any]:
     """One env's :data:`INFO` entries from :meth:`PourCore.w3_stepper`'s tuple (the scalar env's fast path;
     the keys are INFO's, which a test holds against every adapter)."""
     status = step[0]
+    overpour = status == task.OVERPOUR
     return {
-        "poured_mass": step[2],
-        "target_mass": step[3],
-        "h_s": step[4],
-        "eta": step[5],
-        "q_l": step[6],
-        "outflowing": step[8],
-        "time": step[7],
+        "poured_mass": step[3],
+        "target_mass": step[4],
+        "h_s": step[5],
+        "eta": step[6],
+        "q_l": step[7],
+        "outflowing": step[9],
+        "time": step[8],
         "status": STATUS_NAMES[status],
         "is_success": status == task.SUCCESS,
-        "overpour": status == task.OVERPOUR,
+        "settled_time": step[10],
+        "overpour": overpour,
         "out_of_domain": status == task.OUT_OF_DOMAIN,
+        "cost": (abs(step[7]) > q_l_limit) + overpour * 1.0,
         "reward_terms": {
-            "mass": step[9],
-            "excess": step[10],
-            "slosh": step[11],
-            "time": step[12],
-            "success": step[13],
-            "failure": step[14],
+            "mass": step[11],
+            "excess": step[12],
+            "slosh": step[13],
+            "time": step[14],
+            "success": step[15],
+            "failure": step[16],
         },  # task.TERM_NAMES, spelled out: this dict is built at every scalar step
     }
+
+
+SENSOR_STREAM = 0x5E115
+"""Mixed into the seeds of the sensor noise's generator, so its stream differs from the scenario draws'."""
+_RELATIVE = {"poured_mass": I_MP0, "h_s": I_HS0}
+"""Channels whose entries are fractions of the nominal model's column (poured mass / m_p0, h_s / h_s0)."""
+
+
+class Sensors:
+    """The sensors between the true observations and the agent (``sensor_noise``, ``sensor_delay``): each
+    measured entry shows its channel's value ``delay`` agent steps ago plus Gaussian noise drawn per channel
+    (entries that read one channel share it, with their gain), clipped to the entry's bounds."""
+
+    def __init__(self, config: PourConfig, n: int):
+        entries = observations.layout(config.layout)
+        self.cols = np.array([j for j, e in enumerate(entries) if e.sensor], dtype=np.int64)
+        measured = [entries[j] for j in self.cols]
+        channels = sorted({e.channel for e in measured}, key=list(observations.CHANNELS).index)
+        self.channel = np.array([channels.index(e.channel) for e in measured], dtype=np.int64)
+        self.std_physical = np.array([config.sensor_noise.get(e.sensor, 0.0) for e in measured])
+        self.gain = np.array([e.gain / e.scale for e in measured])
+        self.relative = [(k, _RELATIVE.get(e.channel)) for k, e in enumerate(measured)]
+        self.delay = np.array([config.sensor_delay[e.sensor] // config.frame_skip for e in measured], dtype=np.int64)
+        """Each measured entry's delay [agent steps]."""
+        self.length = int(self.delay.max()) + 1
+        self.buffer = np.zeros((self.length, n, len(self.cols)), dtype=np.float32)
+        self.std = np.zeros((n, len(self.cols)))
+        """Each env's noise per measured entry in the entry's unit (signed by its gain)."""
+        _, low, high = config.obs_arrays
+        self.low, self.high = low[self.cols], high[self.cols]
+        self.n_channels = len(channels)
+        self.noisy = bool(self.std_physical.any())
+        self.rng = np.random.default_rng()
+
+    def restart(self, envs: np.ndarray, core: PourCore) -> None:
+        """Envs ``envs`` start an episode: the delay line holds their first reading, their noise scales follow
+        their scenario (the load cell and the level are fractions of its nominal m_p0 and h_s0)."""
+        true = core._kernel_obs[envs][:, self.cols]
+        self.buffer[:, envs] = true[None]
+        std = np.tile(self.std_physical * self.gain, (len(envs), 1))
+        for k, column in self.relative:
+            if column is not None:
+                std[:, k] /= core.Pc[envs, column]
+        self.std[envs] = std
+        self.read(envs, core, write=False)
+
+    def read(self, envs, core: PourCore, write: bool = True) -> None:
+        """The agent's observation of ``envs`` (an index array or a slice) from their true one after a step."""
+        true = core._kernel_obs[envs]
+        rows = np.arange(core.n)[envs]
+        steps = core.steps[rows]
+        if write:
+            self.buffer[steps % self.length, rows] = true[:, self.cols]
+        if self.length > 1:
+            slot = (steps[:, None] - self.delay[None, :]) % self.length
+            seen = self.buffer[slot, rows[:, None], np.arange(len(self.cols))[None, :]].astype(np.float64)
+        else:
+            seen = true[:, self.cols].astype(np.float64)
+        if self.noisy:
+            z = self.rng.standard_normal((len(rows), self.n_channels))
+            seen += z[:, self.channel] * self.std[rows]
+        out = true.copy()
+        out[:, self.cols] = np.clip(seen, self.low, self.high)
+        core.obs[rows] = out
 
 
 def _item(arrays: dict, i: int) -> dict[str, Any]:

@@ -54,51 +54,68 @@ class PourEnv(gym.Env):
     (``decode_observation`` returns the physical values by key). ``observation="measured"``
     (default): the joints, the command, the target and the clock, what the paper's controller has:
 
-    | Num | key | meaning | unit | scale | min | max | sensor |
-    |---|---|---|---|---|---|---|---|
-    | 0 | q1_error | q1 - q_d1 | rad | 0.05 | -20 | 20 | joint_angle |
-    | 1 | q2_error | q2 - q_d2 | rad | 0.05 | -20 | 20 | joint_angle |
-    | 2 | q_t | q_t | rad | 1 | -3 | 3 | joint_angle |
-    | 3 | dq1 | dq1 | rad/s | 0.5 | -100 | 100 | joint_rate |
-    | 4 | dq2 | dq2 | rad/s | 0.5 | -100 | 100 | joint_rate |
-    | 5 | dq_t | dq_t | rad/s | 1 | -50 | 50 | joint_rate |
-    | 6 | e_t | e_t = q_dt - q_t | rad | 0.5 | -10 | 10 | joint_angle |
-    | 7 | target_fraction | target_mass / nominal m_p0 | - | 1 | 0 | 1 | - |
-    | 8 | time_fraction | time / episode_time | - | 1 | 0 | 10 | - |
-    | 9 | previous_action | previous action | - | 1 | -1 | 1 | - |
+    | Num | key | meaning | unit | scale | min | max | sensor | privileged |
+    |---|---|---|---|---|---|---|---|---|
+    | 0 | q1_error | q1 - q_d1 | rad | 0.05 | -20 | 20 | joint_angle | - |
+    | 1 | q2_error | q2 - q_d2 | rad | 0.05 | -20 | 20 | joint_angle | - |
+    | 2 | q_t | q_t | rad | 1 | -3 | 3 | joint_angle | - |
+    | 3 | dq1 | dq1 | rad/s | 0.5 | -100 | 100 | joint_rate | - |
+    | 4 | dq2 | dq2 | rad/s | 0.5 | -100 | 100 | joint_rate | - |
+    | 5 | dq_t | dq_t | rad/s | 1 | -50 | 50 | joint_rate | - |
+    | 6 | e_t | e_t = q_dt - q_t | rad | 0.5 | -10 | 10 | joint_angle | - |
+    | 7 | target_fraction | target_mass / nominal m_p0 | - | 1 | 0 | 1 | - | - |
+    | 8 | time_fraction | time / episode_time | - | 1 | 0 | 10 | - | - |
+    | 9 | previous_action | previous action | - | 1 | -1 | 1 | - | - |
 
     ``observation="load_cell"`` appends the scale under the receiving vessel, in the target's unit (both
     over the controller's nominal m_p0, so the agent compares like with like when the plant's tank differs):
 
-    | Num | key | meaning | unit | scale | min | max | sensor |
-    |---|---|---|---|---|---|---|---|
-    | 10 | poured_fraction | poured_mass / nominal m_p0 | - | 1 | 0 | 1 | load_cell |
+    | Num | key | meaning | unit | scale | min | max | sensor | privileged |
+    |---|---|---|---|---|---|---|---|---|
+    | 10 | poured_fraction | poured_mass / nominal m_p0 | - | 1 | 0 | 1 | load_cell | - |
 
     ``observation="full"`` appends the liquid's state, what surface sensors on the tank (level probes
-    on both walls: level and surface tilt) would measure and the paper's controller does not have:
+    on both walls: level and surface tilt) would measure and the paper's controller does not have
+    (privileged: the comparison marks the controllers that see it):
 
-    | Num | key | meaning | unit | scale | min | max | sensor |
-    |---|---|---|---|---|---|---|---|
-    | 11 | q_l | q_l | rad | 0.05 | -24 | 24 | liquid_angle |
-    | 12 | dq_l | dq_l | rad/s | 0.5 | -400 | 400 | liquid_rate |
-    | 13 | level_fraction | h_s / h_s0 | - | 1 | 0 | 1 | level |
+    | Num | key | meaning | unit | scale | min | max | sensor | privileged |
+    |---|---|---|---|---|---|---|---|---|
+    | 11 | q_l | q_l | rad | 0.05 | -24 | 24 | liquid_angle | liquid state |
+    | 12 | dq_l | dq_l | rad/s | 0.5 | -400 | 400 | liquid_rate | liquid state |
+    | 13 | level_fraction | h_s / h_s0 | - | 1 | 0 | 1 | level | liquid state |
 
     q_dt is the tank angle that pours the target at rest (``target_tank_angle``).
-    In ``action_mode="pid_gains"`` the observation is the scenario:
+    In ``action_mode="pid_gains"`` the observation is the scenario as a controller knows it before it pours
+    (``observation="scenario"``, default):
 
-    | Num | key | meaning | unit | scale | min | max | sensor |
-    |---|---|---|---|---|---|---|---|
-    | 0 | target_fraction | target_mass / m_p0 | - | 1 | 0 | 1 | - |
-    | 1 | h_s0_fraction | h_s0 / h_t | - | 1 | 0 | 1 | - |
-    | 2 | c_scale | c_scale | - | 1 | 0 | 10 | - |
-    | 3 | m_t_scale | m_t_scale | - | 1 | 0 | 10 | - |
-    | 4 | R_scale | R_scale | - | 1 | 0 | 10 | - |
+    | Num | key | meaning | unit | scale | min | max | sensor | privileged |
+    |---|---|---|---|---|---|---|---|---|
+    | 0 | target_fraction | target_mass / nominal m_p0 | - | 1 | 0 | 1 | - | - |
+    | 1 | h_s0_fraction | h_s0 / h_t | - | 1 | 0 | 1 | - | - |
+
+    ``observation="scenario_privileged"`` appends the plant's mismatch, which no real controller knows:
+
+    | Num | key | meaning | unit | scale | min | max | sensor | privileged |
+    |---|---|---|---|---|---|---|---|---|
+    | 2 | c_scale | c_scale (plant viscosity / nominal) | - | 1 | 0 | 10 | - | plant parameters |
+    | 3 | m_t_scale | m_t_scale (plant tank mass / nominal) | - | 1 | 0 | 10 | - | plant parameters |
+    | 4 | R_scale | R_scale (plant tank width / nominal) | - | 1 | 0 | 10 | - | plant parameters |
+
+    **Sensors** (w3 mode): ``sensor_noise`` adds Gaussian noise per sensor kind (the table's sensor
+    column; standard deviations in rad, rad/s, m for the level and kg for the load cell; ``"robot"``: a real
+    set-up's, docs/BENCHMARK.md) and ``sensor_delay`` delays each kind by a number of control periods (a
+    multiple of frame_skip; ``"robot"``: the load cell's 100 ms). Entries that read one signal share its
+    noise (e_t carries q_t's, with the opposite sign); the noise is drawn from a generator seeded by
+    ``reset(seed=...)``, apart from the scenario draws. The inner law (8) always acts on the true joint state
+    (a robot's servo loop runs on its own encoders at a far higher rate).
 
     ## Rewards
     Per step of length T = control_period * frame_skip [s], from the post-step state:
     ``r = -w_mass |m - m*| / m* T - w_excess max(m - m*, 0) / mass_tolerance T
     - w_slosh (q_l / q_l_ref)^2 T - w_time T + w_success [success] - w_failure [over-pour or out of domain]``;
-    each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``.
+    each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``. The success bonus is paid once, at
+    the step the pour is over (Episode End). ``info["cost"]`` is a separate per-step cost for constrained RL
+    (Safety-Gymnasium's convention): 1 while abs(q_l) > ``q_l_limit``, plus 1 at an over-pour.
     In pid_gains mode the reward is the sum of the rewards the sampled PID would
     collect step by step in w3 mode on the same scenario, and ``info["reward_terms"]``
     holds each term's episode sum (they add up to the reward to rounding, ~1e-13).
@@ -122,9 +139,11 @@ class PourEnv(gym.Env):
     | outflowing | bool | - | liquid poured during the last step (at reset: eta rising at the rim) |
     | time | float | s | elapsed episode time |
     | status | str | - | running, success, overpour or out_of_domain |
-    | is_success | bool | - | the episode ended in success |
+    | is_success | bool | - | the pour is over: settled for settle_time, within the mass tolerance |
+    | settled_time | float | s | how long the settled conditions have held without a break |
     | overpour | bool | - | the episode ended by pouring beyond the tolerance |
     | out_of_domain | bool | - | the state left the model's domain (restored to the last valid one) |
+    | cost | float | - | constrained RL's step cost: [abs(q_l) > q_l_limit] + [over-pour] |
     | reward_terms | dict | - | the step's reward terms (mass, excess, slosh, time, success, failure; floats) |
 
     A pid_gains step (one whole episode) adds its summary:
@@ -144,24 +163,29 @@ class PourEnv(gym.Env):
     | gains | ndarray | -, s, 1/s | the PID gains (f1 (P), f2 (D), f3 (I)) the action selected |
 
     ## Episode End
-    Terminated on success (|m - m*| <= mass_tolerance, outflow <= flow_tolerance,
-    |dq_t| <= rate_tolerance, |q_l| <= q_l_tolerance, |dq_l| <= dq_l_tolerance), on over-pour
-    (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
-    model's domain (``info["out_of_domain"]``; the state is restored to the last
-    valid one). Truncated after ``episode_time`` (``episode_steps`` = episode_time / step_time agent
-    steps) by every entry point: the env itself (registered without a TimeLimit; a ``max_episode_steps``
-    given to ``gym.make``, the vector envs or the SB3 adapter can only end an episode earlier) and the
-    evaluation.
-    pid_gains episodes always terminate after their one step.
+    **Success is final**: the pour is over when the settled conditions (outflow <= flow_tolerance over the
+    step, abs(dq_t) <= rate_tolerance, abs(q_l) <= q_l_tolerance, abs(dq_l) <= dq_l_tolerance) have held at
+    every agent step of the last ``settle_time`` seconds (1 s: more than two periods of the slowest slosh mode
+    over the benchmark's scenarios, 0.46 s at the lowest level and widest tank) and the poured mass is then
+    within mass_tolerance of the target. ``info["is_success"]`` is True at every step where that holds;
+    the episode terminates there (``terminate_on_success=True``, default) or runs on to its time limit
+    (``terminate_on_success=False``), so what the controller does after its success can be scored.
+    Terminated on over-pour (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
+    model's domain (``info["out_of_domain"]``; the state is restored to the last valid one). Truncated after
+    ``episode_time`` (``episode_steps`` = episode_time / step_time agent steps) by every entry point: the env
+    itself (registered without a TimeLimit; a ``max_episode_steps`` given to ``gym.make``, the vector envs or
+    the SB3 adapter can only end an episode earlier) and the evaluation.
+    pid_gains episodes always terminate after their one step (the sampled PID runs until the episode would
+    end in w3 mode).
 
     ## Arguments
     | name | type | default | meaning |
     |------|------|---------|---------|
     | action_mode | str | "w3" | "w3" or "pid_gains" |
-    | observation | str | "measured" | "measured", "load_cell" or "full" |
+    | observation | str | None | w3 mode: "measured" (None), "load_cell" or "full"; pid_gains mode: "scenario" (None) or "scenario_privileged" |
     | target_mass | float | None | liquid to pour [kg]; None: the paper's 0.3655 kg, or drawn with ``randomize``; a number fixes it even when randomising |
     | params | PourParams or dict | None | the nominal plant (dict: overrides of Table 1) |
-    | randomize | None, "default" or dict | None | scenario ranges (pour_env/scenarios.py) |
+    | randomize | None, "default", "hard" or dict | None | scenario ranges (pour_env/scenarios.py) |
     | control_period | float | 0.01 | control period [s]; the PID is stable when sampled only below ~0.025 s |
     | n_substeps | int | 1 | RK4 steps per control period (1: 10 ms steps, within 1e-5 rad of the reference solver) |
     | frame_skip | int | 1 | control periods per agent step (action repeat) |
@@ -171,6 +195,10 @@ class PourEnv(gym.Env):
     | rate_tolerance | float | 0.02 | success: abs(dq_t) at most this [rad/s] |
     | q_l_tolerance | float | 0.01 | success: abs(q_l) at most this [rad] |
     | dq_l_tolerance | float | 0.05 | success: abs(dq_l) at most this [rad/s] |
+    | settle_time | float | 1.0 | success: the settled conditions hold this long without a break [s] (must be below episode_time for a success to be possible) |
+    | terminate_on_success | bool | True | end the episode at success; False: run to the time limit, ``info["is_success"]`` per step |
+    | sensor_noise | None, "robot" or dict | None | Gaussian noise per sensor kind (Observation Space, Sensors) |
+    | sensor_delay | int, "robot" or dict | 0 | delay per sensor kind [control periods, multiples of frame_skip] |
     | w_mass | float | 1.0 | weight of the relative mass error [1/s] |
     | w_excess | float | 1.0 | weight of the mass poured beyond the target, in units of mass_tolerance [1/s] |
     | w_slosh | float | 4.0 | weight of (q_l / q_l_ref)^2 [1/s] |
@@ -178,6 +206,7 @@ class PourEnv(gym.Env):
     | w_success | float | 10.0 | bonus on success |
     | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
     | q_l_ref | float | 0.02 | sloshing angle that costs w_slosh per second [rad] |
+    | q_l_limit | float | 0.02 | the sloshing limit of ``info["cost"]`` [rad] |
     | render_mode | str | None | "human" or "rgb_array" |
     | config | PourConfig | None | the task as one object (pour_env/config.py); keyword arguments override its fields |
 
@@ -192,6 +221,13 @@ class PourEnv(gym.Env):
       ``episode_time`` (Pour-v0 is registered without its 1500-step TimeLimit, which gave 75 s at frame_skip 5;
       ``pour_env.MAX_EPISODE_STEPS`` is gone; a ``max_episode_steps`` can only shorten an episode);
       no reward or dynamics changed.
+      Since 0.3 (the benchmark protocol, docs/BENCHMARK.md): success is final (``settle_time``, 1 s, of
+      settled conditions; the old rule was the first step that met them, ``settle_time=0``), with
+      ``terminate_on_success``; ``info`` adds ``settled_time`` and ``cost``; sensor noise and delay are env
+      options (``sensor_noise``, ``sensor_delay``); pid_gains mode observes only the target and the initial
+      level (``observation="scenario"``, its target now over the nominal m_p0 like w3 mode's), the plant's
+      scales behind ``observation="scenario_privileged"``; every scenario key consumes its random draw,
+      so fixing one leaves the others unchanged (the draws of a seed differ from 0.2's); PourHard-v0.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
@@ -227,6 +263,7 @@ class PourEnv(gym.Env):
         self.observation_space = self.config.observation_space
         self._w3 = self.config.action_mode == "w3"
         self._episode_steps = self.config.episode_steps
+        self._sensing, self._q_l_limit = self.config.sensing, self.config.q_l_limit
         self._w3_step = core.w3_stepper(index)
         self._obs = core.obs[index]
         self._renderer = None
@@ -314,6 +351,7 @@ class PourEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:
             self.core.rngs[self.index], self.core.seeds[self.index] = self._np_random, self._np_random_seed
+            self.core.seed_sensors([seed])
         i = self.index
         self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
         if self.render_mode == "human":
@@ -328,11 +366,13 @@ class PourEnv(gym.Env):
             step = self._w3_step(_check_w3_action(action))
             steps = core.steps
             steps[i] += 1
-            terminated = step[0] != task.RUNNING
+            if self._sensing:
+                core.sense(i)
+            terminated = step[1]
             truncated = not terminated and int(steps[i]) >= self._episode_steps
             if self.render_mode == "human":
                 self.render()
-            return self._obs.copy(), step[1], terminated, truncated, info_dict(step)
+            return self._obs.copy(), step[2], terminated, truncated, info_dict(step, self._q_l_limit)
         a = _check_action(action, self.action_space.shape)  # pid_gains: one step is the whole episode
         summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
         if self.render_mode == "human":

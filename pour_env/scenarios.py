@@ -152,25 +152,34 @@ def build(values: dict, base: PourParams = PAPER) -> Scenario:
 
 
 def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams = PAPER) -> Scenario:
-    """Draw the keys of ``ranges`` uniformly (in KEYS order, so a seed gives one scenario); ``fixed``
-    sets others."""
+    """Draw the keys of ``ranges`` uniformly; ``fixed`` sets others. Every key of KEYS consumes one uniform
+    draw, in KEYS order, whether it is drawn, fixed or neither, so for one seed fixing or randomising a key
+    leaves every other key's value unchanged (paired ablations)."""
+    u = rng.random(len(KEYS))
     values = dict(fixed)
-    for k in KEYS:
-        if k in ranges:
+    for k, u_k in zip(KEYS, u):
+        if k in ranges and k not in fixed:
             lo, hi = ranges[k]
-            values[k] = float(rng.uniform(lo, hi))
+            values[k] = float(lo + (hi - lo) * u_k)
     return build(values, base)
+
+
+HARD_RANGES = {**DEFAULT_RANGES, "R_scale": (0.9, 1.1)}
+"""The hard level's randomisation: the default one and the tank width +-10 %."""
+PRESETS = {"default": DEFAULT_RANGES, "hard": HARD_RANGES}
+"""The randomisations a name gives (``randomize="default"``, ``"hard"``)."""
+NOISE_0005 = dict.fromkeys(("joint_angle", "joint_rate", "liquid_angle", "liquid_rate"), 0.005)
+"""The sensor-noise family's noise: 0.005 rad (rad/s) on every angle and rate sensor."""
 
 
 @dataclass(frozen=True)
 class Suite:
-    """A named family of scenarios for the comparison: env arguments, and sensor noise on every angle
-    and rate the controller observes [rad, rad/s] (standard deviation; ``evaluation.measured_noise``)."""
+    """A named family of scenarios for the comparison: the env arguments that define it (scenario ranges and
+    sensors), merged under each controller's own (how it acts and what it observes)."""
 
     name: str
     description: str
     env_kwargs: dict
-    obs_noise: float = 0.0
 
 
 SUITE = {
@@ -199,8 +208,17 @@ SUITE = {
         Suite(
             "sensor_noise",
             "the default distribution with 0.005 rad (rad/s) Gaussian noise on every angle and rate sensor",
-            {"randomize": "default"},
-            obs_noise=0.005,
+            {"randomize": "default", "sensor_noise": NOISE_0005},
+        ),
+        Suite(
+            "robot_sensors",
+            "the default distribution seen through a real robot's sensors (noise and load-cell lag, BENCHMARK.md)",
+            {"randomize": "default", "sensor_noise": "robot", "sensor_delay": "robot"},
+        ),
+        Suite(
+            "hard",
+            "the hard level (PourHard-v0): default distribution, tank width +-10 %, a real robot's sensors",
+            {"randomize": "hard", "sensor_noise": "robot", "sensor_delay": "robot"},
         ),
         Suite("default", "the default randomisation (the agents' training distribution)", {"randomize": "default"}),
     ]

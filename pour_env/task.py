@@ -9,8 +9,13 @@ Reward per control step of length T [s] (weights are env keyword arguments):
     excess  = -w_excess * max(m_poured - m_target, 0) / mass_tolerance * T
     slosh   = -w_slosh * (q_l / q_l_ref)^2 * T
     time    = -w_time  * T
-    success = +w_success   once, when the episode ends in success
+    success = +w_success   once, at the step the pour is over (see below)
     failure = -w_failure   once, when it ends by over-pouring or leaving the model's domain
+
+Success is final: the pour is over when the settled conditions (outflow <= T_FLOW_TOL over each
+step, |dq_t| <= T_RATE_TOL, |q_l| <= T_QL_TOL, |dq_l| <= T_DQL_TOL) have held at every agent step of
+the last T_SETTLE_TIME seconds and the mass is then within T_TOL of the target. The env's status is
+SUCCESS at every step where that holds; it ends the episode when T_TERMINATE_SUCCESS is 1.
 
 Task row layout (columns of TASK): see the T_* indices below.
 """
@@ -56,6 +61,7 @@ from pour_env.observations import (
     OBS_FULL,
     OBS_LOAD_CELL,
     OBS_SCENARIO,
+    OBS_SCENARIO_PRIVILEGED,
     OS_C,
     OS_HS0,
     OS_MT,
@@ -87,7 +93,7 @@ from pour_env.sim import (
     pid_sample,
 )
 
-N_TASK = 17
+N_TASK = 19
 (
     T_TARGET,
     T_TOL,
@@ -106,10 +112,19 @@ N_TASK = 17
     T_EPISODE_TIME,
     T_W_EXCESS,
     T_DQL_TOL,
+    T_SETTLE_TIME,
+    T_TERMINATE_SUCCESS,
 ) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
-"""Episode status codes returned by :func:`control_step`."""
+"""Status codes returned by :func:`control_step`: SUCCESS while the pour is over (settled for T_SETTLE_TIME
+within the tolerance), OVERPOUR and OUT_OF_DOMAIN end the episode."""
+N_EPISODE = 4
+E_TIME, E_PREV_ACTION, E_SETTLED, E_SUCCEEDED = range(N_EPISODE)
+"""Per-env episode row: elapsed time [s], previous (clipped) normalised action, time the settled conditions
+have held without a break [s], 1 once the success bonus was paid (it is paid once per episode)."""
+SETTLE_EPS = 1e-9
+"""Rounding allowance [s] when the settled time (a sum of step times) is compared with T_SETTLE_TIME."""
 N_TERMS = 6
 R_MASS, R_EXCESS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE = range(N_TERMS)
 TERM_NAMES = ("mass", "excess", "slosh", "time", "success", "failure")
@@ -155,9 +170,17 @@ def _state_row(X, i):
 
 
 @njit(**INLINED)
-def _score(X, i, before, P, TASK):
+def _ends(status, TASK, i):
+    """Whether env i's episode ends with ``status`` (a success ends it only when T_TERMINATE_SUCCESS is 1)."""
+    return status != RUNNING and (status != SUCCESS or TASK[i, T_TERMINATE_SUCCESS] != 0.0)
+
+
+@njit(**INLINED)
+def _score(X, i, before, P, TASK, D, k):
     """Score env i's agent step from its state ``before`` (a tuple) and after it (X[i]): returns the status and
-    the N_TERMS reward terms (R_MASS .. R_FAILURE). A state outside the model's domain is restored to ``before``."""
+    the N_TERMS reward terms (R_MASS .. R_FAILURE). D[k] is the env's episode row (E_* columns): the time its
+    settled conditions have held (E_SETTLED) and whether the success bonus was paid (E_SUCCEEDED) are updated
+    here. A state outside the model's domain is restored to ``before``."""
     step_time = TASK[i, T_DT] * TASK[i, T_REPEAT]
     if not _in_domain(X, i, P[i, I_HS0], P[i, I_RT], P[i, I_HT]):
         for j in range(N_STATE):
@@ -173,15 +196,19 @@ def _score(X, i, before, P, TASK):
     if err > TASK[i, T_TOL]:
         return OVERPOUR, mass, excess, slosh, time, 0.0, -TASK[i, T_W_FAILURE]
     flow = P[i, I_MP0] / P[i, I_HS0] * (before[HS] - X[i, HS]) / step_time
-    tol = TASK[i, T_QL_TOL]
     if (
-        abs(err) <= TASK[i, T_TOL]
-        and flow <= TASK[i, T_FLOW_TOL]
+        flow <= TASK[i, T_FLOW_TOL]
         and abs(X[i, DQT]) <= TASK[i, T_RATE_TOL]
-        and abs(X[i, QL]) <= tol
+        and abs(X[i, QL]) <= TASK[i, T_QL_TOL]
         and abs(X[i, DQL]) <= TASK[i, T_DQL_TOL]
     ):
-        return SUCCESS, mass, excess, slosh, time, TASK[i, T_W_SUCCESS], 0.0
+        D[k, E_SETTLED] += step_time
+    else:
+        D[k, E_SETTLED] = 0.0
+    if 0.0 < D[k, E_SETTLED] >= TASK[i, T_SETTLE_TIME] - SETTLE_EPS and abs(err) <= TASK[i, T_TOL]:
+        bonus = TASK[i, T_W_SUCCESS] if D[k, E_SUCCEEDED] == 0.0 else 0.0
+        D[k, E_SUCCEEDED] = 1.0
+        return SUCCESS, mass, excess, slosh, time, bonus, 0.0
     return RUNNING, mass, excess, slosh, time, 0.0, 0.0
 
 
@@ -193,7 +220,7 @@ def _put_terms(terms, t, score):
 
 
 @njit(cache=True)
-def control_step(X, i, w3, K, P, Pc, TASK, terms):
+def control_step(X, i, w3, K, P, Pc, TASK, E, terms):
     """Hold w3 [rad] on env i for one agent step (TASK[T_REPEAT] control periods), then score it.
 
     Writes the reward terms into ``terms`` (length N_TERMS) and returns the status.
@@ -203,7 +230,7 @@ def control_step(X, i, w3, K, P, Pc, TASK, terms):
     before = _state_row(X, i)
     for _ in range(int(TASK[i, T_REPEAT])):
         advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
-    status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5] = _score(X, i, before, P, TASK)
+    status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5] = _score(X, i, before, P, TASK, E, i)
     return status
 
 
@@ -231,17 +258,24 @@ def _advance_lanes(W, nb, TASK, i0):
 N_SUMMARY = 8 + N_TERMS
 S_RETURN, S_STATUS, S_STEPS, S_POURED, S_QL_MAX, S_EFFORT, S_INTERRUPTIONS, S_ETA_DOT_MIN, S_TERMS = range(9)
 """Summary row of a rollout; S_TERMS.. S_TERMS + N_TERMS - 1 hold each reward term's episode sum."""
-N_TRACK = 7
+N_TRACK = N_EPISODE + 8
 ROLLOUT_CHUNKS = 8
 """rollout_pid_batch splits the envs into at most this many chunks (threads take whole chunks): envs that end
 leave their lane to a running env of the same chunk, so bigger chunks waste fewer lanes (measured on 2 cores:
 4,000 episodes/s with 2-4 chunks, 3,800 with 8, 3,300 with 16)."""
-TR_TOTAL, TR_QL_MAX, TR_ETA_DOT_MIN, TR_FLOWING, TR_INTERRUPTIONS, TR_STEPS, TR_POURED = range(N_TRACK)
+TR_TOTAL, TR_QL_MAX, TR_ETA_DOT_MIN, TR_FLOWING, TR_INTERRUPTIONS, TR_STEPS, TR_POURED, TR_STATUS = range(
+    N_EPISODE, N_TRACK
+)
+"""A rollout tracker row starts with an episode row (E_* columns: _score keeps the settled time there), then
+the episode's running sums and extremes."""
 
 
 @njit(**INLINED)
 def _track_start(X, i, tr, k):
     """Row k of the rollout tracker for env i at the episode's start."""
+    for c in range(N_EPISODE):
+        tr[k, c] = 0.0
+    tr[k, TR_STATUS] = RUNNING
     tr[k, TR_TOTAL] = 0.0
     tr[k, TR_QL_MAX] = abs(X[i, QL])
     tr[k, TR_ETA_DOT_MIN] = X[i, DQL] - X[i, DQT]
@@ -270,13 +304,14 @@ def _track_step(X, i, h_before, score, tr, k, out):
         tr[k, TR_INTERRUPTIONS] += 1.0  # a restart; the first start is none
     tr[k, TR_FLOWING] = 1.0 if now else 0.0
     tr[k, TR_POURED] = 1.0 if now else tr[k, TR_POURED]
+    tr[k, TR_STATUS] = status
     return status
 
 
 @njit(**INLINED)
-def _track_end(X, i, P, status, tr, k, out):
+def _track_end(X, i, P, tr, k, out):
     out[i, S_RETURN] = tr[k, TR_TOTAL]
-    out[i, S_STATUS] = status
+    out[i, S_STATUS] = tr[k, TR_STATUS]
     out[i, S_STEPS] = tr[k, TR_STEPS]
     out[i, S_POURED] = poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0])
     out[i, S_QL_MAX] = tr[k, TR_QL_MAX]
@@ -289,19 +324,17 @@ def _track_end(X, i, P, status, tr, k, out):
 def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k):
     """Env i's whole episode under the sampled PID (9), one env at a time (summary in out[i])."""
     _track_start(X, i, tr, k)
-    status = RUNNING
     for _ in range(n_steps):
         h = X[i, HS]
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         before = _state_row(X, i)
         for _ in range(int(TASK[i, T_REPEAT])):
             advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
-        score = _score(X, i, before, P, TASK)
+        score = _score(X, i, before, P, TASK, tr, k)
         pid_integrate(X, i, e, TASK[i, T_DT] * TASK[i, T_REPEAT])
-        status = _track_step(X, i, h, score, tr, k, out)
-        if status != RUNNING:
+        if _ends(_track_step(X, i, h, score, tr, k, out), TASK, i):
             break
-    _track_end(X, i, P, status, tr, k, out)
+    _track_end(X, i, P, tr, k, out)
 
 
 @njit(**KERNEL)
@@ -336,13 +369,12 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
             Wp = W[p // LANES]
             before = _state_row(X, i)
             lanes_store(Wp, p % LANES, X, i)
-            score = _score(X, i, before, P, TASK)
+            score = _score(X, i, before, P, TASK, tr, i - lo)
             pid_integrate(X, i, e[p], TASK[i, T_DT] * TASK[i, T_REPEAT])
-            status = _track_step(X, i, h[p], score, tr, i - lo, out)
-            if status == RUNNING:
+            if not _ends(_track_step(X, i, h[p], score, tr, i - lo, out), TASK, i):
                 p += 1
                 continue
-            _track_end(X, i, P, status, tr, i - lo, out)
+            _track_end(X, i, P, tr, i - lo, out)
             running -= 1  # the last running env takes over position p (and is scored next)
             if p < running:
                 env[p] = env[running]
@@ -350,7 +382,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
                 e[p] = e[running]
                 lanes_copy(W[running // LANES], running % LANES, Wp, p % LANES)
     for p in range(running):  # n_steps reached
-        _track_end(X, env[p], P, RUNNING, tr, env[p] - lo, out)
+        _track_end(X, env[p], P, tr, env[p] - lo, out)
 
 
 @njit(cache=True)
@@ -381,10 +413,6 @@ def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
 
 # Observations and actions, shared by the scalar and the vector env ---------------------
 
-N_EPISODE = 2
-E_TIME, E_PREV_ACTION = range(N_EPISODE)
-"""Per-env episode row: elapsed time [s], previous (clipped) normalised action."""
-
 
 @vectorize(["float64(float64, float64, float64)"], cache=True)
 def action_to_w3(action, w3_lo, w3_hi):
@@ -399,12 +427,15 @@ def _obs_value(obs, t, j, value, scale, low, high):
 
 
 @njit(**INLINED)
-def _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t):
-    _obs_value(obs, t, OS_TARGET, TASK[i, T_TARGET] / P[i, I_MP0], scale, low, high)
-    _obs_value(obs, t, OS_HS0, P[i, I_HS0] / P[i, I_HT], scale, low, high)
-    _obs_value(obs, t, OS_C, P[i, I_C] / Pc[i, I_C] if Pc[i, I_C] > 0.0 else 1.0, scale, low, high)
-    _obs_value(obs, t, OS_MT, P[i, I_MT] / Pc[i, I_MT], scale, low, high)
-    _obs_value(obs, t, OS_R, P[i, I_RT] / Pc[i, I_RT], scale, low, high)
+def _observe_scenario(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
+    """The scenario as the controller knows it (target over the nominal m_p0, initial level); the plant's
+    mismatch (privileged) in OBS_SCENARIO_PRIVILEGED."""
+    _obs_value(obs, t, OS_TARGET, TASK[i, T_TARGET] / Pc[i, I_MP0], scale, low, high)
+    _obs_value(obs, t, OS_HS0, Pc[i, I_HS0] / Pc[i, I_HT], scale, low, high)
+    if mode == OBS_SCENARIO_PRIVILEGED:
+        _obs_value(obs, t, OS_C, P[i, I_C] / Pc[i, I_C] if Pc[i, I_C] > 0.0 else 1.0, scale, low, high)
+        _obs_value(obs, t, OS_MT, P[i, I_MT] / Pc[i, I_MT], scale, low, high)
+        _obs_value(obs, t, OS_R, P[i, I_RT] / Pc[i, I_RT], scale, low, high)
 
 
 @njit(**INLINED)
@@ -437,8 +468,8 @@ def _observe_full(X, i, P, scale, low, high, obs, t):
 @njit(**INLINED)
 def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
     """:func:`observe` into row t of the 2-D float32 obs (no array views in the batched kernels)."""
-    if mode == OBS_SCENARIO:
-        _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t)
+    if mode >= OBS_SCENARIO:
+        _observe_scenario(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t)
         return
     _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, t)
     if mode >= OBS_LOAD_CELL:
@@ -450,9 +481,9 @@ def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
 @njit(**INLINED)
 def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
     """:func:`_observe` of envs lo..hi-1 into their rows of obs, one branch-free loop per part."""
-    if mode == OBS_SCENARIO:
+    if mode >= OBS_SCENARIO:
         for i in range(lo, hi):
-            _observe_scenario(X, i, K, P, Pc, TASK, E, scale, low, high, obs, i)
+            _observe_scenario(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
         return
     for i in range(lo, hi):
         _observe_measured(X, i, K, P, Pc, TASK, E, scale, low, high, obs, i)
@@ -474,7 +505,7 @@ def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
 def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
     a = min(max(action, -1.0), 1.0)
-    status = control_step(X, i, action_to_w3(a, w3_lo, w3_hi), K, P, Pc, TASK, terms)
+    status = control_step(X, i, action_to_w3(a, w3_lo, w3_hi), K, P, Pc, TASK, E, terms)
     E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
     E[i, E_PREV_ACTION] = a
     return status
@@ -504,7 +535,7 @@ def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scal
             i = b0 + j
             before = _state_row(X, i)
             lanes_store(W, j, X, i)
-            status[i] = _put_terms(terms, i, _score(X, i, before, P, TASK))
+            status[i] = _put_terms(terms, i, _score(X, i, before, P, TASK, E, i))
             E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
             E[i, E_PREV_ACTION] = min(max(actions[i], -1.0), 1.0)
         _observe_rows(X, b0, b0 + nb, K, P, Pc, TASK, E, mode, scale, low, high, obs)
@@ -551,8 +582,8 @@ def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mo
 @njit(cache=True)
 def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, action):
     """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
-    returns (status, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad], time [s],
-    outflowing, then the N_TERMS reward terms)."""
+    returns (status, terminated, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad],
+    time [s], outflowing, settled_time [s], then the N_TERMS reward terms)."""
     h_before = X[0, HS]
     status[0] = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi)
     outflowing[0] = X[0, HS] < h_before
@@ -560,6 +591,7 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
     t = terms[0]
     return (
         status[0],
+        _ends(status[0], TASK, ROW0),
         t[0] + t[1] + t[2] + t[3] + t[4] + t[5],
         poured_mass(X[0, HS], P[0, I_MP0], P[0, I_HS0]),
         TASK[0, T_TARGET],
@@ -568,6 +600,7 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
         X[0, QL],
         E[0, E_TIME],
         outflowing[0],
+        E[0, E_SETTLED],
         t[0],
         t[1],
         t[2],

@@ -85,6 +85,7 @@ class PourVectorEnv(VectorEnv):
                 raise ValueError(f"reset(seed=...) got {len(seeds)} seeds for {self.num_envs} envs")
         if not self._seeded or seed is not None:
             self.core.rngs[:], self.core.seeds[:] = zip(*(seeding.np_random(s) for s in seeds))
+            self.core.seed_sensors(seeds)
             self._seeded = True
         self._np_random = self.core.rngs[0]
         self.reset_envs(np.arange(self.num_envs), options)
@@ -119,7 +120,7 @@ class PourVectorEnv(VectorEnv):
         else:
             rewards = self.rollout_gains(PourEnv.action_to_gains(np.clip(a, -1.0, 1.0)))
             terminated = np.ones(self.num_envs, dtype=bool)
-        self.core.steps += 1
+            self.core.steps += 1
         truncated = np.zeros(self.num_envs, dtype=bool)
         if self.max_episode_steps is not None:
             truncated = ~terminated & (self.core.steps >= self.max_episode_steps)
@@ -145,9 +146,9 @@ class PourVectorEnv(VectorEnv):
         returns the episode returns (the summaries are in ``self.core.summaries``)."""
         return self.core.rollout_gains(gains)[:, task.S_RETURN].copy()
 
-    def scenario_observations(self) -> np.ndarray:
-        """Each env's current scenario as pid_gains mode observes it (N x 5, float32)."""
-        return self.core.scenario_observations()
+    def scenario_observations(self, layout: str = "scenario") -> np.ndarray:
+        """Each env's current scenario as pid_gains mode observes it in ``layout`` (N x entries, float32)."""
+        return self.core.scenario_observations(layout)
 
     def _infos(self) -> dict[str, Any]:
         core = self.core
