@@ -1,7 +1,8 @@
 """``pour evaluate --model RUN_DIR [RUN_DIR ...]``: trained runs scored with the comparison's metrics.
 
-Several runs (e.g. training seeds) are scored on the same scenarios; the summary gives the mean
-and standard deviation of each run's episode mean, next to the paper's ID+PID on those scenarios.
+Several runs (e.g. training seeds) are scored on the same scenarios; ``across_runs`` pools their
+episodes, with a 95 % bootstrap interval that resamples runs, then episodes (so it widens with the
+spread between seeds), next to the paper's ID+PID on those scenarios. Metrics: pour_env/evaluation.py.
 ``--json`` writes one run's metrics as they are, or, for several runs or with ``--paper``,
 ``{"runs": [...], "across_runs": {...}, "paper": {...}}`` (the keys that apply).
 """
@@ -17,7 +18,8 @@ from pour_env.cli import UserError
 
 
 def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
-    """Mean and std of every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...)."""
+    """Every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...): the summary
+    (evaluation.summarize) and, under ``"episodes_metrics"``, the per-episode values."""
     from agents.runs import ppo_controller
     from baselines.policy import GainScheduledPID
 
@@ -27,7 +29,13 @@ def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default
         policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize}
     )
     mode = "pid_gains" if isinstance(policy, GainScheduledPID) else "w3"
-    return {"run": str(run), "mode": mode, "episodes": episodes, **evaluation.summarize(batch.metrics)}
+    return {
+        "run": str(run),
+        "mode": mode,
+        "episodes": episodes,
+        **evaluation.summarize(batch.metrics),
+        "episodes_metrics": {k: v.tolist() for k, v in batch.metrics.items()},
+    }
 
 
 def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
@@ -39,14 +47,12 @@ def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
 
 
 def across_runs(results: list[dict]) -> dict:
-    """Mean and std (numpy's, ddof 0) over runs of each run's episode mean: the spread between training seeds."""
-    return {
-        k: {
-            "mean": float(np.mean([r[k]["mean"] for r in results])),
-            "std": float(np.std([r[k]["mean"] for r in results])),
-        }
-        for k in evaluation.METRICS
-    }
+    """The runs' episodes pooled (evaluation.summarize over runs), plus ``run_means_std``: the standard deviation
+    (numpy's, ddof 0) of the runs' own means, the spread between training seeds."""
+    out = evaluation.summarize([{k: np.asarray(v) for k, v in r["episodes_metrics"].items()} for r in results])
+    for k in out:
+        out[k]["run_means_std"] = float(np.nanstd([r[k]["mean"] for r in results]))
+    return out
 
 
 def add_command(sub) -> None:
@@ -56,7 +62,7 @@ def add_command(sub) -> None:
         required=True,
         nargs="+",
         metavar="RUN_DIR",
-        help="run folder(s) written by pour train; several are summarised as mean ± std over runs",
+        help="run folder(s) written by pour train; several are pooled, with an interval over runs and episodes",
     )
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--best", action="store_true", help="use the EvalCallback's best model instead of the final one")
@@ -68,7 +74,9 @@ def add_command(sub) -> None:
 def _print(title: str, res: dict) -> None:
     print(title)
     for k in evaluation.METRICS:
-        print(f"  {k:22s} {res[k]['mean']:10.4g} ± {res[k]['std']:.3g}")
+        m = res[k]
+        count = f"  (n={m['n']})" if k in evaluation.SUCCESS_ONLY else ""
+        print(f"  {k:24s} {m['mean']:10.4g}  [{m['ci_low']:.4g}, {m['ci_high']:.4g}]{count}")
 
 
 def main(args) -> int:
@@ -81,16 +89,16 @@ def main(args) -> int:
             raise UserError(f"--model {run}: no such run folder")
     runs = [evaluate_run(run, args.episodes, best=args.best) for run in args.model]
     for res in runs:
-        _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean ± std over episodes)", res)
+        _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean [95 % bootstrap interval])", res)
     out = {"runs": runs}
     if len(runs) > 1:
         out["across_runs"] = across_runs(runs)
-        _print(f"mean ± std over the {len(runs)} runs' means", out["across_runs"])
+        _print(f"the {len(runs)} runs pooled (interval over runs and episodes)", out["across_runs"])
     if args.paper:
         out["paper"] = evaluate_paper(args.episodes)
         _print(f"paper ID+PID ({args.episodes} episodes, same scenarios)", out["paper"])
     if len(out) == 1:
-        out = runs[0]  # one run: its metrics, as before
+        out = runs[0]  # one run: its metrics
     if args.json:
         write_json(args.json, out)
     return 0

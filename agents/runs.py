@@ -11,6 +11,7 @@ import pathlib
 
 import numpy as np
 
+from pour_env import observations
 from pour_env.cli import UserError
 from pour_env.evaluation import Controller
 
@@ -103,9 +104,11 @@ def ppo_controller(run, name: str | None = None, best: bool = False) -> Controll
     how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
     if policy.mode == "w3":
         return Controller(name or run.name, lambda: NormalizedPolicy(run, best=best), kwargs, f"PPO setting w3 ({how})")
+    layout = policy.env_kwargs.get("observation") or "scenario"
     return Controller(
         name or run.name,
-        lambda: GainScheduledPID(NormalizedPolicy(run, best=best)),
-        kwargs,
-        "PID with gains chosen per scenario by PPO",
+        lambda: GainScheduledPID(NormalizedPolicy(run, best=best), layout=layout),
+        {k: v for k, v in kwargs.items() if k != "observation"},
+        f"PID with gains chosen per scenario by PPO (observing {layout!r})",
+        observations.privileged(layout),
     )

@@ -174,14 +174,16 @@ class GainScheduledPID:
     env's operating point. The episode is then the one pid_gains mode would simulate.
     """
 
-    def __init__(self, gain_policy, step_time: float = 0.01):
+    def __init__(self, gain_policy, step_time: float = 0.01, layout: str = "scenario"):
         self.gain_policy = gain_policy
         self.step_time = step_time
+        self.layout = layout
+        """The pid_gains observation layout the gain policy reads ("scenario" or "scenario_privileged")."""
         self.gains: np.ndarray | None = None
         self._pids: list[IDPIDPolicy] = []
 
     def begin(self, venv) -> None:
-        actions, _ = self.gain_policy.predict(venv.scenario_observations(), deterministic=True)
+        actions, _ = self.gain_policy.predict(venv.scenario_observations(self.layout), deterministic=True)
         self.gains = PourEnv.action_to_gains(np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0))
         self.step_time = venv.config.step_time
         self._pids = [IDPIDPolicy.for_scenario(s, g, self.step_time) for s, g in zip(venv.scenarios, self.gains)]

@@ -36,9 +36,6 @@ TUNED = files("baselines") / "tuned"
 """Shipped ``pour tune`` results, one JSON per method (README gives the commands that wrote them); package data,
 so found in an installed wheel as in the source tree."""
 PRETRAINED = files("agents") / "pretrained"
-JSON_METRICS = ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
-TABLE_METRICS = tuple(m for m in evaluation.METRICS if m != "episode_time_s")
-"""The evaluation's metrics in the comparison's tables (every one but the episode length)."""
 
 
 def _pid(name: str, gains, description: str) -> Controller:
@@ -97,8 +94,42 @@ def resolve(names) -> list[Controller]:
     return out
 
 
+HEADLINE = (
+    "success",
+    "success_final",
+    "success_2g",
+    "success_20g",
+    "mass_error_kg",
+    "q_l_abs_max",
+    "residual_slosh",
+    "pouring_time_s",
+    "overpour_kg",
+)
+"""The metrics of the headline table (all of evaluation.METRICS are in the per-scenario tables and files)."""
+LABELS = {
+    "success": "success",
+    "success_final": "success at the end",
+    "success_2g": "within 2 g",
+    "success_5g": "within 5 g",
+    "success_10g": "within 10 g",
+    "success_20g": "within 20 g",
+    "mass_error_kg": "mass error [kg]",
+    "mass_error_pct": "mass error [%]",
+    "overpour_kg": "over-pour [kg]",
+    "poured_after_success_kg": "poured after success [kg]",
+    "q_l_abs_max": "max |q_l| [rad]",
+    "residual_slosh": "residual slosh [rad]",
+    "pouring_time_s": "pouring time [s]",
+    "outflow_interruptions": "outflow restarts",
+    "control_effort": "control effort [N² m² s]",
+}
+"""Each metric as a table header or axis label, with its unit (pour_env/evaluation.py defines them)."""
+
+
 def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int, progress: bool = True) -> dict:
-    """Score every controller on every suite (``seeds`` episodes each); returns the results dict."""
+    """Score every controller on every suite (``seeds`` episodes each); returns the results dict: per
+    controller its ``overall`` summary (the episodes of every suite pooled) and one per suite
+    (evaluation.summarize: mean, std, 95 % bootstrap interval, count)."""
     from rich.progress import Progress
 
     results = {"controllers": {}, "scenarios": {s.name: s.description for s in suites}, "seeds": seeds}
@@ -107,13 +138,14 @@ def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int
         job = bar.add_task("comparing", total=len(controllers) * len(suites))
         for c in controllers:
             per = {}
-            all_metrics = {k: [] for k in evaluation.METRICS}
+            pooled = {k: [] for k in evaluation.METRICS}
             for s in suites:
                 bar.update(job, description=f"{c.name} on {s.name}")
                 kwargs = {**s.env_kwargs, **c.env_kwargs}
-                n = 1 if s.env_kwargs.get("randomize") is None and s.obs_noise == 0 else seeds
+                deterministic = s.env_kwargs.get("randomize") is None and not s.env_kwargs.get("sensor_noise")
+                n = 1 if deterministic else seeds
                 batch = evaluation.run_episodes(
-                    c.make_policy(), evaluation.eval_seeds(n), kwargs, obs_noise=s.obs_noise, record=s.name == "paper"
+                    c.make_policy(), evaluation.eval_seeds(n), kwargs, record=s.name == "paper"
                 )
                 if s.name == "paper":
                     paper_traj[c.name] = {
@@ -122,45 +154,56 @@ def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int
                     }
                 per[s.name] = {"episodes": n, **evaluation.summarize(batch.metrics)}
                 for k, v in batch.metrics.items():
-                    all_metrics[k].extend(v.tolist())
+                    pooled[k].append(v)
                 bar.advance(job)
-            overall = evaluation.as_row({k: np.array(v) for k, v in all_metrics.items()})
             results["controllers"][c.name] = {
                 "description": c.description,
                 "env_kwargs": c.env_kwargs,
-                **overall,
+                "privileged": c.privileged,
+                "overall": evaluation.summarize({k: np.concatenate(v) for k, v in pooled.items()}),
                 "by_scenario": per,
             }
     results["_paper_trajectories"] = paper_traj
     return results
 
 
-def _fmt(m: dict, key: str) -> str:
-    return f"{m[key]['mean']:.3g} ± {m[key]['std']:.2g}"
+def _cell(m: dict) -> str:
+    """A metric's mean and 95 % interval, and its count where it covers only some episodes."""
+    if not np.isfinite(m["mean"]):
+        return "-"
+    return f"{m['mean']:.3g} [{m['ci_low']:.3g}, {m['ci_high']:.3g}]"
+
+
+def _privileged(r: dict) -> str:
+    return ", ".join(r["privileged"]) or "-"
+
+
+def _table(rows: dict, keys, counts: bool = True) -> list[str]:
+    lines = [
+        "| controller | privileged | " + " | ".join(LABELS[k] for k in keys) + " |",
+        "|---" * (len(keys) + 2) + "|",
+    ]
+    for n, (r, m) in rows.items():
+        cells = [_cell(m[k]) + (f" (n={m[k]['n']})" if counts and k in evaluation.SUCCESS_ONLY else "") for k in keys]
+        lines.append(f"| {n} | {_privileged(r)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def markdown(results: dict) -> str:
-    names = list(results["controllers"])
-    lines = ["| controller | " + " | ".join(JSON_METRICS) + " |", "|---" * (len(JSON_METRICS) + 1) + "|"]
-    for n in names:
-        r = results["controllers"][n]
-        lines.append(f"| {n} | " + " | ".join(f"{r[k]:.4g}" for k in JSON_METRICS) + " |")
+    ctrls = results["controllers"]
+    lines = _table({n: (r, r["overall"]) for n, r in ctrls.items()}, HEADLINE)
     lines += [
         "",
-        f"Means over all scenarios; each randomised scenario has {results['seeds']} episodes "
-        f"(seeds {evaluation.EVAL_SEED0}...), the paper's scenario is a single deterministic run.",
+        f"Mean [95 % bootstrap interval] over the episodes of every scenario family pooled: each randomised family "
+        f"has {results['seeds']} episodes (seeds {evaluation.EVAL_SEED0}...), the paper's scenario one deterministic "
+        "run. Every episode runs the whole horizon with the controller acting after its success; n counts the "
+        "successes a successes-only metric is over. 'privileged': what the controller knows that a real robot's "
+        "would not (docs/BENCHMARK.md).",
         "",
     ]
     for s, desc in results["scenarios"].items():
-        lines += [
-            f"### {s}: {desc}",
-            "",
-            "| controller | " + " | ".join(TABLE_METRICS) + " |",
-            "|---" * (len(TABLE_METRICS) + 1) + "|",
-        ]
-        for n in names:
-            m = results["controllers"][n]["by_scenario"][s]
-            lines.append(f"| {n} | " + " | ".join(_fmt(m, k) for k in TABLE_METRICS) + " |")
+        lines += [f"### {s}: {desc}", ""]
+        lines += _table({n: (r, r["by_scenario"][s]) for n, r in ctrls.items()}, evaluation.METRICS)
         lines.append("")
     return "\n".join(lines)
 
@@ -168,14 +211,11 @@ def markdown(results: dict) -> str:
 def csv_text(results: dict) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(
-        ["controller", "scenario", "episodes", *[f"{k}_{s}" for k in evaluation.METRICS for s in ("mean", "std")]]
-    )
+    stats = ("mean", "ci_low", "ci_high", "n")
+    w.writerow(["controller", "scenario", "episodes", *[f"{k}_{s}" for k in evaluation.METRICS for s in stats]])
     for n, r in results["controllers"].items():
         for s, m in r["by_scenario"].items():
-            w.writerow(
-                [n, s, m["episodes"], *[f"{m[k][stat]:.6g}" for k in evaluation.METRICS for stat in ("mean", "std")]]
-            )
+            w.writerow([n, s, m["episodes"], *[f"{m[k][stat]:.6g}" for k in evaluation.METRICS for stat in stats]])
     return buf.getvalue()
 
 
@@ -189,20 +229,24 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
 
     names = list(results["controllers"])
     suites = list(results["scenarios"])
-    keys = ("success", "mass_error_pct", "overpour_kg", "q_l_abs_max", "pouring_time_s", "control_effort")
+    keys = ("success", "success_final", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
     fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.3 * len(keys)), layout="constrained", sharex=True)
     width = 0.8 / len(names)
     x = np.arange(len(suites))
     for ax, k in zip(axes, keys):
         for j, n in enumerate(names):
             per = results["controllers"][n]["by_scenario"]
-            mean = [per[s][k]["mean"] for s in suites]
-            std = [per[s][k]["std"] for s in suites]
-            ax.bar(x + (j - (len(names) - 1) / 2) * width, mean, width, yerr=std, capsize=2, label=n)
-        ax.set_ylabel("success rate" if k == "success" else k)
+            mean = np.array([per[s][k]["mean"] for s in suites])
+            lo = np.array([per[s][k]["ci_low"] for s in suites])
+            hi = np.array([per[s][k]["ci_high"] for s in suites])
+            err = np.nan_to_num(np.stack([mean - lo, hi - mean]))
+            ax.bar(x + (j - (len(names) - 1) / 2) * width, mean, width, yerr=err, capsize=2, label=n)
+        ax.set_ylabel(LABELS[k])
+        ax.set_ylim(bottom=0)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(ncol=len(names), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     axes[-1].set_xticks(x, suites)
+    fig.supxlabel("scenario family (bars: mean, whiskers: 95 % bootstrap interval)")
     paths = [save_figure(fig, out / "compare_metrics.png", dpi=90)]
     plt.close(fig)
     traj = results.get("_paper_trajectories") or {}
@@ -230,12 +274,14 @@ def print_table(results: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"pour compare: means over {len(results['scenarios'])} scenarios")
+    t = Table(title=f"pour compare: {len(results['scenarios'])} scenario families pooled, mean [95 % CI]")
     t.add_column("controller")
-    for k in ("success", "mass error [kg]", "max |q_l| [rad]", "pour time [s]", "over-pour [kg]"):
-        t.add_column(k, justify="right")
+    t.add_column("privileged")
+    for k in HEADLINE:
+        t.add_column(LABELS[k], justify="right")
     for n, r in results["controllers"].items():
-        t.add_row(n, *[f"{r[k]:.4g}" for k in JSON_METRICS])
+        m = r["overall"]
+        t.add_row(n, _privileged(r), *[_cell(m[k]) for k in HEADLINE])
     Console().print(t)
 
 

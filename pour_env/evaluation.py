@@ -7,28 +7,37 @@ on a batch of observations. Episodes run side by side in one
 is shown the vector env once its scenarios are drawn (a gain-scheduled PID reads
 them there, as pid_gains mode observes them).
 
-Metrics per episode (SI units):
+Every episode runs the whole horizon (``episode_time``) with the controller still acting after the
+task's success: the evaluation env is the task with ``terminate_on_success=False`` and an over-pour
+limit of the largest success threshold (20 g), so one trajectory gives every metric below; the task's
+own success is read off it exactly as the terminating env scores it (a test holds the two equal).
+
+Metrics per episode (SI units; "successes only" metrics are NaN in the other episodes):
 
 | metric | meaning |
 |---|---|
-| mass_error_kg | |final poured mass - target| |
+| success | the task's success, as the terminating env scores it: the settled conditions held for settle_time and the mass is then within mass_tolerance |
+| success_final | at the end of the horizon the liquid is settled (for settle_time) and the mass within mass_tolerance |
+| success_2g, success_5g, success_10g, success_20g | the same with the mass within 2, 5, 10 and 20 g |
+| mass_error_kg | abs(poured mass - target) at the end of the horizon |
 | mass_error_pct | the same, in % of the target |
-| overpour_kg | max(0, final poured mass - target) |
-| q_l_abs_max | largest |q_l| [rad] |
-| residual_slosh | largest |q_l| over the episode's last second [rad] |
-| pouring_time_s | first time after which the poured mass stays within 1% of its final value (the outflow that follows is below 1%) |
+| overpour_kg | max(0, poured mass - target) at the end of the horizon |
+| poured_after_success_kg | mass poured from the task's success to the end of the horizon (successes only) |
+| q_l_abs_max | largest abs(q_l) over the horizon [rad] |
+| residual_slosh | largest abs(q_l) from the task's success to the end of the horizon [rad] (successes only) |
+| pouring_time_s | when the pour was over: the start of the settled window that made the success (successes only) |
 | outflow_interruptions | how often outflow stopped and restarted |
-| control_effort | int u3^2 dt [N^2 m^2 s] |
-| success | the episode ended in the env's success state |
-| episode_return | sum of rewards |
-| episode_time_s | length of the episode [s] |
+| control_effort | int u3^2 dt over the horizon [N^2 m^2 s] |
+
+:func:`summarize` gives each metric's mean over the episodes where it is defined, their count and a 95 %
+bootstrap confidence interval (:func:`bootstrap_ci`; over runs and episodes when there are several runs).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -37,19 +46,26 @@ from pour_env.config import PourConfig
 from pour_env.env import PourEnv
 from pour_env.vector import PourVectorEnv
 
+SUCCESS_THRESHOLDS = {"success_2g": 0.002, "success_5g": 0.005, "success_10g": 0.010, "success_20g": 0.020}
+"""Mass tolerances [kg] of the threshold successes (real-robot pouring reports mean errors of 4-38 ml)."""
 METRICS = (
     "success",
+    "success_final",
+    *SUCCESS_THRESHOLDS,
     "mass_error_kg",
     "mass_error_pct",
     "overpour_kg",
+    "poured_after_success_kg",
     "q_l_abs_max",
     "residual_slosh",
     "pouring_time_s",
     "outflow_interruptions",
     "control_effort",
-    "episode_return",
-    "episode_time_s",
 )
+SUCCESS_ONLY = ("poured_after_success_kg", "residual_slosh", "pouring_time_s")
+"""Metrics defined only in the episodes that succeed (NaN in the others)."""
+CONFIDENCE = 0.95
+N_RESAMPLES = 2000
 
 
 class PolicyPredictor(Protocol):
@@ -65,34 +81,22 @@ class EpisodeBatch:
     traj: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def measured_noise(obs: np.ndarray, std: float, rng: np.random.Generator, observation_space,
-                   observation: str = "measured") -> np.ndarray:  # fmt: skip
-    """Add Gaussian sensor noise of ``std`` [rad, rad/s] to the entries of ``observation``'s layout that the
-    angle and rate sensors measure (``observations.NOISY_SENSORS``)."""
-    idx = observations.sensor_indices(observation)
-    scale = observations.arrays(observation)[0][idx]
-    noisy = obs.copy()
-    noisy[:, idx] += (rng.normal(0.0, std, (obs.shape[0], len(idx))) / scale).astype(np.float32)
-    return np.clip(noisy, observation_space.low, observation_space.high)
-
-
 def run_episodes(
     controller: PolicyPredictor,
     seeds,
     env_kwargs: dict | PourConfig | None = None,
     options: list | None = None,
-    obs_noise: float = 0.0,
     record: bool = False,
 ) -> EpisodeBatch:
-    """Run one episode per seed (scenario drawn by the env from that seed, or set by ``options[i]``),
-    each at most the env's ``episode_time`` long, on the task ``env_kwargs`` (PourEnv's keyword arguments,
-    or a PourConfig) in action_mode="w3"."""
+    """Run one episode per seed (scenario drawn by the env from that seed, or set by ``options[i]``) over the
+    whole ``episode_time`` on the task ``env_kwargs`` (PourEnv's keyword arguments, or a PourConfig; its
+    sensors included) in action_mode="w3", and score it (module docstring)."""
     config = env_kwargs if isinstance(env_kwargs, PourConfig) else PourConfig(**(env_kwargs or {}))
+    config = config.replace(action_mode="w3")
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    venv = PourVectorEnv(n, config=config.replace(action_mode="w3"))
-    cfg = venv.config
-    max_episode_steps = venv.max_episode_steps
+    limit = max(config.mass_tolerance, *SUCCESS_THRESHOLDS.values())
+    venv = PourVectorEnv(n, config=config.replace(terminate_on_success=False, mass_tolerance=limit))
     obs, _ = venv.reset(seed=seeds)
     if options is not None:
         for i, opt in enumerate(options):
@@ -102,58 +106,57 @@ def run_episodes(
     b = venv.core
     if hasattr(controller, "begin"):  # e.g. a gain-scheduled PID that reads the scenarios
         controller.begin(venv)
-    rng = np.random.default_rng([s + 7919 for s in seeds])
     poured = [b.poured()]
+    settled = [np.zeros(n)]
     q_l = [b.X[:, sim.QL].copy()]
     h = [b.X[:, sim.HS].copy()]
     w3s, qts = [], [b.X[:, sim.QT].copy()]
     alive = np.ones(n, dtype=bool)
-    length = np.zeros(n, dtype=np.int64)
-    returns = np.zeros(n)
-    success = np.zeros(n, dtype=bool)
     effort = np.zeros(n)
     state = None
     episode_start = np.ones(n, dtype=bool)
-    for _ in range(max_episode_steps):
-        seen = measured_noise(obs, obs_noise, rng, venv.single_observation_space, cfg.layout) if obs_noise > 0 else obs
-        actions, state = controller.predict(seen, state=state, episode_start=episode_start, deterministic=True)
+    for _ in range(venv.max_episode_steps):
+        actions, state = controller.predict(obs, state=state, episode_start=episode_start, deterministic=True)
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)
         w3s.append(np.where(alive, PourEnv.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
-        rewards, terminated, truncated = venv.step_raw(actions)
+        _, terminated, truncated = venv.step_raw(actions)
         obs = b.obs.copy()
-        returns += np.where(alive, rewards, 0.0)
-        length += alive
-        success |= alive & (b.status == task.SUCCESS)
         effort = np.where(alive, b.X[:, sim.EFFORT], effort)
         poured.append(np.where(alive, b.poured(), poured[-1]))
+        settled.append(np.where(alive, b.E[:, task.E_SETTLED], 0.0))
         q_l.append(np.where(alive, b.X[:, sim.QL], np.nan))
         h.append(np.where(alive, b.X[:, sim.HS], h[-1]))
         qts.append(np.where(alive, b.X[:, sim.QT], np.nan))
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
-    step_time = cfg.step_time
-    poured, q_l, h = np.array(poured), np.array(q_l), np.array(h)
-    t = step_time * np.arange(len(poured))
-    final = poured[-1]
+    reached_end = ~(b.status == task.OVERPOUR) & ~(b.status == task.OUT_OF_DOMAIN)
+    poured, settled, q_l, h = np.array(poured), np.array(settled), np.array(q_l), np.array(h)
+    t = config.step_time * np.arange(len(poured))
     target = b.targets.copy()
-    err = final - target
-    tail = t[:, None] >= (length * step_time - 1.0)[None, :]
-    within = np.abs(poured - final[None, :]) <= 0.01 * np.maximum(final[None, :], 1e-9)
-    last_out = np.array([np.flatnonzero(~within[:, i])[-1] if (~within[:, i]).any() else -1 for i in range(n)])
+    err = poured - target[None, :]
+    is_settled = (settled > 0.0) & (settled >= config.settle_time - task.SETTLE_EPS)  # as the env's _score
+    done = is_settled & (np.abs(err) <= config.mass_tolerance)
+    success = done.any(axis=0)
+    k = np.where(success, done.argmax(axis=0), len(t) - 1)  # the step of the task's success
+    cols = np.arange(n)
+    after = np.arange(len(t))[:, None] >= k[None, :]
+    end_settled = reached_end & is_settled[-1]
+    final = err[-1]
     metrics = {
         "success": success.astype(float),
-        "mass_error_kg": np.abs(err),
-        "mass_error_pct": 100 * np.abs(err) / target,
-        "overpour_kg": np.maximum(err, 0.0),
+        "success_final": (end_settled & (np.abs(final) <= config.mass_tolerance)).astype(float),
+        **{name: (end_settled & (np.abs(final) <= tol)).astype(float) for name, tol in SUCCESS_THRESHOLDS.items()},
+        "mass_error_kg": np.abs(final),
+        "mass_error_pct": 100 * np.abs(final) / target,
+        "overpour_kg": np.maximum(final, 0.0),
+        "poured_after_success_kg": np.where(success, poured[-1] - poured[k, cols], np.nan),
         "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
-        "residual_slosh": np.array([np.nanmax(np.abs(np.where(tail[:, i], q_l[:, i], np.nan))) for i in range(n)]),
-        "pouring_time_s": (last_out + 1) * step_time,
+        "residual_slosh": np.where(success, np.max(np.where(after, np.nan_to_num(np.abs(q_l)), 0.0), axis=0), np.nan),
+        "pouring_time_s": np.where(success, t[k] - settled[k, cols], np.nan),
         "outflow_interruptions": outflow_interruptions(h).astype(float),
         "control_effort": effort,
-        "episode_return": returns,
-        "episode_time_s": length * step_time,
     }
     traj = {}
     if record:
@@ -168,14 +171,41 @@ def run_episodes(
     return EpisodeBatch(metrics, t, traj)
 
 
-def summarize(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-    """Mean and standard deviation of each metric over episodes."""
-    return {k: {"mean": float(np.mean(v)), "std": float(np.std(v))} for k, v in metrics.items()}
+def bootstrap_ci(runs, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = 0):
+    """Percentile bootstrap interval of the mean of ``runs`` (a list of per-run arrays of episode values, NaN
+    where undefined; or one array): each resample draws the runs with replacement, then each drawn run's
+    episodes with replacement. (nan, nan) when there is no value."""
+    runs = [np.asarray(r, dtype=np.float64) for r in (runs if isinstance(runs, list) else [runs])]
+    runs = [r[np.isfinite(r)] for r in runs]
+    runs = [r for r in runs if r.size]
+    if not runs:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = np.empty(n_resamples)
+    picks = rng.integers(0, len(runs), (n_resamples, len(runs))) if len(runs) > 1 else np.zeros((n_resamples, 1), int)
+    for b in range(n_resamples):
+        drawn = [runs[j] for j in picks[b]]
+        means[b] = np.mean(np.concatenate([r[rng.integers(0, r.size, r.size)] for r in drawn]))
+    alpha = (1.0 - confidence) / 2
+    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+    return float(lo), float(hi)
 
 
-def as_row(metrics: dict[str, Any]) -> dict[str, float]:
-    """Means only, keyed by metric (``success`` becomes ``success_rate``)."""
-    return {("success_rate" if k == "success" else k): float(np.mean(v)) for k, v in metrics.items()}
+def summarize(metrics: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
+    """Each metric's mean over the episodes where it is defined (``n`` of them), its standard deviation and
+    95 % bootstrap interval (``ci_low``, ``ci_high``). A list of metric dicts (one per run, e.g. training
+    seeds) pools the episodes and resamples runs, then episodes."""
+    runs = metrics if isinstance(metrics, list) else [metrics]
+    out = {}
+    for k in runs[0]:
+        values = [np.asarray(r[k], dtype=np.float64) for r in runs]
+        pooled = np.concatenate(values)
+        pooled = pooled[np.isfinite(pooled)]
+        lo, hi = bootstrap_ci(values)
+        mean = float(np.mean(pooled)) if pooled.size else float("nan")
+        std = float(np.std(pooled)) if pooled.size else float("nan")
+        out[k] = {"mean": mean, "std": std, "ci_low": lo, "ci_high": hi, "n": int(pooled.size)}
+    return out
 
 
 EVAL_SEED0 = 1000
@@ -193,12 +223,19 @@ def eval_seeds(n: int) -> range:
 @dataclass
 class Controller:
     """A named controller: ``make_policy()`` returns a fresh PolicyPredictor; ``env_kwargs`` are the
-    Pour-v0 arguments it runs with (merged over the scenario's)."""
+    Pour-v0 arguments it runs with (merged over the scenario's); ``privileged`` lists what it knows that a
+    controller on a real robot would not (observations.LIQUID, PLANT; by default what its observation
+    layout reveals)."""
 
     name: str
     make_policy: Callable[[], PolicyPredictor]
     env_kwargs: dict = field(default_factory=dict)
     description: str = ""
+    privileged: list[str] | None = None
+
+    def __post_init__(self) -> None:
+        if self.privileged is None:
+            self.privileged = observations.privileged(self.env_kwargs.get("observation") or "measured")
 
 
 def outflow_interruptions(h_s, axis: int = 0) -> np.ndarray | int:

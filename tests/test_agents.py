@@ -181,7 +181,7 @@ def test_shipped_checkpoint_loads_and_evaluates(name, mode):
         pytest.fail(f"{run} is not shipped")
     res = evaluate_run(run, episodes=4)
     assert res["mode"] == mode
-    assert 0.0 <= res["success"]["mean"] <= 1.0 and np.isfinite(res["episode_return"]["mean"])
+    assert 0.0 <= res["success"]["mean"] <= 1.0 and np.isfinite(res["mass_error_kg"]["mean"])
 
 
 def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
@@ -195,10 +195,13 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
     assert evaluate.main(argparse.Namespace(model=runs, episodes=3, best=False, paper=True, json=str(out))) == 0
     res = json.loads(out.read_text())
     assert [r["run"] for r in res["runs"]] == runs and res["paper"]["episodes"] == 3
-    for k in ("success", "q_l_abs_max", "pouring_time_s"):
-        means = [r[k]["mean"] for r in res["runs"]]
+    for k in ("success", "q_l_abs_max", "mass_error_kg"):  # defined in every episode: the pooled mean is the
+        means = [r[k]["mean"] for r in res["runs"]]  # mean of the runs' means (same episode counts)
         assert res["across_runs"][k]["mean"] == pytest.approx(np.mean(means))
-        assert res["across_runs"][k]["std"] == pytest.approx(np.std(means))
+        assert res["across_runs"][k]["run_means_std"] == pytest.approx(np.std(means))
+        pooled = np.concatenate([r["episodes_metrics"][k] for r in res["runs"]])
+        assert res["across_runs"][k]["n"] == pooled.size == 6
+        assert res["across_runs"][k]["ci_low"] <= res["across_runs"][k]["mean"] <= res["across_runs"][k]["ci_high"]
     # the paper's controller is scored on the evaluation seeds of the runs
     from baselines.policy import IDPIDPolicy
     from pour_env import evaluation

@@ -20,12 +20,16 @@ def test_compare_quick_end_to_end(tmp_path):
     data = json.loads((tmp_path / "compare.json").read_text())
     assert set(data["controllers"]) == set(compare.REGISTRY)
     for row in data["controllers"].values():
-        for key in ("success_rate", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg"):
-            assert np.isfinite(row[key]), key
+        for key in ("success", "success_final", "mass_error_kg", "q_l_abs_max", "overpour_kg"):
+            m = row["overall"][key]
+            assert m["ci_low"] <= m["mean"] <= m["ci_high"] and m["n"] == 5, key  # 1 paper + 4 default episodes
+        assert isinstance(row["privileged"], list)
+    assert data["controllers"]["ppo_w3"]["privileged"] == ["liquid state"]
+    assert data["controllers"]["paper_pid"]["privileged"] == []
     with open(tmp_path / "compare.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(compare.REGISTRY) * 2
-    assert {"controller", "scenario", "episodes", "success_mean", "pouring_time_s_std"} <= set(rows[0])
+    assert {"controller", "scenario", "episodes", "success_mean", "pouring_time_s_ci_high", "success_n"} <= set(rows[0])
 
 
 def test_changing_a_controllers_gains_changes_its_row():
@@ -34,8 +38,9 @@ def test_changing_a_controllers_gains_changes_its_row():
         Controller("b", lambda: IDPIDPolicy(gains=(2.0, 0.5, 2.9))),
     ]
     res = compare.run(ctrls, [scenarios.SUITE["paper"]], seeds=1, progress=False)
-    a, b = res["controllers"]["a"], res["controllers"]["b"]
-    assert a["pouring_time_s"] != b["pouring_time_s"] and a["q_l_abs_max"] != b["q_l_abs_max"]
+    a, b = res["controllers"]["a"]["overall"], res["controllers"]["b"]["overall"]
+    assert a["mass_error_kg"]["mean"] != b["mass_error_kg"]["mean"]
+    assert a["q_l_abs_max"]["mean"] != b["q_l_abs_max"]["mean"]
 
 
 def test_unknown_controller_is_a_user_error(capsys):
@@ -43,20 +48,17 @@ def test_unknown_controller_is_a_user_error(capsys):
     assert "unknown controller 'nonesuch'" in capsys.readouterr().err
 
 
-def test_sensor_noise_reaches_every_angle_and_rate_sensor_and_nothing_else():
-    from pour_env.env import PourEnv
-    from pour_env.evaluation import measured_noise
-    from pour_env.observations import LAYOUTS
+def test_the_sensor_noise_family_is_the_env_option():
+    """The comparison's noise is the env's sensor_noise (one definition): its episodes differ from the clean
+    family's on the same seeds for the paper's PID, which reads the noisy sensors."""
+    from pour_env import evaluation
 
-    for observation, noisy in [("measured", range(7)), ("load_cell", range(7)), ("full", [*range(7), 11, 12])]:
-        space = PourEnv(observation=observation).observation_space
-        obs = np.zeros((4000, space.shape[0]), dtype=np.float32)
-        out = measured_noise(obs, 0.005, np.random.default_rng(0), space, observation)
-        scale = np.array([e.scale for e in LAYOUTS[observation]])
-        std = (out * scale).std(axis=0)  # physical units
-        quiet = [j for j in range(space.shape[0]) if j not in noisy]
-        np.testing.assert_allclose(std[list(noisy)], 0.005, rtol=0.05)
-        assert np.all(out[:, quiet] == 0.0), observation
+    noisy, clean = scenarios.SUITE["sensor_noise"].env_kwargs, scenarios.SUITE["default"].env_kwargs
+    assert noisy == {**clean, "sensor_noise": scenarios.NOISE_0005}
+    seeds = evaluation.eval_seeds(4)
+    a = evaluation.run_episodes(IDPIDPolicy(), seeds, noisy).metrics
+    b = evaluation.run_episodes(IDPIDPolicy(), seeds, clean).metrics
+    assert not np.array_equal(a["control_effort"], b["control_effort"])
 
 
 def test_outflow_interruptions_counts_restarts_after_any_stop():

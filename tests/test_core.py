@@ -77,7 +77,7 @@ def test_info_table_in_the_docstring_lists_every_key_with_its_type():
 def test_observation_tables_spaces_and_decoder_come_from_the_one_spec():
     doc = inspect.cleandoc(PourEnv.__doc__)
     section = doc[doc.index("## Observation Space") : doc.index("## Rewards")]
-    for name, start in [("measured", 0), ("load_cell", 10), ("full", 11), ("scenario", 0)]:
+    for name, start in [("measured", 0), ("load_cell", 10), ("full", 11), ("scenario", 0), ("scenario_privileged", 2)]:
         assert observations.table(name, start) in section, name
     for name in observations.W3_LAYOUTS:
         cfg = PourConfig(observation=name)
@@ -212,10 +212,14 @@ def test_pid_gains_vector_infos_hold_only_the_episodes_of_this_step():
     assert not term.any() and np.all(r == 0.0) and "steps" not in infos
 
 
-def test_every_observation_entry_names_a_known_sensor_or_none():
+def test_every_observation_entry_names_a_known_sensor_and_the_channel_it_reads():
     for entries in observations.LAYOUTS.values():
-        assert all(e.sensor is None or e.sensor in observations.SENSORS for e in entries)
-    assert set(observations.NOISY_SENSORS) <= set(observations.SENSORS)
+        for e in entries:
+            assert (e.sensor is None) == (e.channel is None), e.key
+            if e.sensor is not None:
+                assert observations.CHANNELS[e.channel][0] == e.sensor, e.key
+            assert e.privileged in (None, observations.LIQUID, observations.PLANT), e.key
+    assert set(observations.ROBOT_SENSORS) == set(observations.SENSORS)
 
 
 def test_config_hashes_by_value():

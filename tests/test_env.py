@@ -16,10 +16,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import pour_env
-from pour_env import control, sim
+from pour_env import control, scenarios, sim
 from pour_env.control import GAIN_HIGH, GAIN_LOW, PAPER_GAINS, W3_RANGE
 from pour_env.env import PourEnv, decode_observation
 from pour_env.evaluation import outflow_interruptions
+from pour_env.observations import GAINS_LAYOUTS
 
 ACTION_MODES = ("w3", "pid_gains")
 OBS_MODES = ("measured", "load_cell", "full")
@@ -117,12 +118,13 @@ def _doc_tables(title):
 
 def _observation_tables():
     """{mode: rows} from the Observation Space section: measured, load_cell and full extend each other."""
-    measured, load_cell, full, scenario = _doc_tables("Observation Space")
+    measured, load_cell, full, scenario, plant = _doc_tables("Observation Space")
     return {
         "measured": measured,
         "load_cell": measured + load_cell,
         "full": measured + load_cell + full,
-        "pid_gains": scenario,
+        "scenario": scenario,
+        "scenario_privileged": scenario + plant,
     }
 
 
@@ -185,7 +187,12 @@ def test_env_truncates_itself_at_episode_time():
 # 2. Checkers ----------------------------------------------------------------------------
 
 
-CHECK_CASES = [(am, ob, rnd) for am in ACTION_MODES for ob in OBS_MODES for rnd in (None, "default")]
+CHECK_CASES = [
+    (am, ob, rnd)
+    for am, layouts in (("w3", OBS_MODES), ("pid_gains", GAINS_LAYOUTS))
+    for ob in layouts
+    for rnd in (None, "default")
+]
 
 
 @pytest.mark.parametrize("action_mode, observation, randomize", CHECK_CASES)
@@ -453,10 +460,10 @@ def test_docstring_has_the_sections():
     ]
 
 
-@pytest.mark.parametrize("mode", [*OBS_MODES, "pid_gains"])
+@pytest.mark.parametrize("mode", [*OBS_MODES, *GAINS_LAYOUTS])
 def test_observation_tables_match_the_space(mode):
     rows = _observation_tables()[mode]
-    env = PourEnv(action_mode="pid_gains") if mode == "pid_gains" else PourEnv(observation=mode)
+    env = PourEnv(action_mode="pid_gains" if mode in GAINS_LAYOUTS else "w3", observation=mode)
     space = env.observation_space
     assert space.dtype == np.float32
     assert space.shape == (len(rows),)
@@ -579,22 +586,21 @@ def test_observations_are_float32_finite_inside_the_space_and_decode(observation
     assert n_checked > 250 * space.shape[0] and episodes > 1
 
 
-def test_pid_gains_observation_is_the_scenario():
-    env = gym.make("Pour-v0", action_mode="pid_gains", randomize="default")
+@pytest.mark.parametrize("observation", GAINS_LAYOUTS)
+def test_pid_gains_observation_is_the_scenario_and_the_plant_only_when_privileged(observation):
+    ranges = {**scenarios.DEFAULT_RANGES, "R_scale": (0.9, 1.1)}
+    env = gym.make("Pour-v0", action_mode="pid_gains", randomize=ranges, observation=observation)
     obs, _ = env.reset(seed=3)
     s = env.unwrapped.scenario
-    d = decode_observation(obs, "scenario")
-    np.testing.assert_allclose(
-        list(d.values()),
-        [
-            s.target_mass / s.plant.m_p0,
-            s.plant.h_s0 / s.plant.h_t,
-            s.values["c_scale"],
-            s.values["m_t_scale"],
-            s.values["R_scale"],
-        ],
-        rtol=2**-23,
-    )
+    d = decode_observation(obs, observation)
+    known = [s.target_mass / s.nominal.m_p0, s.nominal.h_s0 / s.nominal.h_t]  # what a controller knows
+    plant = [s.values["c_scale"], s.values["m_t_scale"], s.values["R_scale"]]
+    np.testing.assert_allclose(list(d.values()), known + (plant if observation == "scenario_privileged" else []),
+                               rtol=2**-23)  # fmt: skip
+    if observation == "scenario":  # another plant with the same known values: the same observation
+        other, _ = env.reset(options={**{k: s.values[k] for k in ("target_mass", "h_s0")}, "c_scale": 1.7,
+                                      "m_t_scale": 0.85, "R_scale": 1.08})  # fmt: skip
+        np.testing.assert_array_equal(other, obs)
     obs2, _, term, _, _ = env.step(env.action_space.sample())
     assert term and env.observation_space.contains(obs2)
 
