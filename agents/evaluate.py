@@ -17,16 +17,18 @@ from pour_env import evaluation
 from pour_env.cli import UserError
 
 
-def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
+def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False,
+                 task: dict | None = None) -> dict:  # fmt: skip
     """Every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...): the summary
-    (evaluation.summarize) and, under ``"episodes_metrics"``, the per-episode values."""
+    (evaluation.summarize) and, under ``"episodes_metrics"``, the per-episode values. ``task`` overrides env
+    arguments of the scoring (e.g. ``{"settle_time": 0.0}``: the old instantaneous success)."""
     from agents.runs import ppo_controller
     from baselines.policy import GainScheduledPID
 
     ctrl = ppo_controller(run, best=best)
     policy = ctrl.make_policy()
     batch = evaluation.run_episodes(
-        policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize}
+        policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize, **(task or {})}
     )
     mode = "pid_gains" if isinstance(policy, GainScheduledPID) else "w3"
     return {
@@ -38,11 +40,12 @@ def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default
     }
 
 
-def evaluate_paper(episodes: int = 32, randomize="default") -> dict:
+def evaluate_paper(episodes: int = 32, randomize="default", task: dict | None = None) -> dict:
     """The paper's ID+PID (its gains, 10 ms control period) on the scenarios of :func:`evaluate_run`."""
     from baselines.policy import IDPIDPolicy
 
-    batch = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(episodes), {"randomize": randomize})
+    kwargs = {"randomize": randomize, **(task or {})}
+    batch = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(episodes), kwargs)
     return {"run": "paper ID+PID", "mode": "w3", "episodes": episodes, **evaluation.summarize(batch.metrics)}
 
 
@@ -67,6 +70,12 @@ def add_command(sub) -> None:
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--best", action="store_true", help="use the EvalCallback's best model instead of the final one")
     p.add_argument("--paper", action="store_true", help="also score the paper's ID+PID on the same scenarios")
+    p.add_argument(
+        "--settle-time",
+        type=float,
+        default=None,
+        help="score with this dwell [s] instead of the env's 1 s (0: the instantaneous success of pour-env < 0.3)",
+    )
     p.add_argument("--json", help="write the metrics here")
     p.set_defaults(func=main)
 
@@ -87,7 +96,12 @@ def main(args) -> int:
     for run in args.model:
         if not pathlib.Path(run).is_dir():
             raise UserError(f"--model {run}: no such run folder")
-    runs = [evaluate_run(run, args.episodes, best=args.best) for run in args.model]
+    task = {}
+    if getattr(args, "settle_time", None) is not None:
+        if not 0.0 <= args.settle_time <= 100.0:
+            raise UserError(f"--settle-time {args.settle_time}: must be in [0, 100] s")
+        task["settle_time"] = args.settle_time
+    runs = [evaluate_run(run, args.episodes, best=args.best, task=task) for run in args.model]
     for res in runs:
         _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean [95 % bootstrap interval])", res)
     out = {"runs": runs}
@@ -95,7 +109,7 @@ def main(args) -> int:
         out["across_runs"] = across_runs(runs)
         _print(f"the {len(runs)} runs pooled (interval over runs and episodes)", out["across_runs"])
     if args.paper:
-        out["paper"] = evaluate_paper(args.episodes)
+        out["paper"] = evaluate_paper(args.episodes, task=task)
         _print(f"paper ID+PID ({args.episodes} episodes, same scenarios)", out["paper"])
     if len(out) == 1:
         out = runs[0]  # one run: its metrics

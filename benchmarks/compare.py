@@ -116,6 +116,7 @@ LABELS = {
     "mass_error_kg": "mass error [kg]",
     "mass_error_pct": "mass error [%]",
     "overpour_kg": "over-pour [kg]",
+    "success_not_final": "success not final",
     "poured_after_success_kg": "poured after success [kg]",
     "q_l_abs_max": "max |q_l| [rad]",
     "residual_slosh": "residual slosh [rad]",
@@ -274,14 +275,15 @@ def print_table(results: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    keys = ("success", "success_final", "mass_error_kg", "q_l_abs_max", "pouring_time_s")
     t = Table(title=f"pour compare: {len(results['scenarios'])} scenario families pooled, mean [95 % CI]")
     t.add_column("controller")
     t.add_column("privileged")
-    for k in HEADLINE:
+    for k in keys:
         t.add_column(LABELS[k], justify="right")
     for n, r in results["controllers"].items():
         m = r["overall"]
-        t.add_row(n, _privileged(r), *[_cell(m[k]) for k in HEADLINE])
+        t.add_row(n, _privileged(r), *[_cell(m[k]) for k in keys])
     Console().print(t)
 
 

@@ -34,7 +34,7 @@ _BOUNDED = {
     "settle_time": (0.0, 100.0),
     "q_l_limit": (1e-4, 1.0),
 }
-_WEIGHTS = ("w_mass", "w_excess", "w_slosh", "w_time", "w_success", "w_failure")
+_WEIGHTS = ("w_mass", "w_excess", "w_slosh", "w_time", "w_band", "w_success", "w_failure")
 _INTEGERS = {"n_substeps": 1000, "frame_skip": 10000}
 MAX_DELAY = 1000
 """Largest sensor delay [control periods]."""
@@ -69,6 +69,7 @@ class PourConfig:
     w_excess: float = 1.0
     w_slosh: float = 4.0
     w_time: float = 0.5
+    w_band: float = 10.0
     w_success: float = 10.0
     w_failure: float = 40.0
     q_l_ref: float = 0.02
@@ -196,6 +197,7 @@ class PourConfig:
                 task.T_W_EXCESS,
                 task.T_SETTLE_TIME,
                 task.T_TERMINATE_SUCCESS,
+                task.T_W_BAND,
             ]
         ] = [
             self.mass_tolerance,
@@ -216,6 +218,7 @@ class PourConfig:
             self.w_excess,
             self.settle_time,
             float(self.terminate_on_success),
+            self.w_band,
         ]
         return row
 

@@ -112,9 +112,12 @@ class PourEnv(gym.Env):
     ## Rewards
     Per step of length T = control_period * frame_skip [s], from the post-step state:
     ``r = -w_mass |m - m*| / m* T - w_excess max(m - m*, 0) / mass_tolerance T
-    - w_slosh (q_l / q_l_ref)^2 T - w_time T + w_success [success] - w_failure [over-pour or out of domain]``;
-    each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``. The success bonus is paid once, at
-    the step the pour is over (Episode End). ``info["cost"]`` is a separate per-step cost for constrained RL
+    - w_slosh (q_l / q_l_ref)^2 T - w_time T + (Phi' - Phi) - w_failure [over-pour or out of domain]``,
+    Phi = [abs(m - m*) <= mass_tolerance] (w_band + w_success min(settled_time / settle_time, 1)): the
+    success term credits reaching the mass band and the settled window's progress as they come and takes
+    them back when they go (potential-based shaping), so an episode's success terms sum to
+    w_band + w_success when it ends in success (Episode End);
+    each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``. ``info["cost"]`` is a separate per-step cost for constrained RL
     (Safety-Gymnasium's convention): 1 while abs(q_l) > ``q_l_limit``, plus 1 at an over-pour.
     In pid_gains mode the reward is the sum of the rewards the sampled PID would
     collect step by step in w3 mode on the same scenario, and ``info["reward_terms"]``
@@ -203,7 +206,8 @@ class PourEnv(gym.Env):
     | w_excess | float | 1.0 | weight of the mass poured beyond the target, in units of mass_tolerance [1/s] |
     | w_slosh | float | 4.0 | weight of (q_l / q_l_ref)^2 [1/s] |
     | w_time | float | 0.5 | weight of elapsed time [1/s] |
-    | w_success | float | 10.0 | bonus on success |
+    | w_band | float | 10.0 | credit while the poured mass is within mass_tolerance (paid on entering the band, taken back at an over-pour) |
+    | w_success | float | 10.0 | credit for the settled window, paid as it grows to settle_time, taken back when it breaks |
     | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
     | q_l_ref | float | 0.02 | sloshing angle that costs w_slosh per second [rad] |
     | q_l_limit | float | 0.02 | the sloshing limit of ``info["cost"]`` [rad] |

@@ -22,6 +22,7 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | mass_error_kg | abs(poured mass - target) at the end of the horizon |
 | mass_error_pct | the same, in % of the target |
 | overpour_kg | max(0, poured mass - target) at the end of the horizon |
+| success_not_final | 1 where the task succeeded but the mass at the end of the horizon is outside mass_tolerance (successes only) |
 | poured_after_success_kg | mass poured from the task's success to the end of the horizon (successes only) |
 | q_l_abs_max | largest abs(q_l) over the horizon [rad] |
 | residual_slosh | largest abs(q_l) from the task's success to the end of the horizon [rad] (successes only) |
@@ -55,6 +56,7 @@ METRICS = (
     "mass_error_kg",
     "mass_error_pct",
     "overpour_kg",
+    "success_not_final",
     "poured_after_success_kg",
     "q_l_abs_max",
     "residual_slosh",
@@ -62,7 +64,7 @@ METRICS = (
     "outflow_interruptions",
     "control_effort",
 )
-SUCCESS_ONLY = ("poured_after_success_kg", "residual_slosh", "pouring_time_s")
+SUCCESS_ONLY = ("success_not_final", "poured_after_success_kg", "residual_slosh", "pouring_time_s")
 """Metrics defined only in the episodes that succeed (NaN in the others)."""
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
@@ -151,6 +153,7 @@ def run_episodes(
         "mass_error_kg": np.abs(final),
         "mass_error_pct": 100 * np.abs(final) / target,
         "overpour_kg": np.maximum(final, 0.0),
+        "success_not_final": np.where(success, np.abs(final) > config.mass_tolerance, np.nan),
         "poured_after_success_kg": np.where(success, poured[-1] - poured[k, cols], np.nan),
         "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
         "residual_slosh": np.where(success, np.max(np.where(after, np.nan_to_num(np.abs(q_l)), 0.0), axis=0), np.nan),

@@ -9,7 +9,11 @@ Reward per control step of length T [s] (weights are env keyword arguments):
     excess  = -w_excess * max(m_poured - m_target, 0) / mass_tolerance * T
     slosh   = -w_slosh * (q_l / q_l_ref)^2 * T
     time    = -w_time  * T
-    success = +w_success   once, at the step the pour is over (see below)
+    success = Phi(after) - Phi(before),  Phi = w_band + w_success * min(settled, settle_time) / settle_time
+              while the mass is within the tolerance (else 0): a credit for reaching the band and for the
+              settled window's progress, paid as they come and taken back when they go (the window
+              breaks, or an over-pour); potential-based shaping, so an episode's success terms sum to
+              w_band + w_success exactly when it ends in success
     failure = -w_failure   once, when it ends by over-pouring or leaving the model's domain
 
 Success is final: the pour is over when the settled conditions (outflow <= T_FLOW_TOL over each
@@ -93,7 +97,7 @@ from pour_env.sim import (
     pid_sample,
 )
 
-N_TASK = 19
+N_TASK = 20
 (
     T_TARGET,
     T_TOL,
@@ -114,15 +118,16 @@ N_TASK = 19
     T_DQL_TOL,
     T_SETTLE_TIME,
     T_TERMINATE_SUCCESS,
+    T_W_BAND,
 ) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Status codes returned by :func:`control_step`: SUCCESS while the pour is over (settled for T_SETTLE_TIME
 within the tolerance), OVERPOUR and OUT_OF_DOMAIN end the episode."""
 N_EPISODE = 4
-E_TIME, E_PREV_ACTION, E_SETTLED, E_SUCCEEDED = range(N_EPISODE)
+E_TIME, E_PREV_ACTION, E_SETTLED, E_CREDIT = range(N_EPISODE)
 """Per-env episode row: elapsed time [s], previous (clipped) normalised action, time the settled conditions
-have held without a break [s], 1 once the success bonus was paid (it is paid once per episode)."""
+have held without a break [s], the success credit Phi paid so far (module docstring)."""
 SETTLE_EPS = 1e-9
 """Rounding allowance [s] when the settled time (a sum of step times) is compared with T_SETTLE_TIME."""
 N_TERMS = 6
@@ -179,13 +184,15 @@ def _ends(status, TASK, i):
 def _score(X, i, before, P, TASK, D, k):
     """Score env i's agent step from its state ``before`` (a tuple) and after it (X[i]): returns the status and
     the N_TERMS reward terms (R_MASS .. R_FAILURE). D[k] is the env's episode row (E_* columns): the time its
-    settled conditions have held (E_SETTLED) and whether the success bonus was paid (E_SUCCEEDED) are updated
-    here. A state outside the model's domain is restored to ``before``."""
+    settled conditions have held (E_SETTLED) and the success credit paid (E_CREDIT) are updated here. A state
+    outside the model's domain is restored to ``before``."""
     step_time = TASK[i, T_DT] * TASK[i, T_REPEAT]
+    credit = D[k, E_CREDIT]
     if not _in_domain(X, i, P[i, I_HS0], P[i, I_RT], P[i, I_HT]):
         for j in range(N_STATE):
             X[i, j] = before[j]
-        return OUT_OF_DOMAIN, 0.0, 0.0, 0.0, 0.0, 0.0, -TASK[i, T_W_FAILURE]
+        D[k, E_CREDIT] = 0.0
+        return OUT_OF_DOMAIN, 0.0, 0.0, 0.0, 0.0, -credit, -TASK[i, T_W_FAILURE]
     target = TASK[i, T_TARGET]
     err = poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0]) - target
     ql = X[i, QL] / TASK[i, T_QL_REF]
@@ -194,7 +201,8 @@ def _score(X, i, before, P, TASK, D, k):
     slosh = -TASK[i, T_W_SLOSH] * ql * ql * step_time
     time = -TASK[i, T_W_TIME] * step_time
     if err > TASK[i, T_TOL]:
-        return OVERPOUR, mass, excess, slosh, time, 0.0, -TASK[i, T_W_FAILURE]
+        D[k, E_CREDIT] = 0.0
+        return OVERPOUR, mass, excess, slosh, time, -credit, -TASK[i, T_W_FAILURE]
     flow = P[i, I_MP0] / P[i, I_HS0] * (before[HS] - X[i, HS]) / step_time
     if (
         flow <= TASK[i, T_FLOW_TOL]
@@ -205,11 +213,16 @@ def _score(X, i, before, P, TASK, D, k):
         D[k, E_SETTLED] += step_time
     else:
         D[k, E_SETTLED] = 0.0
-    if 0.0 < D[k, E_SETTLED] >= TASK[i, T_SETTLE_TIME] - SETTLE_EPS and abs(err) <= TASK[i, T_TOL]:
-        bonus = TASK[i, T_W_SUCCESS] if D[k, E_SUCCEEDED] == 0.0 else 0.0
-        D[k, E_SUCCEEDED] = 1.0
-        return SUCCESS, mass, excess, slosh, time, bonus, 0.0
-    return RUNNING, mass, excess, slosh, time, 0.0, 0.0
+    settled, settle_time = D[k, E_SETTLED], TASK[i, T_SETTLE_TIME]
+    within = abs(err) <= TASK[i, T_TOL]
+    phi = 0.0
+    if within:
+        progress = 0.0 if settled == 0.0 else (min(settled / settle_time, 1.0) if settle_time > 0.0 else 1.0)
+        phi = TASK[i, T_W_BAND] + TASK[i, T_W_SUCCESS] * progress
+    D[k, E_CREDIT] = phi
+    if within and 0.0 < settled >= settle_time - SETTLE_EPS:
+        return SUCCESS, mass, excess, slosh, time, phi - credit, 0.0
+    return RUNNING, mass, excess, slosh, time, phi - credit, 0.0
 
 
 @njit(**INLINED)

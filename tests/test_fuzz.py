@@ -165,11 +165,26 @@ def assert_terms(terms: dict, reward: float, status: str, w: dict, where: str, r
     assert math.isclose(reward, total, rel_tol=rel, abs_tol=rel), f"{where}: reward {reward!r} != sum {total!r}"
     for name, v in terms.items():
         assert math.isfinite(v), f"{where}: term {name} = {v}"
-        assert (v >= 0.0) if name == "success" else (v <= 0.0), f"{where}: term {name} = {v} has the wrong sign"
+        if name != "success":  # the success credit is paid and taken back (see credit())
+            assert v <= 0.0, f"{where}: term {name} = {v} has the wrong sign"
     if status != "pid_gains":
-        assert terms["success"] == (w["w_success"] if status == "success" else 0.0), f"{where}: {terms}"
+        assert abs(terms["success"]) <= w["w_band"] + w["w_success"] + 1e-9, f"{where}: {terms}"
         failed = status in ("overpour", "out_of_domain")
         assert terms["failure"] == (-w["w_failure"] if failed else 0.0), f"{where}: {terms}"
+
+
+def credit(env: PourEnv, info: dict, w: dict) -> float:
+    """The success credit Phi the episode's success terms must add up to after a step (pour_env/task.py):
+    w_band + w_success * the settled window's progress while the mass is within the tolerance."""
+    cfg = env.config
+    if info["status"] in ("overpour", "out_of_domain"):
+        return 0.0
+    if abs(info["poured_mass"] - info["target_mass"]) > cfg.mass_tolerance:
+        return 0.0
+    progress = (
+        min(info["settled_time"] / cfg.settle_time, 1.0) if cfg.settle_time > 0 else float(info["settled_time"] > 0)
+    )
+    return w["w_band"] + w["w_success"] * progress
 
 
 def weights(env: PourEnv) -> dict:
@@ -199,6 +214,7 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
     assert h_prev == plant.h_s0 and poured_prev == 0.0
     w = weights(env)
     statuses = []
+    paid = 0.0
     for k, a in enumerate(actions):
         where = f"step {k} (action {a!r})"
         obs, reward, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
@@ -218,6 +234,8 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
         assert poured >= poured_prev, f"{where}: poured mass went {poured_prev!r} -> {poured!r}"
         assert_conserved(plant, h, poured, where)
         assert_terms(info["reward_terms"], reward, info["status"], w, where)
+        paid += info["reward_terms"]["success"]
+        assert math.isclose(paid, credit(env, info, w), abs_tol=1e-9), f"{where}: credit {paid} != Phi"
         assert in_domain(x, plant), f"{where}: state left the domain without being restored: {x}"
         assert math.isclose(info["time"], (k + 1) * env.step_time, rel_tol=1e-9)
         d = env.decode_observation(obs)
@@ -476,8 +494,9 @@ def test_tipping_the_tank_past_the_domain_ends_the_episode_with_a_flag(observati
     assert info["status"] == "out_of_domain" and info["out_of_domain"] is True and not info["is_success"]
     assert_obs_ok(env.observation_space, obs, "out-of-domain step")
     assert_finite_info(info, "info")
-    assert reward == -weights(env)["w_failure"]
-    assert_terms(info["reward_terms"], reward, "out_of_domain", weights(env), "out-of-domain step")
+    w = weights(env)  # within the (1 kg) band from the start: the band's credit is taken back at the end
+    assert reward == -w["w_failure"] - w["w_band"] and info["reward_terms"]["success"] == -w["w_band"]
+    assert_terms(info["reward_terms"], reward, "out_of_domain", w, "out-of-domain step")
     # the state is the last valid one: the step that left the domain is undone
     assert np.array_equal(env.state[: sim.HS + 1], last[: sim.HS + 1])
     assert in_domain(env.state, env.scenario.plant)

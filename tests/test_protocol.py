@@ -34,7 +34,7 @@ def _pid_episode(**kwargs):
             return env, steps
 
 
-def test_success_is_the_settled_window_then_the_mass_and_its_bonus_is_paid_once():
+def test_success_is_the_settled_window_then_the_mass_and_its_credit_is_the_windows_progress():
     env, steps = _pid_episode()
     cfg = env.config
     success = [i["is_success"] for i in steps]
@@ -49,8 +49,13 @@ def test_success_is_the_settled_window_then_the_mass_and_its_bonus_is_paid_once(
     grew = np.diff(times) > 0
     np.testing.assert_allclose(np.diff(times)[grew], cfg.step_time, rtol=1e-9)
     assert np.all(times[1:][~grew] == 0.0)
-    bonuses = [i["reward_terms"]["success"] for i in steps]
-    assert sum(b != 0 for b in bonuses) == 1 and bonuses[first] == cfg.w_success
+    # the success term is the settled window's progress (potential-based): its running sum is the credit
+    credit = np.cumsum([i["reward_terms"]["success"] for i in steps])
+    within = np.array([abs(i["poured_mass"] - i["target_mass"]) <= cfg.mass_tolerance for i in steps])
+    expected = within * (cfg.w_band + cfg.w_success * np.minimum(times / cfg.settle_time, 1.0))
+    np.testing.assert_allclose(credit, expected, atol=1e-9)
+    full = cfg.w_band + cfg.w_success
+    assert credit[first] == pytest.approx(full) and credit.max() <= full + 1e-9
     # the old rule (settle_time=0) succeeded at the first step that met the conditions: earlier
     _, instant = _pid_episode(settle_time=0.0)
     first_instant = [i["is_success"] for i in instant].index(True)

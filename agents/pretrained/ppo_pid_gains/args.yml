@@ -4,7 +4,7 @@ eval_episodes: 16
 eval_freq: 2000
 mode: pid_gains
 n_envs: null
-out: /tmp/train3
+out: /work/runs/gains
 progress: false
 resume: null
 seed: 0

@@ -1,4 +1,4 @@
 mode: pid_gains
 seed: 0
 timesteps: 30208
-wall_time_s: 159.5523579820001
+wall_time_s: 216.48609895100003
