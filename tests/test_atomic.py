@@ -12,6 +12,7 @@
   pid_gains run.
 """
 
+import json
 import os
 import pathlib
 import signal
@@ -125,6 +126,38 @@ def test_hard_kill_mid_write_keeps_the_old_file(old_file, run_python):
     assert old_file.read_bytes() == OLD
     leftovers = temp_files(old_file.parent)
     assert all(p.name.startswith(".") for p in leftovers)  # at most a hidden temp file, never the target
+
+
+def test_a_killed_writers_temp_file_is_removed_by_the_next_write(old_file, run_python):
+    """Issue 18: a hard kill leaves ``.NAME.PID.XXXX.tmp``; the next write of NAME removes it, while a live
+    writer's temp file (this process's pid) and other hidden files stay."""
+    code = (
+        "import os, sys; from pour_env.files import atomic_write\n"
+        "def w(tmp):\n"
+        "    f = open(tmp, 'wb'); f.write(b'half'); f.flush(); os._exit(9)\n"
+        "atomic_write(sys.argv[1], w)\n"
+    )
+    assert run_python("-c", code, old_file, timeout=60).returncode == 9
+    (stale,) = temp_files(old_file.parent)
+    live = old_file.parent / f".{old_file.name}.{os.getpid()}.abcd.tmp"
+    live.write_bytes(b"being written")
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    other = old_file.parent / f".other.json.{dead.pid}.abcd.tmp"  # another target's: left to its next write
+    other.write_bytes(b"x")
+    files.write_json(old_file, {"x": 1})
+    assert not stale.exists() and live.exists() and other.exists()
+    assert files.remove_stale(old_file.parent) == [other] and live.exists()  # the folder-wide sweep
+
+
+def test_json_is_strict(old_file):
+    """Issue 18: NaN and inf are written as null, so strict parsers read every output."""
+    files.write_json(old_file, {"a": float("inf"), "b": [float("nan"), 1.5], "c": {"d": -float("inf")}})
+
+    def reject(token):
+        raise ValueError(token)
+
+    assert json.loads(old_file.read_text(), parse_constant=reject) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
 
 
 # Every command writes its outputs by rename ---------------------------------------------------
