@@ -93,7 +93,7 @@ def summary(run: PaperRun) -> dict:
     | eta_max, eta_dot_min | largest eta [rad], smallest eta_dot [rad/s] (eta_dot_min_after_1s: from t = 1 s) |
     | q_l_abs_max | largest abs(q_l) [rad] |
     | arm_deviation_max | largest deviation of q1, q2 from (pi/2, -pi/2) [rad] |
-    | q_t_settling_time | ``baselines.metrics.settling_time`` of q_t in the 2 % band around q_dt [s] |
+    | q_t_settling_time | ``baselines.metrics.settling_time`` of q_t in the 2 % band around q_dt [s]; null if q_t is still outside the band at the end |
     | outflow_interruptions | ``pour_env.evaluation.outflow_interruptions`` of the level, as ``pour compare`` counts them: sampled at the control period, or every 1 ms for the continuous PID (7 either way with the paper's gains) |
     | q_dt | the tank's command [rad] |
     | gains | [f1 (P), f2 (D) [s], f3 (I) [1/s]] of the PID (9) |
@@ -111,7 +111,7 @@ def summary(run: PaperRun) -> dict:
         "eta_dot_min_after_1s": float(s["eta_dot"][s["t"] >= 1.0].min()) if s["t"][-1] >= 1.0 else None,
         "q_l_abs_max": float(np.abs(s["q_l"]).max()),
         "arm_deviation_max": float(max(np.abs(s["q1"] - math.pi / 2).max(), np.abs(s["q2"] + math.pi / 2).max())),
-        "q_t_settling_time": settling_time(s["t"], s["q_t"], run.q_dt),
+        "q_t_settling_time": settled if math.isfinite(settled := settling_time(s["t"], s["q_t"], run.q_dt)) else None,
         "outflow_interruptions": outflow_interruptions(s["h_s"]),
         "q_dt": run.q_dt,
         "gains": list(run.gains),
@@ -128,14 +128,22 @@ FIGURES = [  # (paper figure, signal, label)
     (6, "q_l", "q_l [rad]"),
     (7, "eta", "eta [rad]"),
     (8, "eta_dot", "deta/dt [rad/s]"),
+    (9, "eta_dot_after_1s", "deta/dt [rad/s]"),
     (10, "h_s", "h_s [m]"),
     (11, "m_p", "m_p [kg]"),
     (12, "l_p", "l_p [m]"),
 ]
+"""Fig. 9 is the paper's claim that deta/dt stays positive: deta/dt from t = 1 s (the whole run if shorter)."""
+OVERVIEW = [(key, label) for _, key, label in FIGURES if key != "eta_dot_after_1s"] + [
+    ("w3", "w3 [rad]"),
+    ("u3", "u3 [N m]"),
+    ("poured_mass", "poured mass [kg]"),
+]
+"""The panels of paper_overview.png: every signal of the figures once, the command w3 and the torque u3."""
 
 
 def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
-    """One PNG per paper figure (fig03_q1.png ... fig12_l_p.png) and an overview grid."""
+    """One PNG per paper figure (fig03_q1.png ... fig12_l_p.png) and an overview grid (paper_overview.png)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -144,24 +152,29 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
     from pour_env.files import save_figure
 
     s = signals(run)
+    late = s["t"] >= 1.0 if s["t"][-1] >= 1.0 else np.ones(len(s["t"]), dtype=bool)
+    s["eta_dot_after_1s"] = s["eta_dot"][late]
+    times = {"eta_dot_after_1s": s["t"][late]}
     paths = []
     for num, key, label in FIGURES:
         fig, ax = plt.subplots(figsize=(5, 3.2), layout="constrained")
-        ax.plot(s["t"], s[key], lw=1.2)
-        if key == "eta_dot":
+        ax.plot(times.get(key, s["t"]), s[key], lw=1.2)
+        if key.startswith("eta_dot"):
             ax.axhline(0.0, color="k", lw=0.6)
         if key == "q_t":
             ax.axhline(run.q_dt, color="C3", lw=0.8, ls="--", label="q_dt")
             ax.legend()
-        ax.set(xlabel="t [s]", ylabel=label, title=f"Fig. {num}: {key}")
+        title = "deta/dt from t = 1 s" if key == "eta_dot_after_1s" else key
+        ax.set(xlabel="t [s]", ylabel=label, title=f"Fig. {num}: {title}")
+        ax.ticklabel_format(axis="y", useOffset=False)
         ax.grid(alpha=0.3)
         paths.append(save_figure(fig, out / f"fig{num:02d}_{key}.png", dpi=110))
         plt.close(fig)
-    keys = [k for _, k, _ in FIGURES] + ["w3", "u3", "poured_mass"]
     fig, axes = plt.subplots(4, 3, figsize=(12, 10), layout="constrained", sharex=True)
-    for ax, key in zip(axes.flat, keys):
+    for ax, (key, label) in zip(axes.flat, OVERVIEW):
         ax.plot(s["t"], s[key], lw=1.0)
-        ax.set_title(key)
+        ax.set_title(label)
+        ax.ticklabel_format(axis="y", useOffset=False)  # the values themselves, not an offset in a corner
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")

@@ -306,6 +306,18 @@ def test_paper_never_writes_nan(pour, tmp_path, args):
     json.loads((tmp_path / "o" / "paper.json").read_text(), parse_constant=reject)
 
 
+def test_paper_json_is_strict_when_q_t_never_settles(pour, tmp_path):
+    """Issue 18: 0.5 s is too short for q_t to settle: the settling time is null (it was Infinity)."""
+    assert pour("paper", "--t-end", "0.5", "--out", "o", cwd=tmp_path).returncode == 0
+
+    def reject(token):
+        raise ValueError(f"non-standard JSON constant {token} in paper.json")
+
+    s = json.loads((tmp_path / "o" / "paper.json").read_text(), parse_constant=reject)
+    assert s["q_t_settling_time"] is None
+    assert sorted(p.name[:5] for p in (tmp_path / "o").glob("fig*.png")) == [f"fig{n:02d}" for n in range(3, 13)]
+
+
 @pytest.mark.parametrize("option", ["--out", "--json"])
 def test_paper_output_path_blocked_by_a_file(pour, tmp_path, option):
     (tmp_path / "blocker").write_text("a file, not a folder")
