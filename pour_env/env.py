@@ -230,11 +230,14 @@ class PourEnv(gym.Env):
         self._w3_step = core.w3_stepper(index)
         self._obs = core.obs[index]
         self._renderer = None
+        self._warned_after_end = False
 
     def __getstate__(self) -> dict:
-        """Pickle and deepcopy without the cached views of the core's rows (they would come back as copies)."""
+        """Pickle and deepcopy without the cached views of the core's rows (they would come back as copies)
+        and without the renderer."""
         state = dict(self.__dict__)
         del state["_w3_step"], state["_obs"]
+        state["_renderer"] = None  # pygame surfaces do not pickle; a copy draws with a new renderer
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -316,6 +319,7 @@ class PourEnv(gym.Env):
             self.core.rngs[self.index], self.core.seeds[self.index] = self._np_random, self._np_random_seed
         i = self.index
         self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
+        self._warned_after_end = False
         if self.render_mode == "human":
             self.render()
         return self._obs.copy(), self.core.info_dicts([i])[0]
@@ -324,20 +328,40 @@ class PourEnv(gym.Env):
         core, i = self.core, self.index
         if core.scenarios[i] is None:
             raise RuntimeError("call reset() before step()")
+        if core.done[i]:
+            return self._step_after_end(action)
         if self._w3:
             step = self._w3_step(_check_w3_action(action))
             steps = core.steps
             steps[i] += 1
             terminated = step[0] != task.RUNNING
+            if terminated:
+                core.done[i] = True  # cleared by the next reset
             truncated = not terminated and int(steps[i]) >= self._episode_steps
             if self.render_mode == "human":
                 self.render()
             return self._obs.copy(), step[1], terminated, truncated, info_dict(step)
         a = _check_action(action, self.action_space.shape)  # pid_gains: one step is the whole episode
         summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
+        core.done[i] = True
         if self.render_mode == "human":
             self.render()
         return self._obs.copy(), float(summary[0, task.S_RETURN]), True, False, core.info_dicts([i], summary=True)[0]
+
+    def _step_after_end(self, action):
+        """A step after ``terminated``: Gymnasium's convention (CartPole's): warn once, and return the last
+        observation with reward 0 and terminated again; nothing is simulated, no term is charged."""
+        core, i = self.core, self.index
+        (_check_w3_action if self._w3 else lambda a: _check_action(a, self.action_space.shape))(action)
+        if not self._warned_after_end:
+            gym.logger.warn(
+                "You are calling 'step()' even though this environment has already returned terminated = True. "
+                "You should always call 'reset()' once you receive 'terminated = True': this step does nothing "
+                "and returns reward 0."
+            )
+            self._warned_after_end = True
+        core.terms[i] = 0.0
+        return self._obs.copy(), 0.0, True, False, core.info_dicts([i])[0]
 
     @property
     def state(self) -> np.ndarray:
@@ -382,6 +406,18 @@ _SIGNATURE = inspect.Signature(
 PourEnv.__init__.__signature__ = _SIGNATURE
 
 
+def real_array(values, shape, what: str = "action") -> np.ndarray:
+    """``values`` as a float64 array; ValueError unless they are real numbers (ints or floats: not booleans,
+    strings, complex numbers, dates or objects such as Decimal)."""
+    try:
+        a = np.asarray(values)
+    except (TypeError, ValueError):
+        a = np.asarray(None)  # ragged: reported as not numeric below
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{what} {values!r} (dtype {a.dtype}): expected real numbers (floats) of shape {shape}")
+    return a.astype(np.float64)
+
+
 def _check_w3_action(action) -> float:
     """The w3-mode action as a float; ValueError if it is not one finite number (shape (1,) or scalar)."""
     if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
@@ -394,12 +430,7 @@ def _check_w3_action(action) -> float:
 
 
 def _check_action(action, shape) -> np.ndarray:
-    if np.iscomplexobj(action):
-        raise ValueError(f"action {action!r} is complex; expected real numbers of shape {shape}")
-    try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"action {action!r} is not numeric; expected an array of shape {shape}") from None
+    a = real_array(action, shape)
     if a.shape != shape:
         if not (a.ndim == 0 and shape == (1,)):
             raise ValueError(f"action has shape {a.shape}; expected {shape}")

@@ -122,7 +122,6 @@ class PourRenderer:
         if width < 200 or height < 150:
             raise ValueError(f"frame size {width}x{height}: must be at least 200x150 pixels")
         self._pg, self._gfx = pygame, gfxdraw
-        self.params = params
         self.render_mode = render_mode
         self.fps = float(fps)
         self.width, self.height = int(width), int(height)
@@ -141,14 +140,22 @@ class PourRenderer:
         # Layout: main view on the left, panel on the right.
         self.panel_w = max(120, round(0.25 * self.width))
         self.main_w = self.width - self.panel_w
-        p = params
-        reach = math.hypot(p.l_t + p.h_s0, p.R / 2)  # farthest tank corner from the CR [m]
-        self.scale = 0.5 * min(self.main_w, self.height) / (1.1 * reach)  # [px/m]
         self.centre = (0.5 * self.main_w, 0.42 * self.height)  # the CR's place on screen
-        # Inset arm sketch: fits the workspace disc of radius l1 + l2.
         self.inset_size = round(min(self.panel_w - 20, 0.3 * self.height))
         self.inset_origin = (self.main_w + 10, 10)
-        self.inset_scale = 0.5 * self.inset_size / (1.08 * (p.l1 + p.l2))
+        self.params = params
+
+    @property
+    def params(self) -> PourParams:
+        """The plant drawn; setting it (a new scenario's plant) rescales both views to its tank and arm."""
+        return self._params
+
+    @params.setter
+    def params(self, p: PourParams) -> None:
+        self._params = p
+        reach = math.hypot(p.l_t + p.h_s0, p.R / 2)  # farthest tank corner from the CR [m]
+        self.scale = 0.5 * min(self.main_w, self.height) / (1.1 * reach)  # [px/m]
+        self.inset_scale = 0.5 * self.inset_size / (1.08 * (p.l1 + p.l2))  # the arm sketch fits l1 + l2
 
     # Coordinate transforms -----------------------------------------------------------
 

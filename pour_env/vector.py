@@ -21,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 from pour_env import task
 from pour_env.config import PourConfig
 from pour_env.core import INFO, PourCore
-from pour_env.env import PourEnv
+from pour_env.env import PourEnv, real_array
 
 
 class PourVectorEnv(VectorEnv):
@@ -44,7 +44,9 @@ class PourVectorEnv(VectorEnv):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r}: must be an integer >= 1")
         if max_episode_steps is not None and (
-            not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, (int, np.integer))
+            or max_episode_steps < 1
         ):
             raise ValueError(f"max_episode_steps = {max_episode_steps!r}: must be None or an integer >= 1")
         if render_mode not in (None, "rgb_array"):
@@ -129,10 +131,7 @@ class PourVectorEnv(VectorEnv):
         """The actions as a float64 array of the action space's shape; ValueError naming what is wrong."""
         if not self._seeded:
             raise RuntimeError("call reset() before step()")
-        try:
-            a = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions {actions!r} are not numeric; expected shape {self.action_space.shape}") from None
+        a = real_array(actions, self.action_space.shape, "actions")
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions have shape {a.shape}; expected {self.action_space.shape}")
         if not np.all(np.isfinite(a)):
@@ -162,19 +161,27 @@ class PourVectorEnv(VectorEnv):
         return infos
 
     def render(self):
+        """One rgb_array frame per env (a tuple), each of the plant of that env's current scenario."""
         if self.render_mode is None:
             return None
+        if not self._seeded:
+            raise RuntimeError("call reset() before render()")
         from pour_env.render import PourRenderer
 
         if self._renderers is None:
             self._renderers = [PourRenderer(s.plant, "rgb_array", self.metadata["render_fps"]) for s in self.scenarios]
         core = self.core
         poured = core.poured()
-        return tuple(
-            r.draw(core.X[i], float(core.targets[i]), float(poured[i]), bool(core.outflowing[i]),
-                   float(core.E[i, task.E_TIME]))
-            for i, r in enumerate(self._renderers)
-        )  # fmt: skip
+        frames = []
+        for i, r in enumerate(self._renderers):
+            r.params = core.scenarios[i].plant
+            frames.append(r.draw(core.X[i], float(core.targets[i]), float(poured[i]), bool(core.outflowing[i]),
+                                 float(core.E[i, task.E_TIME])))  # fmt: skip
+        return tuple(frames)
+
+    def __getstate__(self) -> dict:
+        """Pickle without the renderers (pygame surfaces); a copy draws with new ones."""
+        return {**self.__dict__, "_renderers": None}
 
     def close_extras(self, **kwargs):
         for r in self._renderers or []:

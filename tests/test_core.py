@@ -97,7 +97,9 @@ def test_observation_writers_follow_the_spec_entry_by_entry():
     env = PourEnv(observation="full", randomize="default")
     obs, info = env.reset(seed=3)
     for _ in range(20):
-        obs, _, _, _, info = env.step(np.array([-0.3], np.float32))
+        obs, _, terminated, _, info = env.step(np.array([-0.3], np.float32))
+        if terminated:
+            break
     d = env.decode_observation(obs)
     x, s = env.state, env.scenario
     f32 = lambda v: float(np.float32(v))  # noqa: E731

@@ -4,6 +4,7 @@ the paper's controller through the env, rendering and frame skip."""
 
 import ast
 import copy
+import decimal
 import inspect
 import math
 import pickle
@@ -358,6 +359,55 @@ def test_wrong_shaped_action_raises(action_mode, bad):
         env.step(bad)
 
 
+NOT_REAL = ["0.5", np.array(["0.5"]), decimal.Decimal("0.5"), np.datetime64("2020-01-01"), 0.5 + 0j, [True]]
+"""Actions that numpy would turn into floats but that are not real numbers (issue 18)."""
+
+
+@pytest.mark.parametrize("bad", NOT_REAL, ids=repr)
+def test_non_real_action_raises_naming_its_type(bad):
+    env = PourEnv()
+    env.reset(seed=0)
+    x = env.state
+    with pytest.raises(ValueError, match="dtype"):
+        env.step(bad)
+    assert np.array_equal(env.state, x)
+
+
+@pytest.mark.parametrize(
+    "bad", [np.array([["0.5"], ["0.1"]]), np.array([[0.5 + 1j], [0.1]]), [[None], [0.1]]], ids=repr
+)
+def test_vector_env_rejects_non_real_actions(bad):
+    from pour_env.vector import PourVectorEnv
+
+    venv = PourVectorEnv(2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="dtype"):
+        venv.step(bad)
+
+
+@pytest.mark.parametrize("action_mode, action", [("w3", [-1.0]), ("pid_gains", [1.0, -1.0, 1.0])])
+def test_step_after_terminated_warns_once_and_charges_nothing(action_mode, action):
+    """Issue 18: Gymnasium's convention (CartPole's): a step after terminated=True warns once, returns reward 0
+    and terminated again, and simulates nothing (w3 over-pour went on pouring and charging -40 per step)."""
+    env = PourEnv(action_mode=action_mode, target_mass=0.2)
+    env.reset(seed=0)
+    terminated = False
+    while not terminated:
+        obs, _, terminated, truncated, info = env.step(np.asarray(action, np.float32))
+        assert not truncated
+    x = env.state
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        after = [env.step(np.asarray(action, np.float32)) for _ in range(3)]
+    assert len([w for w in caught if "terminated = True" in str(w.message)]) == 1
+    for obs2, reward, term2, trunc2, info2 in after:
+        assert reward == 0.0 and term2 and not trunc2 and sum(info2["reward_terms"].values()) == 0.0
+        assert np.array_equal(obs2, obs) and info2["poured_mass"] == info["poured_mass"]
+    assert np.array_equal(env.state, x)
+    env.reset(seed=1)  # a reset starts afresh: stepping works again
+    assert env.step(np.asarray(action, np.float32))[1] != 0.0
+
+
 @pytest.mark.parametrize("make", ["gym.make", "PourEnv"])
 def test_unknown_keyword_raises_type_error_naming_it(make):
     with pytest.raises(TypeError, match="bogus_option"):
@@ -706,7 +756,8 @@ def test_rgb_array_frames():
     assert isinstance(f0, np.ndarray) and f0.dtype == np.uint8 and f0.ndim == 3 and f0.shape[2] == 3
     assert f0.shape[0] > 0 and f0.shape[1] > 0 and np.ptp(f0) > 0
     for _ in range(50):
-        env.step(np.array([-1.0], dtype=np.float32))
+        if env.step(np.array([-1.0], dtype=np.float32))[2]:
+            break
     f1 = env.render()
     assert f1.dtype == np.uint8 and f1.shape == f0.shape
     assert not np.array_equal(f0, f1), "tilting the tank should change the picture"

@@ -116,3 +116,58 @@ def test_missing_pygame_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "pygame", None)
     with pytest.raises(DependencyNotInstalled, match=r"pour-env\[render\]"):
         PourRenderer(P, "rgb_array", fps=50)
+
+
+WIDTHS = {"R_scale": (0.8, 1.25)}
+
+
+def test_vector_render_follows_each_envs_current_plant():
+    """Issue 18: after a reset to another tank width, env i's frame is the one a fresh scalar env seeded
+    alike draws (the renderers kept the first plant's geometry); before any reset render() says so."""
+    from pour_env.env import PourEnv
+    from pour_env.vector import PourVectorEnv
+
+    venv = PourVectorEnv(2, render_mode="rgb_array", randomize=WIDTHS)
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.render()
+    venv.reset(seed=0)
+    venv.render()
+    first = [s.plant.R for s in venv.scenarios]
+    venv.reset(seed=3)
+    frames = venv.render()
+    assert all(abs(s.plant.R - r) > 0.01 for s, r in zip(venv.scenarios, first))  # the widths changed
+    for i in range(2):
+        env = PourEnv(render_mode="rgb_array", randomize=WIDTHS)
+        env.reset(seed=3 + i)
+        assert np.array_equal(frames[i], env.render()), f"env {i} drew another plant"
+        env.close()
+    venv.close()
+
+
+def test_scalar_render_follows_the_plant_too():
+    from pour_env.env import PourEnv
+
+    env, fresh = PourEnv(render_mode="rgb_array", randomize=WIDTHS), PourEnv(render_mode="rgb_array", randomize=WIDTHS)
+    env.reset(seed=0)
+    env.render()
+    first = env.scenario.plant.R
+    env.reset(seed=3)
+    fresh.reset(seed=3)
+    assert abs(env.scenario.plant.R - first) > 1e-3
+    assert np.array_equal(env.render(), fresh.render())
+
+
+def test_envs_pickle_after_render():
+    import pickle
+
+    from pour_env.env import PourEnv
+    from pour_env.vector import PourVectorEnv
+
+    env = PourEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert np.array_equal(pickle.loads(pickle.dumps(env)).render(), frame)
+    venv = PourVectorEnv(2, render_mode="rgb_array")
+    venv.reset(seed=0)
+    frames = venv.render()
+    assert all(np.array_equal(a, b) for a, b in zip(pickle.loads(pickle.dumps(venv)).render(), frames))

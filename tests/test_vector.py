@@ -57,6 +57,13 @@ def test_vector_env_truncates_itself_and_rejects_bad_actions():
         venv.step(np.zeros((2, 1)))
 
 
+@pytest.mark.parametrize("bad", [True, 0, -3, 2.5, "7"])
+def test_vector_env_rejects_a_max_episode_steps_that_is_not_a_count(bad):
+    """Issue 18: True was taken as 1 (every episode truncated after one step)."""
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        PourVectorEnv(2, max_episode_steps=bad)
+
+
 def test_batched_pid_rollouts_equal_one_by_one():
     gains = np.array([[1.8566, 2.4191, 0.5634], [1.0, 1.5, 0.3], [3.0, 0.5, 2.5], [0.2, 3.9, 0.1]])
     actions = PourEnv.gains_to_action(gains)  # float64: the same gains reach both
