@@ -152,7 +152,8 @@ class PourEnv(gym.Env):
     steps) by every entry point: the env itself (registered without a TimeLimit; a ``max_episode_steps``
     given to ``gym.make``, the vector envs or the SB3 adapter can only end an episode earlier) and the
     evaluation.
-    pid_gains episodes always terminate after their one step.
+    pid_gains episodes always terminate after their one step. A step after ``terminated`` (without a reset)
+    warns once and returns the last observation, reward 0 and terminated again; nothing is simulated.
 
     ## Arguments
     | name | type | default | meaning |
@@ -191,7 +192,9 @@ class PourEnv(gym.Env):
       plant's (they differed when the tank width is off, R_scale != 1), and every entry point truncates at
       ``episode_time`` (Pour-v0 is registered without its 1500-step TimeLimit, which gave 75 s at frame_skip 5;
       ``pour_env.MAX_EPISODE_STEPS`` is gone; a ``max_episode_steps`` can only shorten an episode);
-      no reward or dynamics changed.
+      a step after ``terminated`` warns once and returns reward 0 without simulating (it went on pouring and
+      charged the failure penalty again), and actions must be real numbers (strings, complex numbers,
+      booleans, dates and Decimals raise ValueError); no reward or dynamics changed.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
