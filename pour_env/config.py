@@ -75,6 +75,7 @@ class PourConfig:
             scenarios.check_values({"target_mass": self.target_mass}, "target_mass")
             scenarios.build({"target_mass": self.target_mass}, self.params)  # feasible in this tank?
             object.__setattr__(self, "target_mass", float(self.target_mass))
+        scenarios.check_feasible(self.randomize, self.fixed_values, self.params)
         for name, (lo, hi) in _BOUNDED.items():
             _check_number(name, getattr(self, name), lo, hi)
         for name in _WEIGHTS:

@@ -25,6 +25,7 @@ width are the plant's and unknown to it.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -118,6 +119,24 @@ def check_ranges(ranges: dict, where: str = "randomize") -> dict:
         check_values({k: hi}, where)
         out[k] = (lo, hi)
     return out
+
+
+def check_feasible(ranges: dict, fixed: dict, base: PourParams = PAPER, where: str = "randomize") -> None:
+    """Raise ValueError unless every draw from ``ranges`` (with ``fixed`` set) is a valid scenario on ``base``.
+
+    Each constraint of :func:`build` is monotone in each key (the tank holds m_p0 * h_s0 / h_s0,nominal *
+    R_scale, the target must stay below 95 % of it, h_s0 below the rim), so it is enough that every corner
+    of the ranges builds; the initial rates constrain nothing beyond their own range and are left out."""
+    keys = [k for k in KEYS if k in ranges and k not in fixed and k not in ("dq_t0", "dq_l0")]
+    for corner in itertools.product(*(sorted(set(ranges[k])) for k in keys)):
+        values = {**fixed, **dict(zip(keys, corner))}
+        try:
+            build(values, base)
+        except ValueError as e:
+            raise ValueError(
+                f"{where}: the ranges {ranges} are infeasible together (every draw must be a valid scenario): "
+                f"at {dict(zip(keys, corner))}, {e}"
+            ) from None
 
 
 def base_values(base: PourParams) -> dict:

@@ -449,6 +449,31 @@ def test_infeasible_target_mass_raises_at_construction():
         PourEnv(target_mass=5.0)
 
 
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"randomize": {"h_s0": (0.001, 0.169)}}, "h_s0"),  # the paper's target outgrows a shallow tank
+        ({"randomize": {"target_mass": (0.15, 0.8), "R_scale": (0.1, 1.0)}}, "R_scale"),
+        ({"target_mass": 2.0, "randomize": {"h_s0": (0.1, 0.15)}}, "h_s0"),
+    ],
+)
+def test_jointly_infeasible_ranges_raise_at_construction(kwargs, field):
+    """Issue 18: ranges valid one by one but not together passed the constructor, then 19 of 200 resets raised
+    (and the vector env died on autoreset)."""
+    with pytest.raises(ValueError, match=f"infeasible together.*{field}"):
+        PourEnv(**kwargs)
+    from pour_env.vector import PourVectorEnv
+
+    with pytest.raises(ValueError, match="infeasible together"):
+        PourVectorEnv(4, **kwargs)
+
+
+def test_feasible_ranges_never_fail_a_reset():
+    env = PourEnv(randomize={"h_s0": (0.06, 0.169), "R_scale": (0.8, 1.25), "target_mass": (0.15, 0.7)})
+    for seed in range(200):
+        env.reset(seed=seed)
+
+
 def test_infeasible_target_mass_raises_by_reset_at_the_latest():
     with pytest.raises(ValueError, match="target_mass"):
         PourEnv(target_mass=5.0).reset(seed=0)
