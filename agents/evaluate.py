@@ -16,12 +16,15 @@ from pour_env import evaluation
 from pour_env.cli import UserError
 
 
-def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False) -> dict:
-    """Mean and std of every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...)."""
+def evaluate_run(
+    run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False, trust_pickle: bool = False
+) -> dict:
+    """Mean and std of every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...).
+    ``trust_pickle``: load an old-format run's pickles (agents/runs.py: they can run code)."""
     from agents.runs import ppo_controller
     from baselines.policy import GainScheduledPID
 
-    ctrl = ppo_controller(run, best=best)
+    ctrl = ppo_controller(run, best=best, trust_pickle=trust_pickle)
     policy = ctrl.make_policy()
     batch = evaluation.run_episodes(
         policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize}
@@ -50,7 +53,7 @@ def across_runs(results: list[dict]) -> dict:
 
 
 def add_command(sub) -> None:
-    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.pkl) on the default scenarios")
+    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.npz) on the default scenarios")
     p.add_argument(
         "--model",
         required=True,
@@ -61,6 +64,12 @@ def add_command(sub) -> None:
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--best", action="store_true", help="use the EvalCallback's best model instead of the final one")
     p.add_argument("--paper", action="store_true", help="also score the paper's ID+PID on the same scenarios")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="load old-format runs (vecnormalize.pkl, pickled model entries): pickles can run arbitrary code, so "
+        "only for runs you trust; `pour convert-run RUN` converts one for good",
+    )
     p.add_argument("--json", help="write the metrics here")
     p.set_defaults(func=main)
 
@@ -79,7 +88,7 @@ def main(args) -> int:
     for run in args.model:
         if not pathlib.Path(run).is_dir():
             raise UserError(f"--model {run}: no such run folder")
-    runs = [evaluate_run(run, args.episodes, best=args.best) for run in args.model]
+    runs = [evaluate_run(run, args.episodes, best=args.best, trust_pickle=args.trust_pickle) for run in args.model]
     for res in runs:
         _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean ± std over episodes)", res)
     out = {"runs": runs}

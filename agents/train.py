@@ -4,52 +4,109 @@
 id: Pour-v0 for w3, PourGains-v0 for pid_gains), trains through the batched SB3 VecEnv
 (pour_env/sb3.py) with VecNormalize, an EvalCallback on separately seeded envs, a
 CheckpointCallback, TensorBoard logs and a progress bar, and writes into a new run
-folder: model.zip, vecnormalize.pkl, config.yml, args.yml, evaluations.npz, the
-learning curve learning_curve.png, and checkpoints/. Ctrl-C saves a checkpoint that
-``--resume RUN_DIR`` continues.
+folder: model.zip, vecnormalize.npz, config.yml, args.yml, train.yml, evaluations.npz,
+best/best_model.zip, the learning curve learning_curve.png, and checkpoints/.
+
+Nothing is lost: every file is written by rename (a kill leaves the previous version); SIGINT
+(Ctrl-C, also in a background job, whose inherited SIG_IGN is overridden) and SIGTERM save a
+checkpoint before exiting (status 130 / 143; a second signal stops at once); ``--resume RUN_DIR``
+continues from the newest checkpoint with the run's own seed, mode and config, appends to its
+evaluation history and keeps its best model and score; ``train.yml`` sums the wall time of every
+segment (up to each one's last checkpoint). A run folder is locked while a process writes it; a
+killed run's temporary files are removed by the next; a run that fails before its first step
+leaves no folder.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime
+import math
+import os
 import pathlib
+import shutil
+import signal
+import threading
 import time
+import types
 from dataclasses import dataclass
 from importlib.resources import files
 
 import numpy as np
 import yaml
 
-from agents.runs import config_frame_stack
+from agents.runs import (
+    config_frame_stack,
+    load_ppo,
+    normalized,
+    read_stats,
+    read_yaml,
+    save_stats,
+    stats_file,
+)
 from pour_env import ENV_ID, GAINS_ENV_ID
 from pour_env.cli import UserError
-from pour_env.files import atomic_write, write_text
+from pour_env.files import atomic_write, remove_stale, write_text
 
 HYPERPARAMS = files("agents") / "hyperparams" / "ppo.yml"
 """The shipped hyperparameters (package data: found in an installed wheel as in the source tree)."""
 MODE_ENV_IDS = {"w3": ENV_ID, "pid_gains": GAINS_ENV_ID}
-PPO_KEYS = {
-    "learning_rate",
-    "n_steps",
-    "batch_size",
-    "n_epochs",
-    "gamma",
-    "gae_lambda",
-    "clip_range",
-    "clip_range_vf",
-    "normalize_advantage",
-    "ent_coef",
-    "vf_coef",
-    "max_grad_norm",
-    "use_sde",
-    "sde_sample_freq",
-    "target_kl",
-    "policy_kwargs",
+
+
+def _integer(lo, hi=None):
+    return lambda v: not isinstance(v, bool) and isinstance(v, int) and lo <= v and (hi is None or v <= hi)
+
+
+def _number(lo, hi=math.inf, open_low=False):
+    def ok(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return False
+        return (lo < v if open_low else lo <= v) and v <= hi
+
+    return ok
+
+
+def _schedule(v) -> bool:
+    if isinstance(v, str) and v.startswith("lin_"):
+        try:
+            v = float(v[4:])
+        except ValueError:
+            return False
+    return _number(0.0, open_low=True)(v)
+
+
+_flag = lambda v: isinstance(v, bool)
+_optional_positive = lambda v: v is None or _number(0.0, open_low=True)(v)
+PPO_KEYS = {  # SB3 PPO's arguments that a config may set: what each must be
+    "learning_rate": ("a number > 0 or 'lin_<number > 0>'", _schedule),
+    "n_steps": ("an integer >= 1", _integer(1)),
+    "batch_size": ("an integer >= 2", _integer(2)),
+    "n_epochs": ("an integer >= 1", _integer(1)),
+    "gamma": ("a number in [0, 1]", _number(0.0, 1.0)),
+    "gae_lambda": ("a number in [0, 1]", _number(0.0, 1.0)),
+    "clip_range": ("a number > 0 or 'lin_<number > 0>'", _schedule),
+    "clip_range_vf": ("null or a number > 0", _optional_positive),
+    "normalize_advantage": ("true or false", _flag),
+    "ent_coef": ("a number >= 0", _number(0.0)),
+    "vf_coef": ("a number >= 0", _number(0.0)),
+    "max_grad_norm": ("a number > 0", _number(0.0, open_low=True)),
+    "use_sde": ("true or false", _flag),
+    "sde_sample_freq": ("an integer >= -1", _integer(-1)),
+    "target_kl": ("null or a number > 0", _optional_positive),
+    "policy_kwargs": ("a mapping (configs are never evaluated)", lambda v: isinstance(v, dict)),
 }
-ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "frame_stack", "env_kwargs"}
+ZOO_KEYS = {  # rl-zoo3's keys (frame_stack: agents.runs.config_frame_stack)
+    "n_envs": ("an integer in [1, 4096]", _integer(1, 4096)),
+    "n_timesteps": ("a number >= 1", _number(1.0)),
+    "policy": ("'MlpPolicy' (the observation is a flat Box)", lambda v: v == "MlpPolicy"),
+    "normalize": ("true or false", _flag),
+    "frame_stack": ("an integer in [1, 64]", _integer(1, 64)),
+    "env_kwargs": ("a mapping of env arguments", lambda v: isinstance(v, dict)),
+}
 EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded apart from the training envs."""
+LOCK = ".pour-train.lock"
+"""The lock file of a run folder (held while a process writes the run)."""
 
 
 @dataclass
@@ -67,30 +124,39 @@ class TrainArgs:
     eval_episodes: int = 16
     checkpoint_freq: int = 100_000
     progress: bool = True
+    trust_pickle: bool = False
+
+
+class Interrupted(Exception):
+    """Training stopped by a signal after saving a checkpoint; ``signum`` is the signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def check_hyperparams(hp: dict, where) -> dict:
+    """``hp`` if every key is known and every value allowed; else UserError naming each bad key, its value and
+    what it must be (one line)."""
+    rules = {**PPO_KEYS, **ZOO_KEYS}
+    unknown = sorted(set(hp) - set(rules))
+    if unknown:
+        raise UserError(f"{where}: unknown hyperparameter(s) {unknown}; allowed: {sorted(rules)}")
+    bad = [f"{k} = {v!r} must be {rules[k][0]}" for k, v in hp.items() if not rules[k][1](v)]
+    if bad:
+        raise UserError(f"{where}: " + "; ".join(bad))
+    return hp
 
 
 def load_hyperparams(path: str | pathlib.Path, env_id: str) -> dict:
-    """The entry ``env_id`` of an rl-zoo3 hyperparameter file; unknown keys raise TypeError."""
+    """The entry ``env_id`` of an rl-zoo3 hyperparameter file, checked (:func:`check_hyperparams`)."""
     path = pathlib.Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"config {path} does not exist") from None
-    except yaml.YAMLError as e:
-        raise UserError(f"config {path} is not valid YAML: {str(e).splitlines()[0]}") from None
-    if not isinstance(data, dict) or env_id not in data:
+    data = read_yaml(path, "a mapping of env ids to hyperparameters")
+    if env_id not in data:
         raise UserError(f"config {path} has no entry for {env_id!r}")
     if not isinstance(data[env_id], dict):
         raise UserError(f"config {path}: the entry {env_id!r} must be a mapping of hyperparameters")
-    hp = dict(data[env_id])
-    unknown = sorted(set(hp) - PPO_KEYS - ZOO_KEYS)
-    if unknown:
-        raise TypeError(
-            f"{path}: unknown hyperparameter(s) {unknown} for {env_id}; allowed: {sorted(PPO_KEYS | ZOO_KEYS)}"
-        )
-    if isinstance(hp.get("policy_kwargs"), str):
-        raise TypeError(f"{path}: policy_kwargs must be a mapping, not a string (configs are never evaluated)")
-    return hp
+    return check_hyperparams(dict(data[env_id]), f"config {path} ({env_id})")
 
 
 def _schedules(ppo_kwargs: dict) -> dict:
@@ -99,8 +165,6 @@ def _schedules(ppo_kwargs: dict) -> dict:
     for key in ("learning_rate", "clip_range"):
         v = out.get(key)
         if isinstance(v, str):
-            if not v.startswith("lin_"):
-                raise TypeError(f"{key} = {v!r}: a number or 'lin_<number>'")
             start = float(v[4:])
             out[key] = lambda progress_remaining, start=start: progress_remaining * start
     return out
@@ -127,10 +191,11 @@ def make_envs(
     normalize: bool,
     training: bool = True,
     frame_stack: int = 1,
-    stats: pathlib.Path | None = None,
+    stats: dict | None = None,
 ):
     """The batched SB3 VecEnv seeded at ``seed``, wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, or
-    loaded from ``stats``) if ``normalize``, then VecFrameStack if ``frame_stack`` > 1."""
+    with the statistics ``stats`` of :func:`agents.runs.read_stats`) if ``normalize``, then VecFrameStack if
+    ``frame_stack`` > 1."""
     from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
 
     from pour_env.sb3 import PourSB3VecEnv
@@ -139,8 +204,7 @@ def make_envs(
     venv = VecMonitor(PourSB3VecEnv(n_envs, **kwargs), info_keywords=("is_success",))
     venv.seed(seed)
     if normalize and stats is not None:
-        venv = VecNormalize.load(str(stats), venv)
-        venv.training, venv.norm_reward = training, training  # the file keeps the flags it was saved with
+        venv = normalized(venv, stats, training)
     elif normalize:
         venv = VecNormalize(venv, training=training, norm_obs=True, norm_reward=training, gamma=0.99)
     if frame_stack > 1:
@@ -148,38 +212,52 @@ def make_envs(
     return venv
 
 
-def train(args: TrainArgs) -> pathlib.Path:
-    """Train (or continue) a PPO run; returns its folder."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+def _lock(run: pathlib.Path):
+    """Hold the run folder's lock (filelock; released when the process ends); UserError if another holds it."""
+    from filelock import FileLock, Timeout
 
+    lock = FileLock(str(run / LOCK), timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise UserError(f"{run}: another pour train is writing this run folder (its lock {LOCK} is held)") from None
+    return lock
+
+
+def train(args: TrainArgs) -> pathlib.Path:
+    """Train (or continue) a PPO run; returns its folder. Raises :class:`Interrupted` after a signal."""
+    import torch
+
+    lock = None
     if args.resume:
         run = pathlib.Path(args.resume)
-        try:
-            hp = yaml.safe_load((run / "config.yml").read_text())
-            saved = yaml.safe_load((run / "args.yml").read_text()) if (run / "args.yml").exists() else {}
-        except (OSError, yaml.YAMLError) as e:
-            raise UserError(
-                f"--resume {run}: not a run folder (config.yml / args.yml: {type(e).__name__}: {e})"
-            ) from None
-        if not isinstance(hp, dict) or not isinstance(saved, dict):
-            raise UserError(f"--resume {run}: not a run folder (config.yml / args.yml are not mappings)")
-        # the run's mode and seed, not the command line's
-        mode = (hp.get("env_kwargs") or {}).get("action_mode", saved.get("mode", args.mode))
-        args = dataclasses.replace(args, mode=mode, seed=int(saved.get("seed", args.seed)))
-    if args.mode not in MODE_ENV_IDS:
-        raise UserError(f"--mode {args.mode!r}: must be one of {list(MODE_ENV_IDS)}")
-    torch.set_num_threads(1)
-    if not args.resume:
+        if not (run / "config.yml").is_file():
+            raise UserError(f"--resume {run}: not a run folder (no config.yml)")
+        lock = _lock(run)
+        hp = check_hyperparams(read_yaml(run / "config.yml"), run / "config.yml")
+        saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}
+        mode = hp.get("env_kwargs", {}).get("action_mode", saved.get("mode", args.mode))
+        seed = saved.get("seed", args.seed)
+        if mode not in MODE_ENV_IDS or not _integer(0)(seed):
+            raise UserError(f"--resume {run}: args.yml's mode {mode!r} / seed {seed!r} are not a pour train run's")
+        args = dataclasses.replace(args, mode=mode, seed=seed)
+        where = run / "config.yml"
+    else:
+        if args.mode not in MODE_ENV_IDS:
+            raise UserError(f"--mode {args.mode!r}: must be one of {list(MODE_ENV_IDS)}")
         hp = load_hyperparams(args.config, MODE_ENV_IDS[args.mode])
+        where = f"config {args.config}"
+    torch.set_num_threads(1)
     n_envs = int(hp.get("n_envs", 8) if args.n_envs is None else args.n_envs)
     timesteps = int(hp.get("n_timesteps", 1e5) if args.timesteps is None else args.timesteps)
-    if n_envs < 1 or timesteps < 1:
-        raise UserError(f"--n-envs {n_envs} and --timesteps {timesteps} must be >= 1")
+    if not 1 <= n_envs <= 4096 or timesteps < 1:
+        raise UserError(f"--n-envs {n_envs} must be in [1, 4096] and --timesteps {timesteps} >= 1")
     env_kwargs = dict(hp.get("env_kwargs") or {})
-    normalize = bool(hp.get("normalize", True))
-    frame_stack = config_frame_stack(hp, run / "config.yml" if args.resume else args.config)
+    normalize = hp.get("normalize", True)
+    frame_stack = config_frame_stack(hp, where)
+    ppo_kwargs = _schedules({k: v for k, v in hp.items() if k in PPO_KEYS})
+    if n_envs * ppo_kwargs.get("n_steps", 2048) < 2:
+        raise UserError(f"{where}: n_steps x n_envs = {n_envs * ppo_kwargs['n_steps']} must be >= 2 (a rollout)")
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
         env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
         eval_env = make_envs(
@@ -192,136 +270,242 @@ def train(args: TrainArgs) -> pathlib.Path:
             frame_stack=frame_stack,
         )
     except (TypeError, ValueError) as e:
-        raise UserError(f"env_kwargs {env_kwargs}: {e}") from None
-    if not args.resume:
-        run = _new_run_dir(args.out, args.mode, args.seed)
-    ppo_kwargs = _schedules({k: v for k, v in hp.items() if k in PPO_KEYS})
-    if not args.resume:
-        write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
-        write_text(run / "args.yml", yaml.safe_dump(dataclasses.asdict(args)))
-        model = PPO(
-            hp.get("policy", "MlpPolicy"),
-            env,
-            seed=args.seed,
-            device="cpu",
-            verbose=0,
-            tensorboard_log=str(run / "tb"),
-            **ppo_kwargs,
-        )
-        done = 0
-    else:
+        raise UserError(f"{where}: env_kwargs {env_kwargs}: {' '.join(str(e).split())}") from None
+    if args.resume:
+        remove_stale(run)  # a killed segment's temporary files
         latest = _latest_checkpoint(run)
-        stats = _vecnormalize_path(latest)
-        try:  # a missing, truncated or foreign file: say which, not a traceback
-            if normalize:  # the same envs with the checkpoint's statistics
-                env.close()
-                env = make_envs(
-                    args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, stats=stats
-                )
-        except Exception as e:
-            raise UserError(f"--resume {run}: cannot load {stats.name} ({type(e).__name__}: {e})") from None
-        try:
-            model = PPO.load(str(latest), env=env, device="cpu", tensorboard_log=str(run / "tb"))
-        except Exception as e:
-            raise UserError(f"--resume {run}: cannot load {latest.name} ({type(e).__name__}: {e})") from None
+        if normalize:  # the same envs with the checkpoint's statistics
+            stats = stats_file(latest.parent, f"ppo_vecnormalize_{_steps(latest)}_steps")
+            if stats is None:
+                raise UserError(f"--resume {run}: no ppo_vecnormalize_{_steps(latest)}_steps.npz beside {latest.name}")
+            obs_dim = env.venv.observation_space.shape[0] if frame_stack > 1 else env.observation_space.shape[0]
+            loaded = read_stats(stats, obs_dim, args.trust_pickle)
+            env.close()
+            env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, stats=loaded)
+        schedules = {
+            "learning_rate": ppo_kwargs.get("learning_rate", 3e-4),
+            "clip_range": ppo_kwargs.get("clip_range", 0.2),
+            "clip_range_vf": ppo_kwargs.get("clip_range_vf"),
+        }
+        model = load_ppo(latest, env.observation_space, env.action_space, env, schedules, args.trust_pickle)
+        model.tensorboard_log = str(run / "tb")
         done = model.num_timesteps
+        if done >= timesteps:
+            raise UserError(f"--resume {run}: the run has {done} steps already; --timesteps {timesteps} must be more")
+    else:
+        model = _new_model(hp, ppo_kwargs, env, args.seed, where)
+        done = 0
+        run = _new_run_dir(args.out, args.mode, args.seed)
+        lock = _lock(run)
+        model.tensorboard_log = str(run / "tb")
+    try:
+        if not args.resume:
+            write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
+            write_text(run / "args.yml", yaml.safe_dump(dataclasses.asdict(args)))
+        return _learn(args, run, model, env, eval_env, normalize, timesteps, done)
+    except BaseException:
+        if not args.resume and model.num_timesteps == 0:  # failed before its first step: nothing to keep
+            lock.release()
+            shutil.rmtree(run, ignore_errors=True)
+        raise
+    finally:
+        lock.release()
+
+
+def _new_model(hp: dict, ppo_kwargs: dict, env, seed: int, where):
+    from stable_baselines3 import PPO
+
+    try:
+        return PPO(hp.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **ppo_kwargs)
+    except (TypeError, ValueError, AssertionError, KeyError) as e:  # e.g. policy_kwargs SB3 refuses
+        raise UserError(f"{where}: PPO refuses these hyperparameters ({type(e).__name__}: {e})") from None
+
+
+def _learn(args: TrainArgs, run: pathlib.Path, model, env, eval_env, normalize: bool, timesteps: int, done: int):
+    """Train ``model`` from ``done`` to ``timesteps`` steps with the callbacks, saving on a signal."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    prev = yaml.safe_load((run / "train.yml").read_text()) if (run / "train.yml").exists() else None
+    wall0 = float(prev.get("wall_time_s", 0.0)) if isinstance(prev, dict) else 0.0
+    t0 = time.perf_counter()
+
+    def record() -> None:
+        """train.yml: the steps so far and the wall time of every segment, this one up to now."""
+        summary = {"timesteps": int(model.num_timesteps), "wall_time_s": wall0 + time.perf_counter() - t0}
+        write_text(run / "train.yml", yaml.safe_dump({**summary, "seed": args.seed, "mode": args.mode}))
+
+    stop, cb = _SignalStop(), _callbacks()
     callbacks = CallbackList(
         [
-            _checkpoint_callback()(max(args.checkpoint_freq // n_envs, 1), run, normalize),
-            EvalCallback(
+            cb.Checkpoint(max(args.checkpoint_freq // model.n_envs, 1), run, normalize, record),
+            cb.Eval(
                 eval_env,
+                run,
+                done,
                 n_eval_episodes=args.eval_episodes,
-                eval_freq=max(args.eval_freq // n_envs, 1),
-                log_path=str(run),
-                best_model_save_path=str(run / "best"),
+                eval_freq=max(args.eval_freq // model.n_envs, 1),
                 deterministic=True,
                 verbose=0,
             ),
+            cb.Stop(stop),
         ]
     )
-    t0 = time.perf_counter()
-    try:
-        model.learn(
-            total_timesteps=max(timesteps - done, 0),
-            callback=callbacks,
-            progress_bar=args.progress,
-            reset_num_timesteps=not args.resume,
-            tb_log_name="ppo",
-        )
-    except KeyboardInterrupt:
-        _save_checkpoint(model, run, normalize)
+    with stop:
+        try:
+            model.learn(
+                total_timesteps=timesteps - done,
+                callback=callbacks,
+                progress_bar=args.progress,
+                reset_num_timesteps=not args.resume,
+                tb_log_name="ppo",
+            )
+        except KeyboardInterrupt:  # a second signal, or Ctrl-C where no handler could be installed
+            stop.signum = stop.signum or signal.SIGINT
+    if stop.signum:
+        if model.num_timesteps > done:
+            _save_checkpoint(model, run, normalize)
+            record()
         print(f"interrupted at {model.num_timesteps} steps; checkpoint saved, continue with --resume {run}")
-        raise
-    wall = time.perf_counter() - t0
+        raise Interrupted(stop.signum)
     _save_final(model, run, normalize)
     _save_checkpoint(model, run, normalize)
-    prev = yaml.safe_load((run / "train.yml").read_text()) if (run / "train.yml").exists() else {}
-    write_text(
-        run / "train.yml",
-        yaml.safe_dump(
-            {
-                "timesteps": int(model.num_timesteps),
-                "wall_time_s": float(prev.get("wall_time_s", 0.0)) + wall,
-                "seed": args.seed,
-                "mode": args.mode,
-            }
-        ),
-    )
+    record()
     plot_learning_curve(run)
     return run
+
+
+class _SignalStop:
+    """While entered: SIGINT and SIGTERM set ``signum`` (training stops at the next step, then saves); a second
+    signal raises KeyboardInterrupt. Installed over any inherited handler (a background job's SIG_IGN too);
+    the previous handlers come back on exit. Only in the main thread (elsewhere signals cannot be caught)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum = 0
+        self._previous = {}
+
+    def _handle(self, signum, frame):
+        if self.signum:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._previous.items():
+            signal.signal(s, h)
 
 
 def _save_final(model, run: pathlib.Path, normalize: bool) -> None:
     atomic_write(run / "model.zip", lambda tmp: model.save(tmp))
     if normalize:
-        atomic_write(run / "vecnormalize.pkl", lambda tmp: model.get_vec_normalize_env().save(tmp))
+        save_stats(model.get_vec_normalize_env(), run / "vecnormalize.npz")
 
 
 def _save_checkpoint(model, run: pathlib.Path, normalize: bool) -> None:
-    """checkpoints/ppo_N_steps.zip and ppo_vecnormalize_N_steps.pkl (SB3's names), each written atomically,
-    statistics first, so the newest zip always has its statistics."""
+    """checkpoints/ppo_N_steps.zip and ppo_vecnormalize_N_steps.npz (SB3's names, npz statistics), each written
+    atomically, statistics first, so the newest zip always has its statistics."""
     ckpt = run / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
     if normalize:
-        atomic_write(
-            ckpt / f"ppo_vecnormalize_{model.num_timesteps}_steps.pkl",
-            lambda tmp: model.get_vec_normalize_env().save(tmp),
-        )
+        save_stats(model.get_vec_normalize_env(), ckpt / f"ppo_vecnormalize_{model.num_timesteps}_steps.npz")
     atomic_write(ckpt / f"ppo_{model.num_timesteps}_steps.zip", lambda tmp: model.save(tmp))
 
 
-def _vecnormalize_path(checkpoint: pathlib.Path) -> pathlib.Path:
-    """The statistics saved with a checkpoint (SB3's CheckpointCallback's name for them)."""
-    return checkpoint.with_name(f"ppo_vecnormalize_{checkpoint.stem.split('_')[1]}_steps.pkl")
+def _steps(checkpoint: pathlib.Path) -> int:
+    return int(checkpoint.stem.split("_")[1])
 
 
-def _checkpoint_callback():
-    from stable_baselines3.common.callbacks import BaseCallback
+def _callbacks():
+    """The SB3 callbacks of a run (defined here so that SB3 is imported only when training)."""
+    from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
-    class AtomicCheckpoint(BaseCallback):
-        """Every ``every`` calls, :func:`_save_checkpoint` (SB3's CheckpointCallback writes in place)."""
+    class Checkpoint(BaseCallback):
+        """Every ``every`` calls, :func:`_save_checkpoint` and ``record()`` (SB3's CheckpointCallback writes in
+        place)."""
 
-        def __init__(self, every: int, run: pathlib.Path, normalize: bool):
+        def __init__(self, every: int, run: pathlib.Path, normalize: bool, record):
             super().__init__()
-            self.every, self.run, self.normalize = every, run, normalize
+            self.every, self.run, self.normalize, self.record = every, run, normalize, record
 
         def _on_step(self) -> bool:
             if self.n_calls % self.every == 0:
                 _save_checkpoint(self.model, self.run, self.normalize)
+                self.record()
             return True
 
-    return AtomicCheckpoint
+    class Eval(EvalCallback):
+        """SB3's EvalCallback writing evaluations.npz and best/best_model.zip by rename (it writes them in place:
+        a kill mid-write left a broken best model), continuing a resumed run's history: the evaluations up to
+        the checkpoint resumed from (``done`` steps), and the best score of all of them, so the best model is
+        replaced only by a better one."""
+
+        def __init__(self, eval_env, run: pathlib.Path, done: int, **kwargs):
+            super().__init__(eval_env, log_path=str(run), best_model_save_path=str(run / "best"), **kwargs)
+            self.run = run
+            history = run / "evaluations.npz"
+            if done and history.exists():
+                try:
+                    with np.load(history, allow_pickle=False) as h:
+                        steps, results, lengths = h["timesteps"], h["results"], h["ep_lengths"]
+                        successes = h["successes"] if "successes" in h else np.zeros((len(steps), 0))
+                except Exception as e:
+                    raise UserError(f"{history}: cannot load ({type(e).__name__}: {e})") from None
+                if results.ndim != 2 or results.shape[1] != self.n_eval_episodes:
+                    raise UserError(
+                        f"{history}: {results.shape[-1]} episodes per evaluation; --eval-episodes "
+                        f"{self.n_eval_episodes} must be the same to continue the history"
+                    )
+                keep = steps <= done
+                self.evaluations_timesteps = list(steps[keep])
+                self.evaluations_results = list(results[keep])
+                self.evaluations_length = list(lengths[keep])
+                self.evaluations_successes = list(successes[keep]) if successes.shape[1] else []
+                if (run / "best" / "best_model.zip").exists() and len(results):
+                    self.best_mean_reward = float(results.mean(axis=1).max())
+
+        def _on_step(self) -> bool:
+            if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
+                return super()._on_step()
+            tmp = self.run / f".evaluations.{os.getpid()}.dir.tmp"  # removed by remove_stale if killed
+            tmp.mkdir(exist_ok=True)
+            self.log_path, self.best_model_save_path = str(tmp / "evaluations"), str(tmp)
+            try:
+                go_on = super()._on_step()
+                for name, target in (("evaluations.npz", self.run), ("best_model.zip", self.run / "best")):
+                    if (tmp / name).exists():
+                        os.replace(tmp / name, target / name)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+            return go_on
+
+    class Stop(BaseCallback):
+        """Stops training at the next step once a signal came (``_SignalStop``)."""
+
+        def __init__(self, stop: _SignalStop):
+            super().__init__()
+            self.stop = stop
+
+        def _on_step(self) -> bool:
+            return not self.stop.signum
+
+    return types.SimpleNamespace(Checkpoint=Checkpoint, Eval=Eval, Stop=Stop)
 
 
 def _latest_checkpoint(run: pathlib.Path) -> pathlib.Path:
-    ckpts = sorted((run / "checkpoints").glob("ppo_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    ckpts = sorted((run / "checkpoints").glob("ppo_*_steps.zip"), key=_steps)
     if not ckpts:
         raise UserError(f"--resume {run}: no checkpoint in {run / 'checkpoints'}")
     return ckpts[-1]
 
 
 def plot_learning_curve(run: pathlib.Path) -> pathlib.Path | None:
-    """learning_curve.png from the EvalCallback's evaluations.npz: mean +- std return and success rate."""
+    """learning_curve.png from evaluations.npz: the mean return (band: +- one std over the evaluation's episodes)
+    and, on the right axis, the success rate on [0, 1] (both ends visible), with a legend."""
     path = run / "evaluations.npz"
     if not path.exists():
         return None
@@ -332,17 +516,21 @@ def plot_learning_curve(run: pathlib.Path) -> pathlib.Path | None:
 
     from pour_env.files import save_figure
 
-    d = np.load(path)
-    steps, res = d["timesteps"], d["results"]
+    with np.load(path, allow_pickle=False) as d:
+        steps, res = d["timesteps"], d["results"]
+        successes = d["successes"] if "successes" in d else None
     fig, ax = plt.subplots(figsize=(6, 3.5), layout="constrained")
-    ax.plot(steps, res.mean(1), label="eval return (mean)")
-    ax.fill_between(steps, res.mean(1) - res.std(1), res.mean(1) + res.std(1), alpha=0.25)
+    lines = ax.plot(steps, res.mean(1), marker=".", label="eval return (mean)")
+    band = ax.fill_between(steps, res.mean(1) - res.std(1), res.mean(1) + res.std(1), alpha=0.25, label="± 1 std")
+    handles = [*lines, band]
     ax.set(xlabel="timesteps", ylabel="return", title=run.name)
-    if "successes" in d and d["successes"].size:
+    if successes is not None and successes.size:
         ax2 = ax.twinx()
-        ax2.plot(steps, d["successes"].mean(1), color="C2", label="success rate")
+        handles += ax2.plot(steps, successes.mean(1), color="C2", marker=".", label="success rate")
         ax2.set_ylabel("success rate")
-        ax2.set_ylim(0, 1)
+        ax2.set_ylim(-0.05, 1.05)  # 0 and 1 inside the frame, not on it
+        ax2.set_yticks([0.0, 0.25, 0.5, 0.75, 1.0])
+    ax.legend(handles=handles, loc="lower right", fontsize="small")
     ax.grid(alpha=0.3)
     out = save_figure(fig, run / "learning_curve.png", dpi=100)
     plt.close(fig)
@@ -352,39 +540,72 @@ def plot_learning_curve(run: pathlib.Path) -> pathlib.Path | None:
 # CLI ------------------------------------------------------------------------------------
 
 
+def _count(name: str, lo: int = 1):
+    """argparse type: an integer >= lo, the error naming the option."""
+    import argparse
+
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo}, got {text!r}")
+        return v
+
+    return parse
+
+
+RUN_OWN = ("mode", "seed", "config", "out")
+"""Options that --resume cannot take: the run's own (args.yml, config.yml) and its folder."""
+
+
 def add_command(sub) -> None:
     p = sub.add_parser("train", help="train PPO on Pour-v0 (w3 or pid_gains mode)")
-    p.add_argument("--mode", choices=sorted(MODE_ENV_IDS), default="w3")
-    p.add_argument("--timesteps", type=int, help="total timesteps (default: the config's n_timesteps)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-envs", type=int, help="parallel envs (default: the config's n_envs)")
-    p.add_argument("--config", default=str(HYPERPARAMS), help="rl-zoo3 hyperparameter YAML")
-    p.add_argument("--out", default="runs", help="parent folder of the run folder (default: runs)")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint")
-    p.add_argument("--eval-freq", type=int, default=20_000, help="timesteps between evaluations")
-    p.add_argument("--checkpoint-freq", type=int, default=100_000, help="timesteps between checkpoints")
+    p.add_argument("--mode", choices=sorted(MODE_ENV_IDS), help="w3 (default) or pid_gains")
+    p.add_argument(
+        "--timesteps", type=_count("--timesteps"), help="total timesteps (default: the config's n_timesteps)"
+    )
+    p.add_argument("--seed", type=_count("--seed", 0), help="default 0")
+    p.add_argument("--n-envs", type=_count("--n-envs"), help="parallel envs (default: the config's n_envs)")
+    p.add_argument("--config", help=f"rl-zoo3 hyperparameter YAML (default: {HYPERPARAMS})")
+    p.add_argument("--out", help="parent folder of the run folder (default: runs)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint, with its own "
+                   "mode, seed and config")  # fmt: skip
+    p.add_argument("--eval-freq", type=_count("--eval-freq"), default=20_000, help="timesteps between evaluations")
+    p.add_argument("--eval-episodes", type=_count("--eval-episodes"), default=16, help="episodes per evaluation")
+    p.add_argument("--checkpoint-freq", type=_count("--checkpoint-freq"), default=100_000,
+                   help="timesteps between checkpoints")  # fmt: skip
+    p.add_argument("--trust-pickle", action="store_true", help="--resume an old-format run whose statistics are "
+                   "vecnormalize pickles (they can run code: only runs you trust; see pour convert-run)")  # fmt: skip
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
+    given = [f"--{k}" for k in RUN_OWN if getattr(args, k) is not None]
+    if args.resume and given:
+        raise UserError(f"--resume continues the run with its own mode, seed and config in its folder: drop {given}")
+    defaults = TrainArgs()
     targs = TrainArgs(
-        mode=args.mode,
+        mode=args.mode or defaults.mode,
         timesteps=args.timesteps,
-        seed=args.seed,
+        seed=defaults.seed if args.seed is None else args.seed,
         n_envs=args.n_envs,
-        config=args.config,
-        out=args.out,
+        config=args.config or defaults.config,
+        out=args.out or defaults.out,
         resume=args.resume,
         eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
         checkpoint_freq=args.checkpoint_freq,
         progress=args.progress,
+        trust_pickle=args.trust_pickle,
     )
     try:
         run = train(targs)
+    except Interrupted as e:
+        return 128 + e.signum
     except KeyboardInterrupt:
         return 130
-    except TypeError as e:
-        raise UserError(str(e)) from None
     print(f"run folder: {run}")
     return 0

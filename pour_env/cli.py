@@ -48,6 +48,7 @@ COMMANDS = [
     "baselines.tune",
     "agents.train",
     "agents.evaluate",
+    "agents.runs",
     "benchmarks.compare",
     "benchmarks.bench",
     "benchmarks.soak",

@@ -11,6 +11,7 @@ import json
 import math
 import os
 import pathlib
+import shutil
 import tempfile
 from collections.abc import Callable
 from typing import Any
@@ -46,13 +47,13 @@ def _alive(pid: int) -> bool:
 
 
 def remove_stale(folder: str | os.PathLike, pattern: str = "**/.*.tmp") -> list[pathlib.Path]:
-    """Remove the temporary files under ``folder`` matching ``pattern`` whose writer (the process id in
-    their name) is no longer running; returns them. Files named otherwise are left alone."""
+    """Remove the temporary files (or folders) under ``folder`` matching ``pattern`` whose writer (the process
+    id in their name, ``.NAME.PID.XXXX.tmp``) is no longer running; returns them. Others are left alone."""
     removed = []
     for p in pathlib.Path(folder).glob(pattern):
         parts = p.name.rsplit(".", 3)  # [.NAME, PID, XXXX, tmp]
-        if len(parts) == 4 and parts[1].isdigit() and p.is_file() and not _alive(int(parts[1])):
-            p.unlink(missing_ok=True)
+        if len(parts) == 4 and parts[1].isdigit() and not _alive(int(parts[1])):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
             removed.append(p)
     return removed
 

@@ -213,3 +213,31 @@ class TinyPPO:
 @pytest.fixture(scope="session")
 def tiny_ppo() -> TinyPPO:
     return TinyPPO()
+
+
+@pytest.fixture(scope="session")
+def run_dir(tmp_path_factory, tiny_ppo) -> pathlib.Path:
+    """A valid run folder as ``pour train`` writes it (untrained tiny PPO): config.yml, model.zip,
+    vecnormalize.npz and one checkpoint, ppo_64_steps.zip with ppo_vecnormalize_64_steps.npz."""
+    pytest.importorskip("stable_baselines3")
+    import shutil
+
+    import yaml
+    from stable_baselines3 import PPO
+
+    from agents.runs import save_stats
+    from agents.train import PPO_KEYS, make_envs
+
+    hp = tiny_ppo()
+    d = tmp_path_factory.mktemp("run")
+    env = make_envs("w3", hp["n_envs"], 0, hp["env_kwargs"], normalize=True)
+    model = PPO("MlpPolicy", env, device="cpu", seed=0, **{k: v for k, v in hp.items() if k in PPO_KEYS})
+    model.num_timesteps = 64
+    model.save(str(d / "model.zip"))
+    save_stats(env, d / "vecnormalize.npz")
+    (d / "config.yml").write_text(yaml.safe_dump(hp))
+    (d / "checkpoints").mkdir()
+    shutil.copy(d / "model.zip", d / "checkpoints" / "ppo_64_steps.zip")
+    shutil.copy(d / "vecnormalize.npz", d / "checkpoints" / "ppo_vecnormalize_64_steps.npz")
+    env.close()
+    return d

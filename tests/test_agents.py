@@ -44,7 +44,7 @@ def test_train_writes_a_run_folder_and_never_overwrites_one(tmp_path):
     assert a != b and a.parent == b.parent == tmp_path
     for name in (
         "model.zip",
-        "vecnormalize.pkl",
+        "vecnormalize.npz",
         "config.yml",
         "args.yml",
         "train.yml",
@@ -105,7 +105,7 @@ def test_config_reaches_the_model(tmp_path):
 def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     """rl-zoo3's frame_stack: training stacks normalised observations (VecFrameStack over VecNormalize);
     NormalizedPolicy, fed raw observations, must give the same actions, across episode ends."""
-    from agents.runs import NormalizedPolicy
+    from agents.runs import NormalizedPolicy, read_stats
     from agents.train import make_envs
     from pour_env.observations import LAYOUTS
 
@@ -117,10 +117,9 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     run = train(_args(tmp_path, config=str(cfg), timesteps=512))
     policy = NormalizedPolicy(run)
     assert policy.frame_stack == 3
-    venv = make_envs(
-        "w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3, stats=run / "vecnormalize.pkl"
-    )
     width = len(LAYOUTS[data["Pour-v0"]["env_kwargs"].get("observation", "measured")])
+    stats = read_stats(run / "vecnormalize.npz", width)
+    venv = make_envs("w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3, stats=stats)
     assert venv.observation_space.shape == policy.model.observation_space.shape == (3 * width,)
     stacked = venv.reset()
     state, start, ends = None, np.ones(3, dtype=bool), 0

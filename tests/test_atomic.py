@@ -247,19 +247,18 @@ def test_pour_evaluate_writes_its_json_by_rename(tmp_path, renames, train_run, p
     assert not_renamed(tmp_path, renames) == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: pour train's SB3 callbacks write in place: CheckpointCallback "
-    "(checkpoints/ppo_N_steps.zip, ppo_vecnormalize_N_steps.pkl) and EvalCallback (evaluations.npz, "
-    "best/best_model.zip) call model.save / np.savez on the final path. Fix in agents/train.py: "
-    "subclass them to save through pour_env.files.atomic_write (or save to a temp name and os.replace)",
-)
 def test_pour_train_writes_every_output_by_rename(tmp_path, renames, pour, tiny_ppo):
+    """SB3's CheckpointCallback and EvalCallback write in place; pour train's own callbacks write by rename
+    (checkpoints, evaluations.npz, best/best_model.zip). The lock file is no output."""
+    from agents.train import LOCK
+
     cfg = tiny_ppo.write(tmp_path / "tiny.yml")
     assert pour("train", "--config", cfg, "--out", tmp_path / "runs", *TRAIN_ARGS).returncode == 0
     run = next((tmp_path / "runs").iterdir())
-    assert {"model.zip", "vecnormalize.pkl", "train.yml", "config.yml", "args.yml"} <= {p.name for p in run.iterdir()}
-    assert not_renamed(run, renames) == []
+    names = {p.name for p in run.iterdir()}
+    assert {"model.zip", "vecnormalize.npz", "train.yml", "config.yml", "args.yml", "evaluations.npz"} <= names
+    assert (run / "best" / "best_model.zip").exists()
+    assert not_renamed(run, renames, skip=("tb", LOCK)) == []
 
 
 def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tmp_path, monkeypatch, pour, tiny_ppo):
@@ -370,7 +369,7 @@ def test_sigint_saves_a_checkpoint_that_resume_continues(tmp_path, start_pour, r
     n = int(out.split("interrupted at ")[1].split()[0])
     ckpt = run / "checkpoints" / f"ppo_{n}_steps.zip"
     assert ckpt.exists() and zipfile.is_zipfile(ckpt)
-    assert (run / "checkpoints" / f"ppo_vecnormalize_{n}_steps.pkl").exists()
+    assert (run / "checkpoints" / f"ppo_vecnormalize_{n}_steps.npz").exists()
     assert temp_files(run) == []
 
     r = _resume(run_pour, run, n + 128, tmp_path)

@@ -60,30 +60,6 @@ def write_config(path: pathlib.Path, entry, env_id: str = "Pour-v0") -> pathlib.
     return path
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory, tiny_ppo) -> pathlib.Path:
-    """A valid run folder as ``pour train`` writes it (untrained tiny PPO): config.yml, model.zip,
-    vecnormalize.pkl and one checkpoint, ppo_64_steps.zip with ppo_vecnormalize_64_steps.pkl."""
-    pytest.importorskip("stable_baselines3")
-    from stable_baselines3 import PPO
-
-    from agents.train import PPO_KEYS, make_envs
-
-    hp = tiny_ppo()
-    d = tmp_path_factory.mktemp("run")
-    env = make_envs("w3", hp["n_envs"], 0, hp["env_kwargs"], normalize=True)
-    model = PPO("MlpPolicy", env, device="cpu", seed=0, **{k: v for k, v in hp.items() if k in PPO_KEYS})
-    model.num_timesteps = 64
-    model.save(str(d / "model.zip"))
-    env.save(str(d / "vecnormalize.pkl"))
-    (d / "config.yml").write_text(yaml.safe_dump(hp))
-    (d / "checkpoints").mkdir()
-    shutil.copy(d / "model.zip", d / "checkpoints" / "ppo_64_steps.zip")
-    shutil.copy(d / "vecnormalize.pkl", d / "checkpoints" / "ppo_vecnormalize_64_steps.pkl")
-    env.close()
-    return d
-
-
 def copy_run(
     run_dir: pathlib.Path,
     tmp_path: pathlib.Path,
@@ -159,7 +135,7 @@ def test_train_resume_without_checkpoints(pour, tmp_path, tiny_ppo):
 
 
 @pytest.mark.parametrize(
-    "corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_vecnormalize_64_steps.pkl", "config.yml"]
+    "corrupt", ["checkpoints/ppo_64_steps.zip", "checkpoints/ppo_vecnormalize_64_steps.npz", "config.yml"]
 )
 def test_train_resume_corrupt_file(pour, run_dir, tmp_path, corrupt):
     d = copy_run(run_dir, tmp_path, corrupt, b"a: [\n" if corrupt.endswith(".yml") else b"PK\x03\x04 truncated")
@@ -169,7 +145,7 @@ def test_train_resume_corrupt_file(pour, run_dir, tmp_path, corrupt):
 
 def test_train_resume_checkpoint_without_its_vecnormalize(pour, run_dir, tmp_path):
     d = copy_run(run_dir, tmp_path)
-    (d / "checkpoints" / "ppo_vecnormalize_64_steps.pkl").unlink()
+    (d / "checkpoints" / "ppo_vecnormalize_64_steps.npz").unlink()
     r = pour("train", "--resume", d, "--timesteps", "96", "--no-progress", cwd=tmp_path)
     assert_user_error(r, "train", "vecnormalize")
 
@@ -198,7 +174,7 @@ def test_evaluate_folder_without_model(pour, tmp_path):
     "corrupt",
     [
         "model.zip",
-        "vecnormalize.pkl",
+        "vecnormalize.npz",
     ],
 )
 def test_evaluate_corrupt_checkpoint(pour, run_dir, tmp_path, corrupt):
