@@ -423,3 +423,162 @@ def test_resume_alone_continues_a_pid_gains_run(tmp_path, run_pour, tiny_ppo):
     r = _resume(run_pour, run, 32, tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert yaml.safe_load((run / "train.yml").read_text())["timesteps"] >= 32
+
+
+# Issue 18: resume keeps the history, a kill mid-write keeps the best model, signals save, one writer -------------
+
+
+def _tiny_run(pour, tiny_ppo, tmp_path, *extra) -> pathlib.Path:
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
+    args = ("--timesteps", "128", "--checkpoint-freq", "64", "--eval-freq", "64", "--eval-episodes", "2")
+    r = pour("train", "--config", cfg, "--out", tmp_path / "runs", *args, "--no-progress", *extra)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return next((tmp_path / "runs").iterdir())
+
+
+def _history(run: pathlib.Path) -> dict:
+    import numpy as np
+
+    with np.load(run / "evaluations.npz", allow_pickle=False) as h:
+        return {k: h[k].copy() for k in h.files}
+
+
+def test_resume_appends_to_the_evaluation_history_and_keeps_the_best(tmp_path, pour, tiny_ppo):
+    """It rewrote evaluations.npz with only the resumed segment's evaluations, and the best model restarted."""
+    import numpy as np
+
+    run = _tiny_run(pour, tiny_ppo, tmp_path)
+    before, best = _history(run), (run / "best" / "best_model.zip").read_bytes()
+    assert before["timesteps"].tolist() == [64, 128]
+    r = pour(
+        "train", "--resume", run, "--timesteps", "256", "--eval-freq", "64", "--eval-episodes", "2", "--no-progress"
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    after = _history(run)
+    assert after["timesteps"].tolist() == [64, 128, 192, 256]
+    np.testing.assert_array_equal(after["results"][:2], before["results"])
+    means = after["results"].mean(axis=1)
+    improved = means[2:].max() > means[:2].max()
+    assert ((run / "best" / "best_model.zip").read_bytes() == best) == (not improved)
+
+
+def test_a_crash_while_writing_the_best_model_keeps_the_previous_best(tmp_path, pour, tiny_ppo, monkeypatch):
+    """SB3's EvalCallback wrote best_model.zip and evaluations.npz in place: a kill mid-write left a 23 kB
+    'not a zip file' and the next --resume died with BadZipFile. Here the write dies half-way; the previous
+    best model and history stay loadable, and --resume continues."""
+    import numpy as np
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    from agents.runs import load_ppo
+
+    run = _tiny_run(pour, tiny_ppo, tmp_path)
+    h = _history(run)
+    h["results"][:] = -1e9  # so that the resumed segment's first evaluation is a new best, and is written
+    with open(run / "evaluations.npz", "wb") as f:
+        np.savez(f, **h)
+    best, history = (run / "best" / "best_model.zip").read_bytes(), (run / "evaluations.npz").read_bytes()
+    real = BaseAlgorithm.save
+
+    def save(self, path, *a, **kw):
+        real(self, path, *a, **kw)
+        if "best_model" in str(path):
+            target = str(path) if str(path).endswith(".zip") else f"{path}.zip"
+            with open(target, "r+b") as f:
+                f.truncate(23_000 if os.path.getsize(target) > 23_000 else 100)
+            raise Crash("killed while writing the best model")
+
+    monkeypatch.setattr(BaseAlgorithm, "save", save)
+    with pytest.raises(Crash):
+        pour(
+            "train", "--resume", run, "--timesteps", "256", "--eval-freq", "64", "--eval-episodes", "2", "--no-progress"
+        )
+    monkeypatch.setattr(BaseAlgorithm, "save", real)
+    assert (run / "best" / "best_model.zip").read_bytes() == best and (run / "evaluations.npz").read_bytes() == history
+    model = load_ppo(run / "best" / "best_model.zip", *_spaces(run))
+    assert model.num_timesteps > 0
+    assert temp_files(run) == [] and not list(run.glob(".evaluations.*"))
+    r = pour(
+        "train", "--resume", run, "--timesteps", "256", "--eval-freq", "64", "--eval-episodes", "2", "--no-progress"
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+
+
+def _spaces(run: pathlib.Path):
+    from agents.runs import env_config, read_yaml
+
+    cfg = env_config(read_yaml(run / "config.yml")["env_kwargs"], "w3", run)
+    return cfg.observation_space, cfg.action_space
+
+
+def test_a_run_folder_has_one_writer(tmp_path, pour, tiny_ppo):
+    """Two concurrent --resume of one run both 'succeeded' and mixed their files: the second is refused."""
+    from filelock import FileLock
+
+    from agents.train import LOCK
+
+    run = _tiny_run(pour, tiny_ppo, tmp_path)
+    with FileLock(str(run / LOCK)):  # another process would hold it the same way (flock)
+        r = pour("train", "--resume", run, "--timesteps", "256", "--no-progress")
+    assert r.returncode == 2 and "another pour train" in r.stderr, r.stderr[-3000:]
+    assert _history(run)["timesteps"].tolist() == [64, 128]
+
+
+def test_a_run_that_fails_before_its_first_step_leaves_no_folder(tmp_path, tiny_ppo, monkeypatch):
+    from stable_baselines3 import PPO
+
+    from pour_env.cli import main
+
+    def learn(self, *a, **kw):
+        raise Crash("died while setting up")
+
+    monkeypatch.setattr(PPO, "learn", learn)
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
+    with pytest.raises(Crash):
+        main(["train", "--config", str(cfg), "--out", str(tmp_path / "runs"), "--no-progress"])
+    assert list((tmp_path / "runs").iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_saves_a_checkpoint_even_in_a_background_job(tmp_path, child_env, run_pour, tiny_ppo, signum):
+    """SIGTERM saved nothing since the last periodic checkpoint; SIGINT was ignored in a background job (which
+    inherits SIG_IGN, as the child here does). Both save a checkpoint, record the segment's wall time and exit
+    128 + signum; --resume continues and adds its own wall time."""
+    import sys
+
+    from conftest import ENTRY
+
+    cfg = tiny_ppo.write(tmp_path / "tiny.yml")
+    cmd = [sys.executable, "-c", ENTRY, "train", "--config", str(cfg), "--timesteps", "10000000", "--out", "runs",
+           "--eval-freq", "10000000", "--checkpoint-freq", "100000000", "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=child_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as a shell's background job
+    )
+    try:
+        t0 = time.monotonic()
+        while not list(tmp_path.glob("runs/*/tb/*")) and time.monotonic() - t0 < 120 and proc.poll() is None:
+            time.sleep(0.2)  # training has started (the periodic checkpoint is far away)
+        time.sleep(2.0)
+        proc.send_signal(signum)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 128 + signum, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    n = int(out.split("interrupted at ")[1].split()[0])
+    run = next((tmp_path / "runs").iterdir())
+    assert zipfile.is_zipfile(run / "checkpoints" / f"ppo_{n}_steps.zip")
+    assert (run / "checkpoints" / f"ppo_vecnormalize_{n}_steps.npz").exists()
+    first = yaml.safe_load((run / "train.yml").read_text())
+    assert first["timesteps"] == n and first["wall_time_s"] > 1.0
+    r = _resume(run_pour, run, n + 64, tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert yaml.safe_load((run / "train.yml").read_text())["wall_time_s"] > first["wall_time_s"]
