@@ -88,7 +88,12 @@ def resolve(names) -> list[Controller]:
                 factory = getattr(importlib.import_module(mod), attr)
             except (ImportError, AttributeError) as e:
                 raise UserError(f"--controllers {name!r}: cannot import ({e})") from None
-            ctrl = factory()
+            if not callable(factory):
+                raise UserError(f"--controllers {name!r}: a {type(factory).__name__}, not a factory of a Controller")
+            try:
+                ctrl = factory()
+            except Exception as e:  # e.g. json:loads, which needs an argument
+                raise UserError(f"--controllers {name!r}: the factory failed ({type(e).__name__}: {e})") from None
             if not isinstance(ctrl, Controller):
                 raise UserError(f"--controllers {name!r}: the factory returned {type(ctrl).__name__}, not a Controller")
             out.append(ctrl)

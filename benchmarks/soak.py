@@ -210,6 +210,8 @@ def main(args) -> int:
 
     if args.steps < 1 or args.num_envs < 1:
         raise UserError(f"--steps {args.steps} and --num-envs {args.num_envs} must be >= 1")
+    if args.seed < 0:
+        raise UserError(f"--seed {args.seed}: must be an integer >= 0")
     res = run(args.steps, args.num_envs, args.seed, progress=args.progress)
     print(report(res))
     if args.json:

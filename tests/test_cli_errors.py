@@ -335,3 +335,93 @@ def test_console_script_reports_errors_in_one_line(run_pour, tmp_path, args, com
 
 def test_module_entry_point_reports_user_errors_in_one_line(run_pour, tmp_path):
     assert_user_error(run_pour("train", "--config", "nope.yml", cwd=tmp_path, how="module"), "train", "nope.yml")
+
+
+# Issue 18: the error table (each case ended in a traceback, or said nothing useful) --------------------------
+
+CONFIG_CASES = [
+    ({"env_kwargs": "abc"}, ["env_kwargs", "mapping"]),
+    ({"learning_rate": "lin_abc"}, ["learning_rate", "lin_"]),
+    ({"policy": "NotAPolicy"}, ["policy", "MlpPolicy"]),
+    ({"batch_size": 0}, ["batch_size", ">= 2"]),
+    ({"n_envs": "abc"}, ["n_envs", "[1, 4096]"]),
+    ({"gamma": 5.0, "n_epochs": -3}, ["gamma", "[0, 1]", "n_epochs", ">= 1"]),
+    ({"policy_kwargs": {"net_arch": "abc"}}, ["PPO refuses"]),
+    ({"env_kwargs": {"randomize": {"h_s0": [0.001, 0.169]}}}, ["infeasible together", "h_s0"]),
+]
+
+
+@pytest.mark.parametrize("change, needles", CONFIG_CASES, ids=[next(iter(c)) for c, _ in CONFIG_CASES])
+def test_train_config_errors_name_the_field_and_its_range(pour, tmp_path, tiny_ppo, change, needles):
+    write_config(tmp_path / "c.yml", {**tiny_ppo(), **change})
+    r = pour("train", "--config", "c.yml", "--out", "runs", "--no-progress", cwd=tmp_path)
+    assert_user_error(r, "train", *needles)
+    assert not list((tmp_path / "runs").glob("*")), "a failed start left a run folder behind"
+
+
+def test_train_binary_config(pour, tmp_path):
+    (tmp_path / "bad.yml").write_bytes(b"\xff\xfe\x00\x01binary\x89PNG")
+    assert_user_error(pour("train", "--config", "bad.yml", cwd=tmp_path), "train", "bad.yml", "not valid YAML")
+
+
+@pytest.mark.parametrize("option, value", [("--eval-freq", "0"), ("--checkpoint-freq", "-1"), ("--seed", "-1")])
+def test_train_counts_must_be_positive(pour, tmp_path, option, value):
+    """--eval-freq 0 ran 256 evaluations in 64 steps; --checkpoint-freq -1 wrote 512 checkpoints."""
+    assert_usage_error(pour("train", option, value, cwd=tmp_path), "train", option)
+
+
+@pytest.mark.parametrize(
+    "option, value", [("--seed", "3"), ("--mode", "pid_gains"), ("--config", "x.yml"), ("--out", "o")]
+)
+def test_resume_refuses_the_options_it_would_ignore(pour, run_dir, tmp_path, option, value):
+    r = pour("train", "--resume", run_dir, option, value, cwd=tmp_path)
+    assert_user_error(r, "train", "--resume", option)
+
+
+def run_with_config(run_dir, tmp_path, **changes) -> pathlib.Path:
+    d = copy_run(run_dir, tmp_path)
+    hp = yaml.safe_load((d / "config.yml").read_text())
+    for k, v in changes.items():
+        if k in ("frame_skip", "observation"):
+            hp["env_kwargs"][k] = v
+        else:
+            hp[k] = v
+    (d / "config.yml").write_text(yaml.safe_dump(hp))
+    return d
+
+
+@pytest.mark.parametrize(
+    "changes, needles",
+    [
+        ({"frame_skip": 0}, ["config.yml", "frame_skip", "[1, 10000]"]),
+        ({"observation": "bogus"}, ["config.yml", "observation", "measured"]),
+        ({"frame_stack": 2}, ["model.zip", "observation_space", "frame_stack"]),
+    ],
+    ids=["frame_skip", "observation", "stacked config, unstacked model"],
+)
+def test_evaluate_a_run_whose_config_does_not_fit(pour, run_dir, tmp_path, changes, needles):
+    d = run_with_config(run_dir, tmp_path, **changes)
+    assert_user_error(pour("evaluate", "--model", d, "--episodes", "1", cwd=tmp_path), "evaluate", *needles)
+
+
+def test_evaluate_a_pid_gains_model_in_a_w3_run(pour, run_dir, tmp_path, tiny_ppo):
+    from stable_baselines3 import PPO
+
+    from agents.train import make_envs
+
+    d = copy_run(run_dir, tmp_path)
+    hp = tiny_ppo("PourGains-v0")
+    env = make_envs("pid_gains", 2, 0, hp["env_kwargs"], normalize=False)
+    PPO("MlpPolicy", env, n_steps=8, batch_size=16, device="cpu").save(str(d / "model.zip"))
+    assert_user_error(pour("evaluate", "--model", d, "--episodes", "1", cwd=tmp_path), "evaluate", "model.zip", "shape")
+
+
+@pytest.mark.parametrize("spec, needle", [("json:loads", "factory failed"), ("os:sep", "not a factory")])
+def test_compare_a_factory_that_is_not_one(pour, tmp_path, spec, needle):
+    assert_user_error(
+        pour("compare", "--controllers", spec, "--scenarios", "paper", cwd=tmp_path), "compare", spec, needle
+    )
+
+
+def test_soak_negative_seed(pour, tmp_path):
+    assert_user_error(pour("soak", "--seed", "-1", "--steps", "10", cwd=tmp_path), "soak", "--seed", ">= 0")
