@@ -10,7 +10,10 @@ a quarter hold a constant (often an extreme) that changes at random times, and a
 quarter run the paper's PID (so that episodes also end in success or by the time
 limit, not only by over-pouring). Scenarios:
 the default randomisation plus the tank width and the fastest initial rates
-(:data:`SOAK_RANGES`), every autoreset drawing a new one. After every call the run
+(:data:`SOAK_RANGES`), every autoreset drawing a new one. The out-of-domain ending, which no
+action in the box reaches (none in 443,863 episodes), is forced: every :data:`KICK_EVERY` calls
+one running env's tank angle is set outside the model's domain (q_t = -2 rad), and that env must
+end flagged out of domain with a finite reward and observation, then restart. After every call the run
 checks that observations are finite and inside the space, rewards finite and
 equal to the sum of their terms, levels inside [0, h_s0] and never rising within
 an episode; a violation raises (the process exits 1 naming the step and env).
@@ -44,6 +47,8 @@ SOAK_RANGES = {
 """The default randomisation, widened: tank width and initial rates (feasible: the smallest tank,
 h_s0 = 0.12 m and R x 0.8, holds 1.88 kg, above the largest target)."""
 WARMUP_CALLS = 50
+KICK_EVERY = 25
+"""Calls between two envs pushed out of the model's domain."""
 
 
 def rss_mb() -> float:
@@ -70,6 +75,7 @@ def run(
 
     from pour_env import task
     from pour_env.model import I_HS0
+    from pour_env.sim import QT
     from pour_env.vector import PourVectorEnv
 
     gc.collect()
@@ -107,7 +113,13 @@ def run(
         if len(pid_envs):
             a[pid_envs] = pid.predict(obs[pid_envs], episode_start=fresh[pid_envs])[0]
         fresh = done_prev.copy()
+        kicked = -1
+        if k % KICK_EVERY == KICK_EVERY - 1 and not done_prev.all():
+            kicked = int(rng.choice(np.flatnonzero(~done_prev)))
+            venv.core.X[kicked, QT] = -2.0  # outside the domain: the step must end the episode, flagged
         obs, rewards, terminated, truncated, infos = venv.step(a)
+        if kicked >= 0 and not (terminated[kicked] and infos["out_of_domain"][kicked]):
+            raise SoakError(f"call {k}: env {kicked}, pushed out of the domain, did not end flagged out of domain")
         # invariants -----------------------------------------------------------------
         if not (np.isfinite(obs).all() and (obs >= low).all() and (obs <= high).all()):
             bad = np.flatnonzero(~(np.isfinite(obs) & (obs >= low) & (obs <= high)).all(axis=1))

@@ -22,6 +22,7 @@ def test_soak_smoke():
     """A short run of the same code (keeps the benchmark from rotting; not a memory check)."""
     res = soak.run(steps=20_000, num_envs=64, seed=1, max_episode_steps=100)
     assert res["steps"] >= 20_000 and res["episodes"] > 0 and res["truncated"] > 0
+    assert res["out_of_domain"] >= res["calls"] // soak.KICK_EVERY  # the forced out-of-domain endings
     assert res["rss_after_warmup_mb"] is not None and res["rss_end_mb"] > 0
 
 
@@ -30,6 +31,6 @@ def test_soak_a_million_steps_flat_memory():
     res = soak.run(steps=1_000_000, num_envs=256, seed=0)
     print("\n" + soak.report(res))
     assert res["steps"] >= 1_000_000
-    assert res["episodes"] > 1000 and res["overpour"] > 0 and res["truncated"] > 0
+    assert res["episodes"] > 1000 and res["overpour"] > 0 and res["truncated"] > 0 and res["out_of_domain"] > 100
     assert res["rss_growth_mb"] < MAX_GROWTH_MB, soak.report(res)
     assert res["rss_slope_mb_per_1e6_steps"] < MAX_GROWTH_MB, soak.report(res)
