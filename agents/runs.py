@@ -9,7 +9,8 @@ A run folder may come from anyone, so loading one runs none of its code:
 * the normalisation statistics are ``vecnormalize.npz`` (numpy arrays, read with ``allow_pickle=False``);
 * ``model.zip`` is read with SB3's own loader, every pickled entry of its ``data`` replaced through
   ``custom_objects`` by an object built here (the spaces from the run's config, the policy class, the
-  schedules), and its weights by torch with ``weights_only=True`` (SB3 does so);
+  schedules), after each of its torch files has loaded with ``weights_only=True`` (tensors only; SB3 2.6
+  and 2.7 themselves load them with ``weights_only=False``);
 * the old format, ``vecnormalize.pkl`` and model entries this loader does not know, is Python pickle, which
   runs arbitrary code when loaded: it is read only with ``trust_pickle`` (``--trust-pickle``), or from the
   package's own ``agents/pretrained`` folders (package data, as trusted as the code beside it).
@@ -214,18 +215,23 @@ def load_ppo(path: pathlib.Path, observation_space, action_space, env=None, sche
     """A PPO model.zip loaded without unpickling anything (module docstring), for the given spaces (checked
     against the file's) and ``env``; ``schedules`` (learning_rate, clip_range) replace the saved ones. Its
     weights must be finite."""
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     try:
         with zipfile.ZipFile(path) as z:
             data = json.loads(z.read("data"))
-        if not isinstance(data, dict):
-            raise ValueError("its data entry is not a JSON object")
+            if not isinstance(data, dict):
+                raise ValueError("its data entry is not a JSON object")
+            for name in z.namelist():  # tensors only: SB3 2.6 and 2.7 load them with weights_only=False
+                if name.endswith(".pth"):
+                    with z.open(name) as f:
+                        torch.load(f, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise UserError(f"{path}: no such file") from None
-    except Exception as e:  # not a zip, truncated, no data entry, not JSON
-        raise UserError(f"{path}: cannot load ({type(e).__name__}: {e})") from None
+    except Exception as e:  # not a zip, truncated, no data entry, not JSON, a pickle in a .pth
+        raise UserError(f"{path}: cannot load ({type(e).__name__}: {' '.join(str(e).split())[:300]})") from None
     for key, space in (("observation_space", observation_space), ("action_space", action_space)):
         saved = data.get(key)
         shape = saved.get("_shape") if isinstance(saved, dict) else None

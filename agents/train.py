@@ -127,6 +127,11 @@ class TrainArgs:
     trust_pickle: bool = False
 
 
+class HyperparameterError(UserError, TypeError):
+    """A config with an unknown key or a value outside its range: a TypeError, as an unknown keyword argument
+    is, that the CLI prints as one line (a UserError)."""
+
+
 class Interrupted(Exception):
     """Training stopped by a signal after saving a checkpoint; ``signum`` is the signal."""
 
@@ -136,15 +141,15 @@ class Interrupted(Exception):
 
 
 def check_hyperparams(hp: dict, where) -> dict:
-    """``hp`` if every key is known and every value allowed; else UserError naming each bad key, its value and
-    what it must be (one line)."""
+    """``hp`` if every key is known and every value allowed; else HyperparameterError naming each bad key, its
+    value and what it must be (one line)."""
     rules = {**PPO_KEYS, **ZOO_KEYS}
     unknown = sorted(set(hp) - set(rules))
     if unknown:
-        raise UserError(f"{where}: unknown hyperparameter(s) {unknown}; allowed: {sorted(rules)}")
+        raise HyperparameterError(f"{where}: unknown hyperparameter(s) {unknown}; allowed: {sorted(rules)}")
     bad = [f"{k} = {v!r} must be {rules[k][0]}" for k, v in hp.items() if not rules[k][1](v)]
     if bad:
-        raise UserError(f"{where}: " + "; ".join(bad))
+        raise HyperparameterError(f"{where}: " + "; ".join(bad))
     return hp
 
 

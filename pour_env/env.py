@@ -417,7 +417,7 @@ def real_array(values, shape, what: str = "action") -> np.ndarray:
     except (TypeError, ValueError):
         a = np.asarray(None)  # ragged: reported as not numeric below
     if a.dtype.kind not in "iuf":
-        raise ValueError(f"{what} {values!r} (dtype {a.dtype}): expected real numbers (floats) of shape {shape}")
+        raise ValueError(f"{what} {values!r} not numeric (dtype {a.dtype}): expected real numbers of shape {shape}")
     return a.astype(np.float64)
 
 

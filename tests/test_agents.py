@@ -191,7 +191,8 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
 
     runs = [str(PRETRAINED / "ppo_w3_measured"), str(PRETRAINED / "ppo_pid_gains")]
     out = tmp_path / "e.json"
-    assert evaluate.main(argparse.Namespace(model=runs, episodes=3, best=False, paper=True, json=str(out))) == 0
+    args = argparse.Namespace(model=runs, episodes=3, best=False, paper=True, json=str(out), trust_pickle=False)
+    assert evaluate.main(args) == 0
     res = json.loads(out.read_text())
     assert [r["run"] for r in res["runs"]] == runs and res["paper"]["episodes"] == 3
     for k in ("success", "q_l_abs_max", "pouring_time_s"):
