@@ -17,15 +17,22 @@ from pour_env import evaluation
 from pour_env.cli import UserError
 
 
-def evaluate_run(run: str | pathlib.Path, episodes: int = 32, randomize="default", best: bool = False,
-                 task: dict | None = None) -> dict:  # fmt: skip
+def evaluate_run(
+    run: str | pathlib.Path,
+    episodes: int = 32,
+    randomize="default",
+    best: bool = False,
+    task: dict | None = None,
+    trust_pickle: bool = False,
+) -> dict:
     """Every comparison metric over ``episodes`` scenarios (seeds ``evaluation.EVAL_SEED0``...): the summary
     (evaluation.summarize) and, under ``"episodes_metrics"``, the per-episode values. ``task`` overrides env
-    arguments of the scoring (e.g. ``{"settle_time": 0.0}``: the old instantaneous success)."""
+    arguments of the scoring (e.g. ``{"settle_time": 0.0}``: the old instantaneous success); ``trust_pickle``:
+    load an old-format run's pickles (agents/runs.py: they can run code)."""
     from agents.runs import ppo_controller
     from baselines.policy import GainScheduledPID
 
-    ctrl = ppo_controller(run, best=best)
+    ctrl = ppo_controller(run, best=best, trust_pickle=trust_pickle)
     policy = ctrl.make_policy()
     batch = evaluation.run_episodes(
         policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize, **(task or {})}
@@ -59,7 +66,7 @@ def across_runs(results: list[dict]) -> dict:
 
 
 def add_command(sub) -> None:
-    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.pkl) on the default scenarios")
+    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.npz) on the default scenarios")
     p.add_argument(
         "--model",
         required=True,
@@ -75,6 +82,12 @@ def add_command(sub) -> None:
         type=float,
         default=None,
         help="score with this dwell [s] instead of the env's 1 s (0: the instantaneous success of pour-env < 0.3)",
+    )
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="load old-format runs (vecnormalize.pkl, pickled model entries): pickles can run arbitrary code, so "
+        "only for runs you trust; `pour convert-run RUN` converts one for good",
     )
     p.add_argument("--json", help="write the metrics here")
     p.set_defaults(func=main)
@@ -101,7 +114,10 @@ def main(args) -> int:
         if not 0.0 <= args.settle_time <= 100.0:
             raise UserError(f"--settle-time {args.settle_time}: must be in [0, 100] s")
         task["settle_time"] = args.settle_time
-    runs = [evaluate_run(run, args.episodes, best=args.best, task=task) for run in args.model]
+    runs = [
+        evaluate_run(run, args.episodes, best=args.best, task=task, trust_pickle=args.trust_pickle)
+        for run in args.model
+    ]
     for res in runs:
         _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean [95 % bootstrap interval])", res)
     out = {"runs": runs}

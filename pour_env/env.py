@@ -179,7 +179,8 @@ class PourEnv(gym.Env):
     itself (registered without a TimeLimit; a ``max_episode_steps`` given to ``gym.make``, the vector envs or
     the SB3 adapter can only end an episode earlier) and the evaluation.
     pid_gains episodes always terminate after their one step (the sampled PID runs until the episode would
-    end in w3 mode).
+    end in w3 mode). A step after ``terminated`` (without a reset) warns once and returns the last
+    observation, reward 0 and terminated again; nothing is simulated.
 
     ## Arguments
     | name | type | default | meaning |
@@ -224,7 +225,9 @@ class PourEnv(gym.Env):
       plant's (they differed when the tank width is off, R_scale != 1), and every entry point truncates at
       ``episode_time`` (Pour-v0 is registered without its 1500-step TimeLimit, which gave 75 s at frame_skip 5;
       ``pour_env.MAX_EPISODE_STEPS`` is gone; a ``max_episode_steps`` can only shorten an episode);
-      no reward or dynamics changed.
+      a step after ``terminated`` warns once and returns reward 0 without simulating (it went on pouring and
+      charged the failure penalty again), and actions must be real numbers (strings, complex numbers,
+      booleans, dates and Decimals raise ValueError); no reward or dynamics changed.
       Since 0.3 (the benchmark protocol, docs/BENCHMARK.md): success is final (``settle_time``, 1 s, of
       settled conditions; the old rule was the first step that met them, ``settle_time=0``), with
       ``terminate_on_success``; ``info`` adds ``settled_time`` and ``cost``; sensor noise and delay are env
@@ -271,11 +274,14 @@ class PourEnv(gym.Env):
         self._w3_step = core.w3_stepper(index)
         self._obs = core.obs[index]
         self._renderer = None
+        self._warned_after_end = False
 
     def __getstate__(self) -> dict:
-        """Pickle and deepcopy without the cached views of the core's rows (they would come back as copies)."""
+        """Pickle and deepcopy without the cached views of the core's rows (they would come back as copies)
+        and without the renderer."""
         state = dict(self.__dict__)
         del state["_w3_step"], state["_obs"]
+        state["_renderer"] = None  # pygame surfaces do not pickle; a copy draws with a new renderer
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -358,6 +364,7 @@ class PourEnv(gym.Env):
             self.core.seed_sensors([seed])
         i = self.index
         self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
+        self._warned_after_end = False
         if self.render_mode == "human":
             self.render()
         return self._obs.copy(), self.core.info_dicts([i])[0]
@@ -366,6 +373,8 @@ class PourEnv(gym.Env):
         core, i = self.core, self.index
         if core.scenarios[i] is None:
             raise RuntimeError("call reset() before step()")
+        if core.done[i]:
+            return self._step_after_end(action)
         if self._w3:
             step = self._w3_step(_check_w3_action(action))
             steps = core.steps
@@ -373,15 +382,33 @@ class PourEnv(gym.Env):
             if self._sensing:
                 core.sense(i)
             terminated = step[1]
+            if terminated:
+                core.done[i] = True  # cleared by the next reset
             truncated = not terminated and int(steps[i]) >= self._episode_steps
             if self.render_mode == "human":
                 self.render()
             return self._obs.copy(), step[2], terminated, truncated, info_dict(step, self._q_l_limit)
         a = _check_action(action, self.action_space.shape)  # pid_gains: one step is the whole episode
         summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
+        core.done[i] = True
         if self.render_mode == "human":
             self.render()
         return self._obs.copy(), float(summary[0, task.S_RETURN]), True, False, core.info_dicts([i], summary=True)[0]
+
+    def _step_after_end(self, action):
+        """A step after ``terminated``: Gymnasium's convention (CartPole's): warn once, and return the last
+        observation with reward 0 and terminated again; nothing is simulated, no term is charged."""
+        core, i = self.core, self.index
+        (_check_w3_action if self._w3 else lambda a: _check_action(a, self.action_space.shape))(action)
+        if not self._warned_after_end:
+            gym.logger.warn(
+                "You are calling 'step()' even though this environment has already returned terminated = True. "
+                "You should always call 'reset()' once you receive 'terminated = True': this step does nothing "
+                "and returns reward 0."
+            )
+            self._warned_after_end = True
+        core.terms[i] = 0.0
+        return self._obs.copy(), 0.0, True, False, core.info_dicts([i])[0]
 
     @property
     def state(self) -> np.ndarray:
@@ -426,6 +453,18 @@ _SIGNATURE = inspect.Signature(
 PourEnv.__init__.__signature__ = _SIGNATURE
 
 
+def real_array(values, shape, what: str = "action") -> np.ndarray:
+    """``values`` as a float64 array; ValueError unless they are real numbers (ints or floats: not booleans,
+    strings, complex numbers, dates or objects such as Decimal)."""
+    try:
+        a = np.asarray(values)
+    except (TypeError, ValueError):
+        a = np.asarray(None)  # ragged: reported as not numeric below
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{what} {values!r} not numeric (dtype {a.dtype}): expected real numbers of shape {shape}")
+    return a.astype(np.float64)
+
+
 def _check_w3_action(action) -> float:
     """The w3-mode action as a float; ValueError if it is not one finite number (shape (1,) or scalar)."""
     if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
@@ -438,12 +477,7 @@ def _check_w3_action(action) -> float:
 
 
 def _check_action(action, shape) -> np.ndarray:
-    if np.iscomplexobj(action):
-        raise ValueError(f"action {action!r} is complex; expected real numbers of shape {shape}")
-    try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"action {action!r} is not numeric; expected an array of shape {shape}") from None
+    a = real_array(action, shape)
     if a.shape != shape:
         if not (a.ndim == 0 and shape == (1,)):
             raise ValueError(f"action has shape {a.shape}; expected {shape}")

@@ -14,9 +14,14 @@ Pour-v0:
   learning_rate: lin_3e-4
   clip_range: 0.2
   max_grad_norm: 0.5
+  # Smooth exploration (gSDE, noise resampled every 8 steps, small): with per-step Gaussian noise the tank
+  # never holds still for the 1 s settled window of a success (pour-env 0.3), and PPO learned none in 3.6 M
+  # steps; with gSDE the noise is a function of the state between resamples, so a settled state stays settled.
+  use_sde: true
+  sde_sample_freq: 8
   policy_kwargs:
     net_arch: {pi: [64, 64], vf: [64, 64]}
-    log_std_init: -2.0
+    log_std_init: -4.0
   env_kwargs:
     action_mode: w3
     randomize: default
