@@ -159,11 +159,12 @@ def _run(env, actions, seed=4):
     return np.array(obs, dtype=np.float64)
 
 
-ACTIONS = np.random.default_rng(0).uniform(-0.6, 0.2, (400, 1)).astype(np.float32)
+ACTIONS = np.random.default_rng(0).uniform(0.1, 0.6, (400, 1)).astype(np.float32)
+"""w3 between -0.62 and -0.22 rad: pours, but no episode ends within 400 steps (with the mass_tolerance below)."""
 
 
 def test_sensor_noise_has_its_standard_deviation_per_kind_and_e_t_shares_q_t_s():
-    kw = {"observation": "full", "randomize": "default", "terminate_on_success": False}
+    kw = {"observation": "full", "randomize": "default", "terminate_on_success": False, "mass_tolerance": 0.5}
     noise = {"joint_angle": 0.01, "joint_rate": 0.02, "liquid_angle": 0.03, "liquid_rate": 0.04, "level": 0.002,
              "load_cell": 0.005}  # fmt: skip
     clean, noisy = _run(PourEnv(**kw), ACTIONS), _run(PourEnv(sensor_noise=noise, **kw), ACTIONS)
@@ -184,7 +185,7 @@ def test_sensor_noise_has_its_standard_deviation_per_kind_and_e_t_shares_q_t_s()
 
 def test_sensor_delay_shows_each_kind_its_value_that_many_agent_steps_ago():
     kw = {"observation": "load_cell", "frame_skip": 5, "terminate_on_success": False}
-    gentle = np.random.default_rng(1).uniform(0.1, 0.6, (80, 1)).astype(np.float32)  # w3 -0.62..-0.22 rad
+    gentle = ACTIONS[:80]
     clean = _run(PourEnv(**kw), gentle)
     late = _run(PourEnv(sensor_delay={"joint_angle": 15, "load_cell": 10}, **kw), gentle)
     assert clean[-1, observations.O_POURED] > 0.0  # the load cell moved
@@ -202,7 +203,8 @@ def test_sensor_delay_shows_each_kind_its_value_that_many_agent_steps_ago():
 
 
 def test_sensor_noise_is_reproducible_from_the_seed_and_leaves_the_scenario_draws_alone():
-    kw = {"randomize": "default", "sensor_noise": "robot", "sensor_delay": "robot", "observation": "load_cell"}
+    kw = {"randomize": "default", "sensor_noise": "robot", "sensor_delay": "robot", "observation": "load_cell",
+          "terminate_on_success": False, "mass_tolerance": 0.5}  # fmt: skip
     a, b = _run(PourEnv(**kw), ACTIONS[:50]), _run(PourEnv(**kw), ACTIONS[:50])
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, _run(PourEnv(**kw), ACTIONS[:50], seed=5))

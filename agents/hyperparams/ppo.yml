@@ -29,6 +29,8 @@ Pour-v0:
     action_mode: w3
     randomize: default
     frame_skip: 5
+    terminate_on_success: false  # train on what is scored: the whole horizon, so a success must last (the
+                                 # credit of the settled window is taken back when it breaks)
     observation: full
     w_slosh: 20.0
     max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)

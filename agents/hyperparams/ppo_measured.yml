@@ -26,4 +26,6 @@ Pour-v0:
     action_mode: w3
     randomize: default
     frame_skip: 5
+    terminate_on_success: false  # train on what is scored: the whole horizon, so a success must last (the
+                                 # credit of the settled window is taken back when it breaks)
     max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)
