@@ -66,7 +66,9 @@ CHANNELS = {
     "h_s": ("level", "m"),
     "poured_mass": ("load_cell", "kg"),
 }
-"""The measured signals: channel -> (sensor kind, unit of its noise's standard deviation)."""
+"""The measured signals: channel -> (sensor kind, unit of its noise's standard deviation). The bounds of the
+entries that read them leave room for noise around their true range (a load cell at rest reads either side of
+zero), so clipping does not bias a noisy reading."""
 ROBOT_SENSORS = {
     "joint_angle": 5e-4,
     "joint_rate": 0.01,
@@ -99,12 +101,12 @@ _MEASURED = (
     ObsEntry("previous_action", "previous action", "-", 1.0, -1.0, 1.0, None),
 )
 _LOAD_CELL = (
-    ObsEntry("poured_fraction", "poured_mass / nominal m_p0", "-", 1.0, 0.0, 1.0, "load_cell", "poured_mass"),
+    ObsEntry("poured_fraction", "poured_mass / nominal m_p0", "-", 1.0, -0.1, 1.0, "load_cell", "poured_mass"),
 )
 _FULL = (
     ObsEntry("q_l", "q_l", "rad", 0.05, -24.0, 24.0, "liquid_angle", "q_l", privileged=LIQUID),
     ObsEntry("dq_l", "dq_l", "rad/s", 0.5, -400.0, 400.0, "liquid_rate", "dq_l", privileged=LIQUID),
-    ObsEntry("level_fraction", "h_s / h_s0", "-", 1.0, 0.0, 1.0, "level", "h_s", privileged=LIQUID),
+    ObsEntry("level_fraction", "h_s / h_s0", "-", 1.0, 0.0, 1.1, "level", "h_s", privileged=LIQUID),
 )
 _SCENARIO = (
     ObsEntry("target_fraction", "target_mass / nominal m_p0", "-", 1.0, 0.0, 1.0, None),

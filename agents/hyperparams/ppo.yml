@@ -18,7 +18,7 @@ Pour-v0:
   clip_range: 0.2
   max_grad_norm: 0.5
   # Smooth exploration (gSDE, noise resampled every 8 steps, small): with per-step Gaussian noise the tank
-  # never holds still for the 1 s settled window of a success (pour-env 0.3), and PPO learned none in 3.6 M
+  # never holds still for the settled window of a success (pour-env 0.3), and PPO learned none in 3.6 M
   # steps; with gSDE the noise is a function of the state between resamples, so a settled state stays settled.
   use_sde: true
   sde_sample_freq: 8
@@ -29,8 +29,8 @@ Pour-v0:
     action_mode: w3
     randomize: default
     frame_skip: 5
-    terminate_on_success: false  # train on what is scored: the whole horizon, so a success must last (the
-                                 # credit of the settled window is taken back when it breaks)
+    settle_time: 2.0  # trained to hold the settled window twice as long as a success needs (1 s), so that
+                      # its successes last: trained on the 1 s window, 35 % of a pilot's successes went on pouring
     observation: full
     w_slosh: 20.0
     max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)
