@@ -27,11 +27,11 @@ from importlib.resources import files
 
 import numpy as np
 
-from pour_env import observations
+from pour_env import evaluation, observations
 from pour_env.cli import UserError
 from pour_env.evaluation import Controller
 
-RUN_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation")
+RUN_KWARGS = evaluation.CONTROLLER_KWARGS
 """A trained agent's env arguments kept when it is scored (how it acts and what it sees); its training
 reward weights are not kept, so every controller's return is on the env's default reward."""
 STATS = "vecnormalize.npz"

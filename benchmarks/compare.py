@@ -100,8 +100,8 @@ def resolve(names) -> list[Controller]:
 
 
 HEADLINE = (
-    "success",
     "success_final",
+    "success",
     "success_2g",
     "success_20g",
     "mass_error_kg",
@@ -112,7 +112,7 @@ HEADLINE = (
 )
 """The metrics of the headline table (all of evaluation.METRICS are in the per-scenario tables and files)."""
 LABELS = {
-    "success": "success",
+    "success": "task success",
     "success_final": "success at the end",
     "success_2g": "within 2 g",
     "success_5g": "within 5 g",
@@ -200,11 +200,12 @@ def markdown(results: dict) -> str:
     lines = _table({n: (r, r["overall"]) for n, r in ctrls.items()}, HEADLINE)
     lines += [
         "",
-        f"Mean [95 % bootstrap interval] over the episodes of every scenario family pooled: each randomised family "
+        f"Mean [95 % interval] over the episodes of every scenario family pooled: each randomised family "
         f"has {results['seeds']} episodes (seeds {evaluation.EVAL_SEED0}...), the paper's scenario one deterministic "
-        "run. Every episode runs the whole horizon with the controller acting after its success; n counts the "
-        "successes a successes-only metric is over. 'privileged': what the controller knows that a real robot's "
-        "would not (docs/BENCHMARK.md).",
+        "run. Every episode runs the whole horizon with the controller acting after its success: 'success at the "
+        "end' is settled within 5 g at the end of it, 'task success' what the terminating env reports; n counts "
+        "the successes a successes-only metric is over. Intervals: Wilson's for rates of one family, a bootstrap "
+        "otherwise. 'privileged': what the controller knows that a real robot's would not (docs/BENCHMARK.md).",
         "",
     ]
     for s, desc in results["scenarios"].items():
@@ -235,7 +236,7 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
 
     names = list(results["controllers"])
     suites = list(results["scenarios"])
-    keys = ("success", "success_final", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
+    keys = ("success_final", "success", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
     fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.3 * len(keys)), layout="constrained", sharex=True)
     width = 0.8 / len(names)
     x = np.arange(len(suites))
@@ -280,7 +281,7 @@ def print_table(results: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    keys = ("success", "success_final", "mass_error_kg", "q_l_abs_max", "pouring_time_s")
+    keys = ("success_final", "success", "mass_error_kg", "q_l_abs_max", "pouring_time_s")
     t = Table(title=f"pour compare: {len(results['scenarios'])} scenario families pooled, mean [95 % CI]")
     t.add_column("controller")
     t.add_column("privileged")

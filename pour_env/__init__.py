@@ -34,8 +34,9 @@ VARIANTS = {
     },
 }
 """The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the paper's task, the
-pid_gains task, the agents' training distribution (default randomisation, 50 ms agent steps) with the joints
-measured, the same with the liquid observed, and the hard level (the tank width +-10 % too, seen through a
+pid_gains task, the default distribution at the shipped w3 agents' 50 ms agent steps with the joints measured
+(their recipes in agents/hyperparams add reward weights and a longer training window), the same with the liquid
+observed, and the hard level (the tank width +-10 % too, seen through a
 load cell, every sensor a real robot's: docs/BENCHMARK.md). Keyword arguments of ``gym.make`` override them."""
 
 for _id, _kwargs in VARIANTS.items():

@@ -90,6 +90,11 @@ class PourConfig:
         object.__setattr__(self, "terminate_on_success", bool(self.terminate_on_success))
         object.__setattr__(self, "sensor_noise", _as_noise(self.sensor_noise))
         object.__setattr__(self, "sensor_delay", _as_delay(self.sensor_delay))
+        if self.action_mode == "pid_gains" and (self.sensor_noise or any(self.sensor_delay.values())):
+            raise ValueError(
+                "sensor_noise, sensor_delay: pid_gains mode observes the scenario, not a sensor; put the sensors on "
+                "the w3-mode env the gains are scored in"
+            )
         object.__setattr__(self, "params", _as_params(self.params))
         object.__setattr__(self, "randomize", _as_ranges(self.randomize))
         if self.target_mass is not None:
@@ -153,8 +158,8 @@ class PourConfig:
 
     @property
     def sensing(self) -> bool:
-        """Whether observations pass through sensor noise or delay (w3 mode only: pid_gains observes none)."""
-        return self.action_mode == "w3" and bool(self.sensor_noise or any(self.sensor_delay.values()))
+        """Whether observations pass through sensor noise or delay."""
+        return bool(self.sensor_noise or any(self.sensor_delay.values()))
 
     @cached_property
     def obs_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

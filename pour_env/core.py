@@ -40,7 +40,7 @@ INFO = {
     "settled_time": (float, "s", "how long the settled conditions have held without a break"),
     "overpour": (bool, "-", "the episode ended by pouring beyond the tolerance"),
     "out_of_domain": (bool, "-", "the state left the model's domain (restored to the last valid one)"),
-    "cost": (float, "-", "constrained RL's step cost: [abs(q_l) > q_l_limit] + [over-pour]"),
+    "cost": (float, "-", "constrained RL's step cost: [abs(q_l) > q_l_limit] + [over-pour or out of domain]"),
     "reward_terms": (dict, "-", "the step's reward terms (mass, excess, slosh, time, success, failure; floats)"),
 }
 """Every adapter's ``info`` entries: key -> (Python type per env, unit, meaning). Vector envs hold one array
@@ -172,10 +172,11 @@ class PourCore:
         """Env i's observation through its sensors, after a step of its own (the scalar env's)."""
         self.sensors.read(slice(i, i + 1), self)
 
-    def seed_sensors(self, seeds: list[int | None]) -> None:
-        """Seed the sensor noise's generator from the envs' seeds (unseeded if any is None)."""
+    def seed_sensors(self, envs, seeds: list[int | None]) -> None:
+        """Seed env envs[j]'s sensor noise from seeds[j] (None: unseeded), apart from its scenario draws."""
         if self.sensors is not None:
-            self.sensors.rng = np.random.default_rng(None if None in seeds else [*seeds, SENSOR_STREAM])
+            for i, seed in zip(envs, seeds):
+                self.sensors.rngs[i] = np.random.default_rng(None if seed is None else [seed, SENSOR_STREAM])
 
     def w3_stepper(self, i: int) -> Callable[[float], tuple]:
         """Env i's w3 step as one compiled call of its action (the scalar env's hot path): returns
@@ -238,7 +239,7 @@ class PourCore:
             "settled_time": self.E[:, task.E_SETTLED].copy(),
             "overpour": status == task.OVERPOUR,
             "out_of_domain": status == task.OUT_OF_DOMAIN,
-            "cost": (np.abs(X[:, sim.QL]) > self.config.q_l_limit) + (status == task.OVERPOUR) * 1.0,
+            "cost": (np.abs(X[:, sim.QL]) > self.config.q_l_limit) + (status >= task.OVERPOUR) * 1.0,
             "reward_terms": {name: self.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
         }
 
@@ -279,6 +280,7 @@ def info_dict(step: tuple, q_l_limit: float) -> dict[str, Any]:
     the keys are INFO's, which a test holds against every adapter)."""
     status = step[0]
     overpour = status == task.OVERPOUR
+    failed = status >= task.OVERPOUR  # over-pour or out of domain
     return {
         "poured_mass": step[3],
         "target_mass": step[4],
@@ -292,7 +294,7 @@ def info_dict(step: tuple, q_l_limit: float) -> dict[str, Any]:
         "settled_time": step[10],
         "overpour": overpour,
         "out_of_domain": status == task.OUT_OF_DOMAIN,
-        "cost": (abs(step[7]) > q_l_limit) + overpour * 1.0,
+        "cost": (abs(step[7]) > q_l_limit) + failed * 1.0,
         "reward_terms": {
             "mass": step[11],
             "excess": step[12],
@@ -319,8 +321,9 @@ class Sensors:
         entries = observations.layout(config.layout)
         self.cols = np.array([j for j, e in enumerate(entries) if e.sensor], dtype=np.int64)
         measured = [entries[j] for j in self.cols]
-        channels = sorted({e.channel for e in measured}, key=list(observations.CHANNELS).index)
-        self.channel = np.array([channels.index(e.channel) for e in measured], dtype=np.int64)
+        self.channel = np.array([list(observations.CHANNELS).index(e.channel) for e in measured], dtype=np.int64)
+        """Each measured entry's channel (position in observations.CHANNELS: every env draws noise for all of
+        them at every step, so an env's noise depends on its seed alone, not on the layout or the batch)."""
         self.std_physical = np.array([config.sensor_noise.get(e.sensor, 0.0) for e in measured])
         self.gain = np.array([e.gain / e.scale for e in measured])
         self.relative = [(k, _RELATIVE.get(e.channel)) for k, e in enumerate(measured)]
@@ -332,9 +335,9 @@ class Sensors:
         """Each env's noise per measured entry in the entry's unit (signed by its gain)."""
         _, low, high = config.obs_arrays
         self.low, self.high = low[self.cols], high[self.cols]
-        self.n_channels = len(channels)
         self.noisy = bool(self.std_physical.any())
-        self.rng = np.random.default_rng()
+        self.rngs = [np.random.default_rng() for _ in range(n)]
+        """Each env's noise generator (``PourCore.seed_sensors``)."""
 
     def restart(self, envs: np.ndarray, core: PourCore) -> None:
         """Envs ``envs`` start an episode: the delay line holds their first reading, their noise scales follow
@@ -361,7 +364,7 @@ class Sensors:
         else:
             seen = true[:, self.cols].astype(np.float64)
         if self.noisy:
-            z = self.rng.standard_normal((len(rows), self.n_channels))
+            z = np.array([self.rngs[i].standard_normal(len(observations.CHANNELS)) for i in rows])
             seen += z[:, self.channel] * self.std[rows]
         out = true.copy()
         out[:, self.cols] = np.clip(seen, self.low, self.high)

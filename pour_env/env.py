@@ -72,7 +72,7 @@ class PourEnv(gym.Env):
 
     | Num | key | meaning | unit | scale | min | max | sensor | privileged |
     |---|---|---|---|---|---|---|---|---|
-    | 10 | poured_fraction | poured_mass / nominal m_p0 | - | 1 | 0 | 1 | load_cell | - |
+    | 10 | poured_fraction | poured_mass / nominal m_p0 | - | 1 | -0.1 | 1 | load_cell | - |
 
     ``observation="full"`` appends the liquid's state, what surface sensors on the tank (level probes
     on both walls: level and surface tilt) would measure and the paper's controller does not have
@@ -82,7 +82,7 @@ class PourEnv(gym.Env):
     |---|---|---|---|---|---|---|---|---|
     | 11 | q_l | q_l | rad | 0.05 | -24 | 24 | liquid_angle | liquid state |
     | 12 | dq_l | dq_l | rad/s | 0.5 | -400 | 400 | liquid_rate | liquid state |
-    | 13 | level_fraction | h_s / h_s0 | - | 1 | 0 | 1 | level | liquid state |
+    | 13 | level_fraction | h_s / h_s0 | - | 1 | 0 | 1.1 | level | liquid state |
 
     q_dt is the tank angle that pours the target at rest (``target_tank_angle``).
     In ``action_mode="pid_gains"`` the observation is the scenario as a controller knows it before it pours
@@ -105,8 +105,9 @@ class PourEnv(gym.Env):
     column; standard deviations in rad, rad/s, m for the level and kg for the load cell; ``"robot"``: a real
     set-up's, docs/BENCHMARK.md) and ``sensor_delay`` delays each kind by a number of control periods (a
     multiple of frame_skip; ``"robot"``: the load cell's 100 ms). Entries that read one signal share its
-    noise (e_t carries q_t's, with the opposite sign); the noise is drawn from a generator seeded by
-    ``reset(seed=...)``, apart from the scenario draws. The inner law (8) always acts on the true joint state
+    noise (e_t carries q_t's, with the opposite sign); each env draws its noise from its own generator,
+    seeded by its ``reset(seed=...)`` seed apart from the scenario draws (a vector env's env i from its i-th
+    seed), so an env's noise does not depend on the batch it runs in. pid_gains mode observes no sensor. The inner law (8) always acts on the true joint state
     (a robot's servo loop runs on its own encoders at a far higher rate).
 
     ## Rewards
@@ -118,7 +119,8 @@ class PourEnv(gym.Env):
     them back when they go (potential-based shaping), so an episode's success terms sum to
     w_band + w_success when it ends in success (Episode End);
     each term is in ``info["reward_terms"]`` and ``reward == sum(terms)``. ``info["cost"]`` is a separate per-step cost for constrained RL
-    (Safety-Gymnasium's convention): 1 while abs(q_l) > ``q_l_limit``, plus 1 at an over-pour.
+    (Safety-Gymnasium's convention): 1 while abs(q_l) > ``q_l_limit``, plus 1 at an over-pour or a step out of
+    the model's domain (in pid_gains mode, of the episode's last state).
     In pid_gains mode the reward is the sum of the rewards the sampled PID would
     collect step by step in w3 mode on the same scenario, and ``info["reward_terms"]``
     holds each term's episode sum (they add up to the reward to rounding, ~1e-13).
@@ -361,7 +363,7 @@ class PourEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:
             self.core.rngs[self.index], self.core.seeds[self.index] = self._np_random, self._np_random_seed
-            self.core.seed_sensors([seed])
+            self.core.seed_sensors([self.index], [seed])
         i = self.index
         self.core.start([i], [self.config.draw_scenario(self.np_random, options)])
         self._warned_after_end = False

@@ -9,8 +9,9 @@ them there, as pid_gains mode observes them).
 
 Every episode runs the whole horizon (``episode_time``) with the controller still acting after the
 task's success: the evaluation env is the task with ``terminate_on_success=False`` and an over-pour
-limit of the largest success threshold (20 g), so one trajectory gives every metric below; the task's
-own success is read off it exactly as the terminating env scores it (a test holds the two equal).
+limit of 1 kg (EVAL_OVERPOUR_LIMIT; only leaving the model's domain ends an episode early in practice), so
+one trajectory gives every metric below, none of them cut short by an over-pour; the task's own success
+is read off it exactly as the terminating env scores it (a test holds the two equal).
 
 Metrics per episode (SI units; "successes only" metrics are NaN in the other episodes):
 
@@ -22,7 +23,7 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | mass_error_kg | abs(poured mass - target) at the end of the horizon |
 | mass_error_pct | the same, in % of the target |
 | overpour_kg | max(0, poured mass - target) at the end of the horizon |
-| success_not_final | 1 where the task succeeded but the mass at the end of the horizon is outside mass_tolerance (successes only) |
+| success_not_final | 1 where the task succeeded but the mass at the end of the horizon is outside mass_tolerance (successes only; the mass alone, so not 1 - success_final) |
 | poured_after_success_kg | mass poured from the task's success to the end of the horizon (successes only) |
 | q_l_abs_max | largest abs(q_l) over the horizon [rad] |
 | residual_slosh | largest abs(q_l) from the task's success to the end of the horizon [rad] (successes only) |
@@ -31,7 +32,8 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | control_effort | int u3^2 dt over the horizon [N^2 m^2 s] |
 
 :func:`summarize` gives each metric's mean over the episodes where it is defined, their count and a 95 %
-bootstrap confidence interval (:func:`bootstrap_ci`; over runs and episodes when there are several runs).
+interval: Wilson's for the 0/1 metrics of one run, else a bootstrap (:func:`bootstrap_ci`; over runs and
+episodes when there are several runs).
 """
 
 from __future__ import annotations
@@ -65,7 +67,15 @@ METRICS = (
     "control_effort",
 )
 SUCCESS_ONLY = ("success_not_final", "poured_after_success_kg", "residual_slosh", "pouring_time_s")
-"""Metrics defined only in the episodes that succeed (NaN in the others)."""
+"""Metrics defined only in the episodes that succeed (NaN in the others): two controllers' values cover
+different episodes (their counts ``n`` say how many)."""
+BINARY = ("success", "success_final", *SUCCESS_THRESHOLDS, "success_not_final")
+"""The 0/1 metrics: one run's interval is Wilson's score interval (a bootstrap undercovers a proportion)."""
+EVAL_OVERPOUR_LIMIT = 1.0
+"""The evaluation env's mass_tolerance [kg] (the largest allowed): it ends an episode only past 1 kg."""
+CONTROLLER_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation")
+"""What a controller's own env arguments may set (how it acts and what it observes); the task and the
+scenario family (randomisation, sensors, tolerances, time limit) are the same for every controller."""
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
 
@@ -94,15 +104,17 @@ def run_episodes(
     whole ``episode_time`` on the task ``env_kwargs`` (PourEnv's keyword arguments, or a PourConfig; its
     sensors included) in action_mode="w3", and score it (module docstring)."""
     config = env_kwargs if isinstance(env_kwargs, PourConfig) else PourConfig(**(env_kwargs or {}))
-    config = config.replace(action_mode="w3")
+    if config.action_mode != "w3":
+        config = config.replace(action_mode="w3", observation=None)
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    limit = max(config.mass_tolerance, *SUCCESS_THRESHOLDS.values())
-    venv = PourVectorEnv(n, config=config.replace(terminate_on_success=False, mass_tolerance=limit))
+    venv = PourVectorEnv(n, config=config.replace(terminate_on_success=False, mass_tolerance=EVAL_OVERPOUR_LIMIT))
     obs, _ = venv.reset(seed=seeds)
-    if options is not None:
+    if options is not None:  # drawn from the same seed as without options, so only the given values change
         for i, opt in enumerate(options):
             if opt:
+                venv.core.rngs[i] = np.random.default_rng(seeds[i])
+                venv.core.seed_sensors([i], [seeds[i]])
                 venv.reset_envs([i], opt)
         obs = venv.core.obs.copy()
     b = venv.core
@@ -174,6 +186,19 @@ def run_episodes(
     return EpisodeBatch(metrics, t, traj)
 
 
+def wilson_ci(successes: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Wilson's score interval of a proportion ``successes / n`` ((nan, nan) when n is 0)."""
+    if n == 0:
+        return float("nan"), float("nan")
+    from scipy.stats import norm
+
+    z = norm.ppf(0.5 + confidence / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(centre - half, 0.0)), float(min(centre + half, 1.0))
+
+
 def bootstrap_ci(runs, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = 0):
     """Percentile bootstrap interval of the mean of ``runs`` (a list of per-run arrays of episode values, NaN
     where undefined; or one array): each resample draws the runs with replacement, then each drawn run's
@@ -196,15 +221,18 @@ def bootstrap_ci(runs, confidence: float = CONFIDENCE, n_resamples: int = N_RESA
 
 def summarize(metrics: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
     """Each metric's mean over the episodes where it is defined (``n`` of them), its standard deviation and
-    95 % bootstrap interval (``ci_low``, ``ci_high``). A list of metric dicts (one per run, e.g. training
-    seeds) pools the episodes and resamples runs, then episodes."""
+    95 % interval (``ci_low``, ``ci_high``): Wilson's for a 0/1 metric of one run, else the bootstrap's. A list
+    of metric dicts (one per run, e.g. training seeds) pools the episodes and resamples runs, then episodes."""
     runs = metrics if isinstance(metrics, list) else [metrics]
     out = {}
     for k in runs[0]:
         values = [np.asarray(r[k], dtype=np.float64) for r in runs]
         pooled = np.concatenate(values)
         pooled = pooled[np.isfinite(pooled)]
-        lo, hi = bootstrap_ci(values)
+        if k in BINARY and len(runs) == 1:
+            lo, hi = wilson_ci(int(pooled.sum()), pooled.size)
+        else:
+            lo, hi = bootstrap_ci(values)
         mean = float(np.mean(pooled)) if pooled.size else float("nan")
         std = float(np.std(pooled)) if pooled.size else float("nan")
         out[k] = {"mean": mean, "std": std, "ci_low": lo, "ci_high": hi, "n": int(pooled.size)}
@@ -237,6 +265,12 @@ class Controller:
     privileged: list[str] | None = None
 
     def __post_init__(self) -> None:
+        other = sorted(set(self.env_kwargs) - set(CONTROLLER_KWARGS))
+        if other:
+            raise ValueError(
+                f"Controller {self.name!r}: env_kwargs {other} would change the task; a controller may set only "
+                f"{list(CONTROLLER_KWARGS)}"
+            )
         if self.privileged is None:
             self.privileged = observations.privileged(self.env_kwargs.get("observation") or "measured")
 

@@ -123,7 +123,7 @@ N_TASK = 20
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Status codes returned by :func:`control_step`: SUCCESS while the pour is over (settled for T_SETTLE_TIME
-within the tolerance), OVERPOUR and OUT_OF_DOMAIN end the episode."""
+within the tolerance); OVERPOUR and OUT_OF_DOMAIN (the failures, the codes >= OVERPOUR) end the episode."""
 N_EPISODE = 4
 E_TIME, E_PREV_ACTION, E_SETTLED, E_CREDIT = range(N_EPISODE)
 """Per-env episode row: elapsed time [s], previous (clipped) normalised action, time the settled conditions

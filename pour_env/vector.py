@@ -87,7 +87,7 @@ class PourVectorEnv(VectorEnv):
                 raise ValueError(f"reset(seed=...) got {len(seeds)} seeds for {self.num_envs} envs")
         if not self._seeded or seed is not None:
             self.core.rngs[:], self.core.seeds[:] = zip(*(seeding.np_random(s) for s in seeds))
-            self.core.seed_sensors(seeds)
+            self.core.seed_sensors(range(self.num_envs), seeds)
             self._seeded = True
         self._np_random = self.core.rngs[0]
         self.reset_envs(np.arange(self.num_envs), options)

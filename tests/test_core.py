@@ -82,8 +82,8 @@ def test_observation_tables_spaces_and_decoder_come_from_the_one_spec():
     for name in observations.W3_LAYOUTS:
         cfg = PourConfig(observation=name)
         entries = observations.LAYOUTS[name]
-        np.testing.assert_array_equal(cfg.observation_space.low, [e.low for e in entries])
-        np.testing.assert_array_equal(cfg.observation_space.high, [e.high for e in entries])
+        np.testing.assert_array_equal(cfg.observation_space.low, np.float32([e.low for e in entries]))
+        np.testing.assert_array_equal(cfg.observation_space.high, np.float32([e.high for e in entries]))
         decoded = observations.decode_observation(np.full(len(entries), 2.0, np.float32), name)
         assert list(decoded) == [e.key for e in entries]
         assert [decoded[e.key] for e in entries] == [2.0 * e.scale for e in entries]

@@ -228,6 +228,7 @@ def test_sensor_noise_is_reproducible_from_the_seed_and_leaves_the_scenario_draw
         ({"terminate_on_success": "no"}, "terminate_on_success"),
         ({"observation": "full", "action_mode": "pid_gains"}, "observation"),
         ({"observation": "scenario"}, "observation"),
+        ({"action_mode": "pid_gains", "sensor_noise": "robot"}, "sensor_noise"),
     ],
 )
 def test_bad_protocol_options_raise_one_line_naming_the_field(kwargs, field):
@@ -236,13 +237,13 @@ def test_bad_protocol_options_raise_one_line_naming_the_field(kwargs, field):
     assert str(e.value).startswith(field) and "\n" not in str(e.value)
 
 
-def test_cost_is_the_slosh_limit_and_the_over_pour():
+def test_cost_is_the_slosh_limit_and_the_failures():
     env = PourEnv(randomize="default", q_l_limit=0.005)
     env.reset(seed=2)
     seen = set()
     for _ in range(600):  # tilt far: slosh, then over-pour
         _, _, term, _, info = env.step(np.array([-1.0], np.float32))
-        assert info["cost"] == (abs(info["q_l"]) > 0.005) + float(info["overpour"])
+        assert info["cost"] == (abs(info["q_l"]) > 0.005) + float(info["overpour"] or info["out_of_domain"])
         seen.add(info["cost"])
         if term:
             break
@@ -251,6 +252,13 @@ def test_cost_is_the_slosh_limit_and_the_over_pour():
     venv.reset(seed=2)
     _, _, _, _, infos = venv.step(np.full((3, 1), -1.0))
     np.testing.assert_array_equal(infos["cost"], (np.abs(infos["q_l"]) > 0.005) + infos["overpour"] * 1.0)
+    tipped = PourEnv(mass_tolerance=1.0)  # out of the domain: the worst event costs too (its q_l is restored)
+    tipped.reset(seed=0, options={"target_mass": 0.05, "dq_t0": 0.0, "dq_l0": 5.0, "R_scale": 0.5, "h_s0": 0.1})
+    for _ in range(1500):  # a narrow tank at full tilt (test_fuzz's TIPPED): the level leaves the domain
+        _, _, term, _, info = tipped.step(np.array([-1.0], np.float32))
+        if term:
+            break
+    assert info["out_of_domain"] and info["cost"] >= 1.0
 
 
 # 4. Scenario draws that stay paired ------------------------------------------------------------
@@ -294,13 +302,6 @@ def test_every_registered_level_passes_both_checkers_and_carries_its_kwargs(env_
     env.close()
 
 
-def test_the_hard_level_sees_the_tank_width_through_noisy_lagging_sensors():
-    env = gym.make("PourHard-v0")
-    cfg = env.unwrapped.config
-    assert cfg.randomize["R_scale"] == (0.9, 1.1) and cfg.sensing and cfg.observation == "load_cell"
-    assert cfg.sensor_noise == observations.ROBOT_SENSORS and cfg.sensor_delay["load_cell"] == 10
-
-
 # 6. Metrics and intervals ------------------------------------------------------------------------
 
 
@@ -322,13 +323,62 @@ def test_summarize_counts_only_the_episodes_where_a_metric_is_defined():
     assert s["success"]["n"] == 3 and s["success"]["mean"] == pytest.approx(2 / 3)
 
 
-def test_threshold_successes_nest_and_post_success_metrics_cover_successes_only():
-    m = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(16), {"randomize": "default"}).metrics
-    for a, b in [("success_2g", "success_5g"), ("success_5g", "success_10g"), ("success_10g", "success_20g")]:
-        assert np.all(m[a] <= m[b]), (a, b)
-    np.testing.assert_array_equal(m["success_5g"], m["success_final"])  # the task's tolerance is 5 g
+def test_post_success_metrics_cover_successes_only_and_read_the_trajectory():
+    batch = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(16), {"randomize": "default"}, record=True)
+    m, t, poured = batch.metrics, batch.t, batch.traj["poured_mass"]
     won = m["success"] == 1
+    assert 0 < won.sum() < 16
     for k in evaluation.SUCCESS_ONLY:
         assert np.all(np.isfinite(m[k][won])) and np.all(np.isnan(m[k][~won])), k
-    assert np.all(m["poured_after_success_kg"][won] >= 0.0)
-    assert np.all(m["residual_slosh"][won] <= m["q_l_abs_max"][won])
+    settle = PourConfig().settle_time
+    for i in np.flatnonzero(won):  # the success step is settle_time after the pour ended (a window of steps)
+        k = int(round((m["pouring_time_s"][i] + settle) / (t[1] - t[0])))
+        assert m["poured_after_success_kg"][i] == pytest.approx(poured[-1, i] - poured[k, i], abs=1e-12)
+    final = np.abs(poured[-1] - batch.traj["target_mass"])
+    np.testing.assert_allclose(m["mass_error_kg"], final, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(m["success_not_final"][won], final[won] > PourConfig().mass_tolerance)
+
+
+def test_run_episodes_options_change_only_the_values_they_give():
+    seeds = list(evaluation.eval_seeds(3))
+    base = evaluation.run_episodes(IDPIDPolicy(), seeds, {"randomize": "default"}, record=True)
+    opts = evaluation.run_episodes(IDPIDPolicy(), seeds, {"randomize": "default"}, options=[{"c_scale": 2.0}] * 3,
+                                   record=True)  # fmt: skip
+    np.testing.assert_array_equal(opts.traj["target_mass"], base.traj["target_mass"])  # same draws, c changed
+    assert not np.array_equal(opts.metrics["control_effort"], base.metrics["control_effort"])
+
+
+def test_an_envs_noise_depends_on_its_seed_not_on_its_batch():
+    kw = {"randomize": "default", "sensor_noise": "robot", "observation": "load_cell"}
+    small, large = PourVectorEnv(2, **kw), PourVectorEnv(5, **kw)
+    a, _ = small.reset(seed=[7, 8])
+    b, _ = large.reset(seed=[7, 8, 9, 10, 11])
+    env = PourEnv(**kw)
+    c, _ = env.reset(seed=7)
+    np.testing.assert_array_equal(a[:2], b[:2])
+    np.testing.assert_array_equal(a[0], c)
+    for _ in range(20):
+        act = np.full((2, 1), 0.3, np.float32)
+        a = small.step(act)[0]
+        b = large.step(np.full((5, 1), 0.3, np.float32))[0]
+        c = env.step(act[0])[0]
+        np.testing.assert_array_equal(a[:2], b[:2])
+        np.testing.assert_array_equal(a[0], c)
+
+
+def test_wilson_interval_is_the_textbook_one():
+    lo, hi = evaluation.wilson_ci(8, 10)  # Wilson (1927); e.g. Brown, Cai & DasGupta (2001), Table 2 scale
+    z = 1.959963984540054
+    p, n = 0.8, 10
+    centre = (p + z**2 / (2 * n)) / (1 + z**2 / n)
+    half = z / (1 + z**2 / n) * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2))
+    assert (lo, hi) == pytest.approx((centre - half, centre + half), abs=1e-12)
+    lo, hi = evaluation.wilson_ci(32, 32)
+    assert hi == 1.0 and lo == pytest.approx(0.8928, abs=1e-4)  # an all-success sample is not certainty
+    s = evaluation.summarize({"success": np.ones(32)})
+    assert s["success"]["ci_low"] == pytest.approx(lo)
+
+
+def test_a_controller_may_not_change_the_task():
+    with pytest.raises(ValueError, match="settle_time"):
+        evaluation.Controller("lenient", IDPIDPolicy, {"settle_time": 0.0, "frame_skip": 1})
