@@ -186,7 +186,7 @@ def _privileged(r: dict) -> str:
 
 def _table(rows: dict, keys, counts: bool = True) -> list[str]:
     lines = [
-        "| controller | privileged | " + " | ".join(LABELS[k] for k in keys) + " |",
+        "| controller | privileged | " + " | ".join(LABELS[k].replace("|", "\\|") for k in keys) + " |",
         "|---" * (len(keys) + 2) + "|",
     ]
     for n, (r, m) in rows.items():

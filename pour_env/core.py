@@ -225,22 +225,24 @@ class PourCore:
 
     def info_arrays(self) -> dict[str, Any]:
         """The :data:`INFO` entries of every env as arrays (``reward_terms``: a dict of arrays)."""
-        X, status = self.X, self.status
+        status = self.status
+        c = task.info_columns(self.X, self.P, self.T, self.E, status, self.config.q_l_limit)
+        terms = self.terms.T.copy()
         return {
-            "poured_mass": self.poured(),
-            "target_mass": self.targets.copy(),
-            "h_s": X[:, sim.HS].copy(),
-            "eta": X[:, sim.QL] - X[:, sim.QT],
-            "q_l": X[:, sim.QL].copy(),
+            "poured_mass": c[task.INFO_POURED],
+            "target_mass": c[task.INFO_TARGET],
+            "h_s": c[task.INFO_HS],
+            "eta": c[task.INFO_ETA],
+            "q_l": c[task.INFO_QL],
             "outflowing": self.outflowing.copy(),
-            "time": self.E[:, task.E_TIME].copy(),
+            "time": c[task.INFO_TIME],
             "status": _STATUS_ARRAY[status],
             "is_success": status == task.SUCCESS,
-            "settled_time": self.E[:, task.E_SETTLED].copy(),
+            "settled_time": c[task.INFO_SETTLED],
             "overpour": status == task.OVERPOUR,
             "out_of_domain": status == task.OUT_OF_DOMAIN,
-            "cost": (np.abs(X[:, sim.QL]) > self.config.q_l_limit) + (status >= task.OVERPOUR) * 1.0,
-            "reward_terms": {name: self.terms[:, k].copy() for k, name in enumerate(task.TERM_NAMES)},
+            "cost": c[task.INFO_COST],
+            "reward_terms": dict(zip(task.TERM_NAMES, terms)),
         }
 
     def summary_arrays(self, step_time: float) -> dict[str, Any]:

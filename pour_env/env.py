@@ -236,7 +236,9 @@ class PourEnv(gym.Env):
       options (``sensor_noise``, ``sensor_delay``); pid_gains mode observes only the target and the initial
       level (``observation="scenario"``, its target now over the nominal m_p0 like w3 mode's), the plant's
       scales behind ``observation="scenario_privileged"``; every scenario key consumes its random draw,
-      so fixing one leaves the others unchanged (the draws of a seed differ from 0.2's); PourHard-v0.
+      so fixing one leaves the others unchanged (the draws of a seed differ from 0.2's); the success term is
+      a potential (``w_band`` in the mass band, ``w_success`` over the settled window) instead of a one-off
+      bonus; ``info["cost"]``; the load cell's and the level's bounds leave room for noise; PourHard-v0.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

@@ -623,6 +623,30 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
     )
 
 
+N_INFO = 8
+INFO_POURED, INFO_TARGET, INFO_HS, INFO_ETA, INFO_QL, INFO_TIME, INFO_SETTLED, INFO_COST = range(N_INFO)
+"""Rows of :func:`info_columns`: the float entries of every env's info."""
+
+
+@njit(cache=True)
+def info_columns(X, P, TASK, E, status, q_l_limit):
+    """The float info entries of every env in one call (rows INFO_*): poured mass [kg], target [kg], h_s [m],
+    eta [rad], q_l [rad], time [s], settled time [s], and the constrained-RL cost [abs(q_l) > q_l_limit]
+    + [over-pour or out of domain]."""
+    n = X.shape[0]
+    out = np.empty((N_INFO, n))
+    for i in range(n):
+        out[INFO_POURED, i] = poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0])
+        out[INFO_TARGET, i] = TASK[i, T_TARGET]
+        out[INFO_HS, i] = X[i, HS]
+        out[INFO_ETA, i] = X[i, QL] - X[i, QT]
+        out[INFO_QL, i] = X[i, QL]
+        out[INFO_TIME, i] = E[i, E_TIME]
+        out[INFO_SETTLED, i] = E[i, E_SETTLED]
+        out[INFO_COST, i] = (1.0 if abs(X[i, QL]) > q_l_limit else 0.0) + (1.0 if status[i] >= OVERPOUR else 0.0)
+    return out
+
+
 N_SCENARIO_ROW = N_STATE + 2 * N_PARAMS + N_CTRL + 1
 """A scenario as one row (``Scenario.reset_row``): initial state, plant, nominal model, controller row, target."""
 _R_P, _R_PC, _R_K, R_TARGET = N_STATE, N_STATE + N_PARAMS, N_STATE + 2 * N_PARAMS, N_STATE + 2 * N_PARAMS + N_CTRL

@@ -184,11 +184,12 @@ def test_shipped_copy_elsewhere_is_not_trusted(tmp_path):
     from pour_env.cli import UserError
 
     src = pathlib.Path(str(files("agents") / "pretrained" / "ppo_w3"))
-    if not (src / "vecnormalize.pkl").exists():
-        pytest.skip("the shipped folder is in the safe format already")
-    shutil.copytree(src, tmp_path / "ppo_w3")
+    dst = tmp_path / "ppo_w3"
+    shutil.copytree(src, dst)  # a shipped run turned back into the old format, outside the package
+    (dst / "vecnormalize.npz").unlink()
+    (dst / "vecnormalize.pkl").write_bytes(pickle.dumps({"obs_rms": None}))
     with pytest.raises(UserError, match="pickle"):
-        NormalizedPolicy(tmp_path / "ppo_w3")
+        NormalizedPolicy(dst)
 
 
 def test_normalize_true_without_statistics_is_refused(pour, run, tmp_path):

@@ -4,8 +4,9 @@ eval_episodes: 16
 eval_freq: 20000
 mode: w3
 n_envs: null
-out: /tmp/runs/ship
+out: /work/runs/w3
 progress: false
 resume: null
 seed: 0
 timesteps: null
+trust_pickle: false

@@ -7,6 +7,7 @@ env_kwargs:
   max_episode_steps: 300
   observation: full
   randomize: default
+  settle_time: 2.0
   w_slosh: 20.0
 gae_lambda: 0.95
 gamma: 0.99
@@ -19,7 +20,7 @@ n_timesteps: 4000000
 normalize: true
 policy: MlpPolicy
 policy_kwargs:
-  log_std_init: -2.0
+  log_std_init: -4.0
   net_arch:
     pi:
     - 64
@@ -27,3 +28,5 @@ policy_kwargs:
     vf:
     - 64
     - 64
+sde_sample_freq: 8
+use_sde: true

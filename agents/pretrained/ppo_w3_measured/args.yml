@@ -1,11 +1,12 @@
 checkpoint_freq: 100000
-config: /work/main/agents/hyperparams/ppo.yml
+config: agents/hyperparams/ppo_measured.yml
 eval_episodes: 16
 eval_freq: 20000
 mode: w3
 n_envs: null
-out: /tmp/train3
+out: /work/runs/measured
 progress: false
 resume: null
 seed: 0
 timesteps: null
+trust_pickle: false

@@ -6,6 +6,7 @@ env_kwargs:
   frame_skip: 5
   max_episode_steps: 300
   randomize: default
+  settle_time: 2.0
 gae_lambda: 0.95
 gamma: 0.99
 learning_rate: lin_3e-4
@@ -17,7 +18,7 @@ n_timesteps: 4000000
 normalize: true
 policy: MlpPolicy
 policy_kwargs:
-  log_std_init: -2.0
+  log_std_init: -4.0
   net_arch:
     pi:
     - 64
@@ -25,3 +26,5 @@ policy_kwargs:
     vf:
     - 64
     - 64
+sde_sample_freq: 8
+use_sde: true
