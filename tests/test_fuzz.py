@@ -41,6 +41,7 @@ FIELDS = PourParams.field_names()
 WEIGHTS = tuple(n for n in inspect.signature(PourEnv).parameters if n.startswith("w_"))
 """The reward weights the env takes now (read from its signature, so new terms are fuzzed too)."""
 OBS_MODES = ("measured", "load_cell", "full")
+GAINS_LAYOUTS = ("scenario", "scenario_privileged")
 STATUS_FLAGS = ("is_success", "out_of_domain")
 REL = 1e-12  # "to rounding" for sums of a handful of doubles
 
@@ -101,7 +102,9 @@ def scenario_options(draw, plant: PourParams) -> dict:
 def env_kwargs(draw, action_mode: str) -> dict:
     kw = {
         "action_mode": action_mode,
-        "observation": draw(st.sampled_from(OBS_MODES)),
+        "observation": draw(st.sampled_from(OBS_MODES if action_mode == "w3" else GAINS_LAYOUTS)),
+        "settle_time": draw(st.sampled_from([0.0, 0.05, 1.0])),
+        "terminate_on_success": draw(st.booleans()),
         "control_period": draw(st.sampled_from([0.002, 0.005, 0.01, 0.02, 0.05, 0.1])),
         "n_substeps": draw(st.integers(1, 3)),
         "frame_skip": draw(st.integers(1, 5)),
@@ -223,7 +226,10 @@ def run_w3_episode(env: PourEnv, opts: dict, actions) -> list[str]:
         assert isinstance(reward, float) and math.isfinite(reward), f"{where}: reward {reward!r}"
         assert_finite_info(info, where)
         assert isinstance(terminated, bool) and truncated is (not terminated and k + 1 >= env.episode_steps)
-        assert terminated == (info["status"] != "running"), f"{where}: {info['status']} terminated={terminated}"
+        ends = info["status"] in ("overpour", "out_of_domain") or (
+            info["status"] == "success" and env.config.terminate_on_success
+        )
+        assert terminated == ends, f"{where}: {info['status']} terminated={terminated}"
         assert sum(bool(info[f]) for f in STATUS_FLAGS) <= 1
         assert info["is_success"] == (info["status"] == "success")
         assert info["out_of_domain"] == (info["status"] == "out_of_domain")
@@ -450,8 +456,10 @@ def test_vector_env_invariants(case):
             steps[i] += 1
             flags = [bool(infos[f][i]) for f in ("is_success", "overpour", "out_of_domain")]
             assert sum(flags) <= 1
-            # w3: terminated exactly on success, over-pour or domain exit; pid_gains: every step ends an episode
-            assert terminated[i] == (any(flags) or mode == "pid_gains"), f"{where} env {i}: {flags} {terminated[i]}"
+            # w3: terminated exactly on over-pour, domain exit or (when it ends episodes) success; pid_gains: every
+            # step ends an episode
+            ends = flags[1] or flags[2] or (flags[0] and venv.config.terminate_on_success)
+            assert terminated[i] == (ends or mode == "pid_gains"), f"{where} env {i}: {flags} {terminated[i]}"
             status = ["success", "overpour", "out_of_domain"][flags.index(True)] if any(flags) else "running"
             if mode == "w3":
                 assert 0.0 <= h <= h_prev[i], f"{where} env {i}: h_s went {h_prev[i]!r} -> {h!r}"
