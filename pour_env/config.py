@@ -204,6 +204,7 @@ class PourConfig:
                 task.T_SETTLE_TIME,
                 task.T_TERMINATE_SUCCESS,
                 task.T_W_BAND,
+                task.T_QL_LIMIT,
             ]
         ] = [
             self.mass_tolerance,
@@ -225,6 +226,7 @@ class PourConfig:
             self.settle_time,
             float(self.terminate_on_success),
             self.w_band,
+            self.q_l_limit,
         ]
         return row
 

@@ -226,7 +226,7 @@ class PourCore:
     def info_arrays(self) -> dict[str, Any]:
         """The :data:`INFO` entries of every env as arrays (``reward_terms``: a dict of arrays)."""
         status = self.status
-        c = task.info_columns(self.X, self.P, self.T, self.E, status, self.config.q_l_limit)
+        c = task.info_columns(self.X, self.P, self.T, self.E, status)
         terms = self.terms.T.copy()
         return {
             "poured_mass": c[task.INFO_POURED],
@@ -277,12 +277,10 @@ class PourCore:
         return infos
 
 
-def info_dict(step: tuple, q_l_limit: float) -> dict[str, Any]:
+def info_dict(step: tuple) -> dict[str, Any]:
     """One env's :data:`INFO` entries from :meth:`PourCore.w3_stepper`'s tuple (the scalar env's fast path;
     the keys are INFO's, which a test holds against every adapter)."""
     status = step[0]
-    overpour = status == task.OVERPOUR
-    failed = status >= task.OVERPOUR  # over-pour or out of domain
     return {
         "poured_mass": step[3],
         "target_mass": step[4],
@@ -294,16 +292,16 @@ def info_dict(step: tuple, q_l_limit: float) -> dict[str, Any]:
         "status": STATUS_NAMES[status],
         "is_success": status == task.SUCCESS,
         "settled_time": step[10],
-        "overpour": overpour,
+        "overpour": status == task.OVERPOUR,
         "out_of_domain": status == task.OUT_OF_DOMAIN,
-        "cost": (abs(step[7]) > q_l_limit) + failed * 1.0,
+        "cost": step[11],
         "reward_terms": {
-            "mass": step[11],
-            "excess": step[12],
-            "slosh": step[13],
-            "time": step[14],
-            "success": step[15],
-            "failure": step[16],
+            "mass": step[12],
+            "excess": step[13],
+            "slosh": step[14],
+            "time": step[15],
+            "success": step[16],
+            "failure": step[17],
         },  # task.TERM_NAMES, spelled out: this dict is built at every scalar step
     }
 

@@ -274,7 +274,7 @@ class PourEnv(gym.Env):
         self.observation_space = self.config.observation_space
         self._w3 = self.config.action_mode == "w3"
         self._episode_steps = self.config.episode_steps
-        self._sensing, self._q_l_limit = self.config.sensing, self.config.q_l_limit
+        self._sensing = self.config.sensing
         self._w3_step = core.w3_stepper(index)
         self._obs = core.obs[index]
         self._renderer = None
@@ -391,7 +391,7 @@ class PourEnv(gym.Env):
             truncated = not terminated and int(steps[i]) >= self._episode_steps
             if self.render_mode == "human":
                 self.render()
-            return self._obs.copy(), step[2], terminated, truncated, info_dict(step, self._q_l_limit)
+            return self._obs.copy(), step[2], terminated, truncated, info_dict(step)
         a = _check_action(action, self.action_space.shape)  # pid_gains: one step is the whole episode
         summary = core.rollout_gains(self.action_to_gains(np.clip(a, -1.0, 1.0)), envs=(i,))
         core.done[i] = True

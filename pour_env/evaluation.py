@@ -150,18 +150,20 @@ def run_episodes(
     t = config.step_time * np.arange(len(poured))
     target = b.targets.copy()
     err = poured - target[None, :]
-    is_settled = (settled > 0.0) & (settled >= config.settle_time - task.SETTLE_EPS)  # as the env's _score
-    done = is_settled & (np.abs(err) <= config.mass_tolerance)
+    done = task.pour_over(settled, err, config.settle_time, config.mass_tolerance)
     success = done.any(axis=0)
     k = np.where(success, done.argmax(axis=0), len(t) - 1)  # the step of the task's success
     cols = np.arange(n)
     after = np.arange(len(t))[:, None] >= k[None, :]
-    end_settled = reached_end & is_settled[-1]
     final = err[-1]
+
+    def over_at_end(tol):  # the pour is over at the end of the horizon, within tol
+        return (reached_end & task.pour_over(settled[-1], final, config.settle_time, tol)).astype(float)
+
     metrics = {
         "success": success.astype(float),
-        "success_final": (end_settled & (np.abs(final) <= config.mass_tolerance)).astype(float),
-        **{name: (end_settled & (np.abs(final) <= tol)).astype(float) for name, tol in SUCCESS_THRESHOLDS.items()},
+        "success_final": over_at_end(config.mass_tolerance),
+        **{name: over_at_end(tol) for name, tol in SUCCESS_THRESHOLDS.items()},
         "mass_error_kg": np.abs(final),
         "mass_error_pct": 100 * np.abs(final) / target,
         "overpour_kg": np.maximum(final, 0.0),

@@ -97,7 +97,7 @@ from pour_env.sim import (
     pid_sample,
 )
 
-N_TASK = 20
+N_TASK = 21
 (
     T_TARGET,
     T_TOL,
@@ -119,6 +119,7 @@ N_TASK = 20
     T_SETTLE_TIME,
     T_TERMINATE_SUCCESS,
     T_W_BAND,
+    T_QL_LIMIT,
 ) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
@@ -174,6 +175,20 @@ def _state_row(X, i):
     return (X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4], X[i, 5], X[i, 6], X[i, 7], X[i, 8], X[i, 9], X[i, 10])
 
 
+@vectorize(["boolean(float64, float64, float64, float64)"], cache=True)
+def pour_over(settled, err, settle_time, tol):
+    """Whether the pour is over: the settled conditions have held without a break for ``settled`` > 0 s, at
+    least settle_time [s], and the mass error err [kg] is within tol [kg] (the kernels' and the evaluation's
+    success, one definition)."""
+    return abs(err) <= tol and 0.0 < settled >= settle_time - SETTLE_EPS
+
+
+@njit(**INLINED)
+def _cost(X, i, status, TASK):
+    """Env i's constrained-RL step cost: [abs(q_l) > T_QL_LIMIT] + [over-pour or out of domain]."""
+    return (1.0 if abs(X[i, QL]) > TASK[i, T_QL_LIMIT] else 0.0) + (1.0 if status >= OVERPOUR else 0.0)
+
+
 @njit(**INLINED)
 def _ends(status, TASK, i):
     """Whether env i's episode ends with ``status`` (a success ends it only when T_TERMINATE_SUCCESS is 1)."""
@@ -220,7 +235,7 @@ def _score(X, i, before, P, TASK, D, k):
         progress = 0.0 if settled == 0.0 else (min(settled / settle_time, 1.0) if settle_time > 0.0 else 1.0)
         phi = TASK[i, T_W_BAND] + TASK[i, T_W_SUCCESS] * progress
     D[k, E_CREDIT] = phi
-    if within and 0.0 < settled >= settle_time - SETTLE_EPS:
+    if pour_over(settled, err, settle_time, TASK[i, T_TOL]):
         return SUCCESS, mass, excess, slosh, time, phi - credit, 0.0
     return RUNNING, mass, excess, slosh, time, phi - credit, 0.0
 
@@ -596,7 +611,7 @@ def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mo
 def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, action):
     """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
     returns (status, terminated, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad],
-    time [s], outflowing, settled_time [s], then the N_TERMS reward terms)."""
+    time [s], outflowing, settled_time [s], cost, then the N_TERMS reward terms)."""
     h_before = X[0, HS]
     status[0] = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi)
     outflowing[0] = X[0, HS] < h_before
@@ -614,6 +629,7 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
         E[0, E_TIME],
         outflowing[0],
         E[0, E_SETTLED],
+        _cost(X, ROW0, status[0], TASK),
         t[0],
         t[1],
         t[2],
@@ -629,10 +645,9 @@ INFO_POURED, INFO_TARGET, INFO_HS, INFO_ETA, INFO_QL, INFO_TIME, INFO_SETTLED, I
 
 
 @njit(cache=True)
-def info_columns(X, P, TASK, E, status, q_l_limit):
+def info_columns(X, P, TASK, E, status):
     """The float info entries of every env in one call (rows INFO_*): poured mass [kg], target [kg], h_s [m],
-    eta [rad], q_l [rad], time [s], settled time [s], and the constrained-RL cost [abs(q_l) > q_l_limit]
-    + [over-pour or out of domain]."""
+    eta [rad], q_l [rad], time [s], settled time [s], and the constrained-RL cost (:func:`_cost`)."""
     n = X.shape[0]
     out = np.empty((N_INFO, n))
     for i in range(n):
@@ -643,7 +658,7 @@ def info_columns(X, P, TASK, E, status, q_l_limit):
         out[INFO_QL, i] = X[i, QL]
         out[INFO_TIME, i] = E[i, E_TIME]
         out[INFO_SETTLED, i] = E[i, E_SETTLED]
-        out[INFO_COST, i] = (1.0 if abs(X[i, QL]) > q_l_limit else 0.0) + (1.0 if status[i] >= OVERPOUR else 0.0)
+        out[INFO_COST, i] = _cost(X, i, status[i], TASK)
     return out
 
 
