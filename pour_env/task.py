@@ -450,8 +450,10 @@ def action_to_w3(action, w3_lo, w3_hi):
 
 @njit(**INLINED)
 def _obs_value(obs, t, j, value, scale, low, high):
-    """obs[t, j] = the float32 value divided by scale[j], clipped to [low[j], high[j]]."""
-    obs[t, j] = min(max(np.float64(np.float32(value)) / scale[j], low[j]), high[j])
+    """obs[t, j] = the float32 value divided by scale[j], clipped to [low[j], high[j]] (NaN, which clipping
+    would pass through, reads low[j]: a non-finite state never reaches an agent)."""
+    x = np.float64(np.float32(value)) / scale[j]
+    obs[t, j] = min(max(x, low[j]), high[j]) if x == x else low[j]
 
 
 @njit(**INLINED)

@@ -554,12 +554,6 @@ def test_a_state_broken_outside_the_api_ends_the_episode_with_a_finite_observati
     assert_obs_ok(env.observation_space, obs, "step")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: task.observe clips with min(max(x, low), high), which passes NaN "
-    "through; a NaN in the state row reaches the observation (defence in depth: observe should map "
-    "non-finite values to a bound, or the env should refuse to observe a non-finite state)",
-)
 def test_a_nan_state_does_not_reach_the_observation():
     env = PourEnv(observation="full")
     env.reset(seed=0)
