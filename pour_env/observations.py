@@ -214,11 +214,6 @@ def decode_observation(obs, observation: str = "measured") -> dict[str, np.ndarr
     return {e.key: obs[..., j] * e.scale for j, e in enumerate(entries)}
 
 
-def sensor_indices(observation: str, sensors=SENSORS) -> np.ndarray:
-    """Indices of layout ``observation``'s entries measured by one of ``sensors``."""
-    return np.array([j for j, e in enumerate(layout(observation)) if e.sensor in sensors], dtype=np.int64)
-
-
 def privileged(observation: str) -> list[str]:
     """What layout ``observation``'s privileged entries reveal (LIQUID, PLANT; empty if none), in that order."""
     found = {e.privileged for e in layout(observation)}
