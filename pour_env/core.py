@@ -82,7 +82,6 @@ class PourCore:
         self.sensors = Sensors(config, n) if config.sensing else None
         self._kernel_obs = self.obs if self.sensors is None else np.zeros_like(self.obs)
         """The observations the kernels write: the true values (the agent's, when there are no sensors)."""
-        self.targets = np.zeros(n)
         self.summaries = np.zeros((n, task.N_SUMMARY))
         """The pid_gains rollout summary of each env's current episode (task.S_* columns), valid where
         ``rolled_out``."""
@@ -137,7 +136,6 @@ class PourCore:
         self.steps[envs] = 0
         self.done[envs] = False
         self.rolled_out[envs] = False
-        self.targets[envs] = R[src, task.R_TARGET]
         task.reset_rows(
             envs, src, R, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self.outflowing,
             self._kernel_obs, *self._obs_args,
@@ -163,10 +161,7 @@ class PourCore:
     def terminated(self) -> np.ndarray:
         """Whether each env's episode ended at its last step: over-pour, out of domain, or a success when
         ``terminate_on_success``."""
-        status = self.status
-        if self.config.terminate_on_success:
-            return status != task.RUNNING
-        return (status == task.OVERPOUR) | (status == task.OUT_OF_DOMAIN)
+        return task.episode_ends(self.status, self.T[:, task.T_TERMINATE_SUCCESS])
 
     def sense(self, i: int) -> None:
         """Env i's observation through its sensors, after a step of its own (the scalar env's)."""
@@ -210,6 +205,11 @@ class PourCore:
         return summaries
 
     # Readings -------------------------------------------------------------------------------
+    @property
+    def targets(self) -> np.ndarray:
+        """Each env's target mass [kg] (a view of the task rows)."""
+        return self.T[:, task.T_TARGET]
+
     def poured(self) -> np.ndarray:
         """Poured mass of every env [kg], eq. (1)."""
         return poured_mass.py_func(self.X[:, sim.HS], self.P[:, I_MP0], self.P[:, I_HS0])

@@ -192,13 +192,10 @@ def wilson_ci(successes: int, n: int, confidence: float = CONFIDENCE) -> tuple[f
     """Wilson's score interval of a proportion ``successes / n`` ((nan, nan) when n is 0)."""
     if n == 0:
         return float("nan"), float("nan")
-    from scipy.stats import norm
+    from scipy.stats import binomtest
 
-    z = norm.ppf(0.5 + confidence / 2)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return float(max(centre - half, 0.0)), float(min(centre + half, 1.0))
+    ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def bootstrap_ci(runs, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = 0):

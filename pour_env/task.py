@@ -189,10 +189,17 @@ def _cost(X, i, status, TASK):
     return (1.0 if abs(X[i, QL]) > TASK[i, T_QL_LIMIT] else 0.0) + (1.0 if status >= OVERPOUR else 0.0)
 
 
+@vectorize(["boolean(int64, float64)"], cache=True)
+def episode_ends(status, terminate_on_success):
+    """Whether an episode ends with ``status``: a failure always, a success only when terminate_on_success
+    (T_TERMINATE_SUCCESS) is 1 (the kernels' and PourCore's rule, one definition)."""
+    return status >= OVERPOUR or (status == SUCCESS and terminate_on_success != 0.0)
+
+
 @njit(**INLINED)
 def _ends(status, TASK, i):
-    """Whether env i's episode ends with ``status`` (a success ends it only when T_TERMINATE_SUCCESS is 1)."""
-    return status != RUNNING and (status != SUCCESS or TASK[i, T_TERMINATE_SUCCESS] != 0.0)
+    """:func:`episode_ends` of env i."""
+    return episode_ends(status, TASK[i, T_TERMINATE_SUCCESS])
 
 
 @njit(**INLINED)
