@@ -304,16 +304,16 @@ def _as_delay(delay) -> dict:
             raise ValueError(f"sensor_delay = {delay!r}: must be an int, 'robot' or a dict of control periods")
         delay = observations.ROBOT_DELAY
     if not isinstance(delay, dict):
-        return dict.fromkeys(observations.SENSORS, _check_steps("sensor_delay", delay))
+        return dict.fromkeys(observations.SENSORS, _check_periods("sensor_delay", delay))
     out = dict.fromkeys(observations.SENSORS, 0)
     for kind, steps in delay.items():
         if kind not in observations.SENSORS:
             raise ValueError(f"sensor_delay[{kind!r}]: unknown sensor; allowed: {list(observations.SENSORS)}")
-        out[kind] = _check_steps(f"sensor_delay[{kind!r}]", steps)
+        out[kind] = _check_periods(f"sensor_delay[{kind!r}]", steps)
     return out
 
 
-def _check_steps(name, steps) -> int:
+def _check_periods(name, steps) -> int:
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 0 <= steps <= MAX_DELAY:
         raise ValueError(f"{name} = {steps!r}: must be an integer in [0, {MAX_DELAY}] control periods")
     return int(steps)

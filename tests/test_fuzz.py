@@ -31,7 +31,7 @@ import pytest
 from hypothesis import HealthCheck, Phase, assume, event, example, given, note, settings
 from hypothesis import strategies as st
 
-from pour_env import scenarios, sim, task
+from pour_env import observations, scenarios, sim, task
 from pour_env.core import PARALLEL_MIN_ENVS
 from pour_env.env import PourEnv
 from pour_env.params import PAPER, PourParams
@@ -41,7 +41,7 @@ FIELDS = PourParams.field_names()
 WEIGHTS = tuple(n for n in inspect.signature(PourEnv).parameters if n.startswith("w_"))
 """The reward weights the env takes now (read from its signature, so new terms are fuzzed too)."""
 OBS_MODES = ("measured", "load_cell", "full")
-GAINS_LAYOUTS = ("scenario", "scenario_privileged")
+GAINS_LAYOUTS = observations.GAINS_LAYOUTS
 STATUS_FLAGS = ("is_success", "out_of_domain")
 REL = 1e-12  # "to rounding" for sums of a handful of doubles
 
