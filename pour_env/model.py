@@ -21,7 +21,7 @@ from numba import njit
 
 from pour_env import _generated
 from pour_env._generated import dynamics_terms, dynamics_terms_sc
-from pour_env.params import INLINED, PourParams, pendulum_length, rim_level_tan
+from pour_env.params import INLINED, PourParams, pendulum_length, rim_level_tan, select
 
 # Indices into P = PourParams.as_array().
 _IDX = {name: i for i, name in enumerate(PourParams.field_names())}
@@ -132,10 +132,10 @@ def _solve_rank1_select(M11, M12, M13, M14, M22, M23, M24, M33, M34, M44, b1, b2
     s = beta * (x4 - x3) / (1.0 + beta * (z4 - z3))
     frozen = beta == 0.0
     return (
-        x1 if frozen else x1 - s * z1,
-        x2 if frozen else x2 - s * z2,
-        x3 if frozen else x3 - s * z3,
-        x4 if frozen else x4 - s * z4,
+        select(frozen, x1, x1 - s * z1),
+        select(frozen, x2, x2 - s * z2),
+        select(frozen, x3, x3 - s * z3),
+        select(frozen, x4, x4 - s * z4),
     )
 
 

@@ -149,6 +149,14 @@ def pendulum_length(h_s: float, R: float) -> tuple[float, float, float]:
 
 
 @njit(**INLINED)
+def select(condition, if_true, if_false):
+    """``if_true if condition else if_false`` as a function: the model's few branches on the state go through it, so
+    that :mod:`pour_env.backends` can run the same source on symbolic or batched arrays (``casadi.if_else``,
+    ``torch.where``). Both operands are computed."""
+    return if_true if condition else if_false
+
+
+@njit(**INLINED)
 def rim_level_tan(t: float, R: float, h_t: float) -> tuple[float, float, float]:
     """Level h [m] at which a surface tilted by eta [rad], given t = tan(eta), touches the rim; dh/deta, d2h/deta2.
 
@@ -157,10 +165,13 @@ def rim_level_tan(t: float, R: float, h_t: float) -> tuple[float, float, float]:
     triangle, h = h_t^2 / (2 R tan(eta)). The two branches join with equal slope.
     """
     sec2 = 1.0 + t * t
-    if t * R <= h_t:
-        return h_t - 0.5 * R * t, -0.5 * R * sec2, -R * sec2 * t
-    a = h_t * h_t / (2.0 * R)  # h = a / tan(eta)
-    return a / t, -a * sec2 / (t * t), 2.0 * a * sec2 / (t * t * t)
+    a = h_t * h_t / (2.0 * R)  # triangle: h = a / tan(eta)
+    wall = t * R <= h_t
+    return (
+        select(wall, h_t - 0.5 * R * t, a / t),
+        select(wall, -0.5 * R * sec2, -a * sec2 / (t * t)),
+        select(wall, -R * sec2 * t, 2.0 * a * sec2 / (t * t * t)),
+    )
 
 
 @njit(cache=True)
