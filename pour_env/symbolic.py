@@ -97,6 +97,16 @@ def rk4(f: ca.Function, dt: float, n_sub: int = 1) -> ca.Function:
     return ca.Function("pour_rk4", [x, w3, P, Pc, K], [xk], ["x", "w3", "P", "Pc", "K"], ["x_next"])
 
 
+def _jacobians() -> ca.Function:
+    x, w3, h = ca.SX.sym("x", 8), ca.SX.sym("w3"), ca.SX.sym("h_s")
+    P, Pc, K = ca.SX.sym("P", N_P), ca.SX.sym("Pc", N_P), ca.SX.sym("K", sim.N_CTRL)
+    dx = closed_loop_rhs(ca.vertcat(x, h), w3, P, Pc, K, "hold")[:8]
+    return ca.Function("linearization", [x, w3, h, P, Pc, K], [dx, ca.jacobian(dx, x), ca.jacobian(dx, w3)])
+
+
+_JACOBIANS = _jacobians()
+
+
 def linearize(
     q_t: float, h_s: float, plant: PourParams = PAPER, nominal: PourParams | None = None, K=None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,9 +115,8 @@ def linearize(
     8 states q, dq. f0 is the residual acceleration of the nominal law on the true plant (0 when they agree)."""
     nominal = nominal or plant
     K = sim.controller_row(nominal, q_t) if K is None else np.asarray(K, dtype=np.float64)
-    x, w3 = ca.SX.sym("x", 8), ca.SX.sym("w3")
-    dx = closed_loop_rhs(ca.vertcat(x, h_s), w3, plant.as_array(), nominal.as_array(), K, "hold")[:8]
-    jac = ca.Function("linearization", [x, w3], [dx, ca.jacobian(dx, x), ca.jacobian(dx, w3)])
     x0 = np.array([K[sim.K_QD1], K[sim.K_QD2], q_t, 0, 0, 0, 0, 0], dtype=np.float64)
-    f0, A, B = (np.array(v, dtype=np.float64) for v in jac(x0, q_t))
+    f0, A, B = (
+        np.array(v, dtype=np.float64) for v in _JACOBIANS(x0, q_t, h_s, plant.as_array(), nominal.as_array(), K)
+    )
     return A, B, f0.ravel()

@@ -1,0 +1,139 @@
+"""LQG: an LQR with integral action on the scheduled linear model and a Kalman filter of the slosh from the joints.
+
+At each level of the schedule (``baselines.schedule``: the nominal plant under law (8), linearised with
+exact Jacobians and sampled at the control period) python-control designs
+
+- the LQR (``dlqr``) of the 8 states and the integral z of q_t - q_dt, input w3, with Bryson's weights
+  (``WEIGHTS``: the deviation of each state that costs as much as the others' at their scale), and
+- the steady-state Kalman filter (``dlqe``) of the 8 states from the joint encoders (q1, q2, q_t and their
+  rates; with ``observation="full"`` also q_l and dq_l), its sensor covariance the env's ``sensor_noise``
+  (a floor where none is set) and its process noise the model error on the accelerations (``PROCESS_STD``:
+  the tank mass, viscosity and the liquid's mass differ from the nominal model).
+
+The slosh mode is observable from the joints alone (its reaction on the tank, about 1 % of q_l's rate in
+dq_t at the operating point), so the filter estimates q_l and dq_l without a liquid sensor. The gains are
+scheduled on the level estimated from the largest tilt eta = q_l - q_t reached (the ratchet). The
+controller regulates to rest at q_dt, the angle that pours the target: w3 = q_dt - K [x_hat - x*; z].
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+
+from baselines.schedule import JOINTS, LevelSchedule
+from baselines.shaping import ShapedReference
+from pour_env import sim
+from pour_env.control import W3_RANGE
+from pour_env.env import PourEnv
+from pour_env.observations import decode_observation
+
+WEIGHTS = {"q_arm": 1.0, "q_t": 0.01, "q_l": 0.005, "dq_arm": 0.1, "dq_t": 0.2, "dq_l": 0.05, "z": 0.005, "w3": 0.1}
+"""Bryson's scales of the LQR: rad for angles, rad/s for rates, rad s for the integral z, rad for w3."""
+PROCESS_STD = 0.1
+"""Standard deviation [rad/s^2] of the model error on each acceleration (the Kalman filter's process noise).
+
+WEIGHTS' q_l, dq_l and PROCESS_STD were picked on a grid (process 0.03, 0.1, 0.3 rad/s^2; q_l 0.002, 0.005 rad) by
+success on the default randomisation's seeds 20000-20031 (no evaluation uses them): a filter that trusts the
+model more (0.03) reads the tank-mass mismatch as slosh; one that trusts it less (above 1) loses the slosh."""
+SENSOR_FLOOR = {"joint_angle": 1e-4, "joint_rate": 1e-3, "liquid_angle": 1e-4, "liquid_rate": 1e-3}
+"""Sensor standard deviations the filter assumes where the env sets none (rad, rad/s)."""
+OBSERVATIONS = ("measured", "full")
+LIQUID = (3, 7)
+"""q_l and dq_l among the 8 states."""
+
+
+def lqr_weights(weights: dict = WEIGHTS) -> tuple[np.ndarray, np.ndarray]:
+    """Q (9x9, states and z) and R (1x1) from Bryson's scales."""
+    w = weights
+    scales = [w["q_arm"], w["q_arm"], w["q_t"], w["q_l"], w["dq_arm"], w["dq_arm"], w["dq_t"], w["dq_l"], w["z"]]
+    return np.diag(1.0 / np.square(scales)), np.array([[1.0 / w["w3"] ** 2]])
+
+
+def design(point, period: float, measured: tuple, sensor_std: np.ndarray, weights: dict = WEIGHTS):
+    """(K (1x9) of the LQR with integral action, M (8 x len(measured)) the Kalman filter's measurement-update
+    gain) at one ``LinearPoint``."""
+    Ad, Bd = point.Ad, point.Bd
+    Aa = np.zeros((9, 9))
+    Aa[:8, :8], Aa[8, :8], Aa[8, 8] = Ad, period * np.eye(8)[2], 1.0
+    Ba = np.vstack([Bd, [[0.0]]])
+    K, _, _ = control.dlqr(Aa, Ba, *lqr_weights(weights))
+    return np.asarray(K), kalman_gain(Ad, period, measured, sensor_std)
+
+
+def kalman_gain(Ad: np.ndarray, period: float, measured: tuple, sensor_std: np.ndarray) -> np.ndarray:
+    """The steady-state Kalman filter's measurement-update gain M (n x len(measured)) for x+ = Ad x + ..., the
+    first 8 states q, dq (a further state, e.g. a disturbance, gets process noise PROCESS_STD * period too)."""
+    n = len(Ad)
+    C = np.eye(n)[list(measured)]
+    G = np.eye(n)[:, 4:] * period  # the model error enters the accelerations (and any further state)
+    QN = PROCESS_STD**2 * np.eye(n - 4)
+    RN = np.diag(np.square(sensor_std))
+    _, P, _ = control.dlqe(Ad, G, C, QN, RN)
+    return P @ C.T @ np.linalg.inv(C @ P @ C.T + RN)
+
+
+def sensor_std(config, n_measured: int) -> np.ndarray:
+    """The standard deviations of the first ``n_measured`` of q1, q2, q_t, dq1, dq2, dq_t, q_l, dq_l that the
+    filter assumes: the env's sensor_noise, SENSOR_FLOOR where it sets none."""
+    kinds = ["joint_angle"] * 3 + ["joint_rate"] * 3 + ["liquid_angle", "liquid_rate"]
+    noise = config.sensor_noise or {}
+    return np.array([noise.get(k) or SENSOR_FLOOR[k] for k in kinds[:n_measured]])
+
+
+class LQGPolicy:
+    """The scheduled LQG as a PolicyPredictor of Pour-v0's w3 mode (``observation`` "measured" or "full": the
+    joints, or the joints and the liquid); ``begin(venv)`` designs it for each env's nominal model and target."""
+
+    def __init__(self, observation: str = "measured", weights: dict = WEIGHTS, shaper: str = "zvd"):
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATIONS)}")
+        self.observation, self.weights, self.shaper = observation, weights, shaper
+
+    def begin(self, venv) -> None:
+        cfg = venv.config
+        if cfg.observation != self.observation:
+            raise ValueError(f"LQGPolicy(observation={self.observation!r}) on an env observing {cfg.observation!r}")
+        self.period = cfg.step_time
+        self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
+        std = sensor_std(cfg, len(self.measured))
+        self.scenarios = venv.scenarios
+        gains = []
+        for s in self.scenarios:
+            K = sim.controller_row(s.nominal, s.q_dt)
+            h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
+            sched = LevelSchedule(s.nominal, K, self.period, h_target - 0.005)
+            gains.append((sched, [design(p, self.period, self.measured, std, self.weights) for p in sched.points]))
+        self.schedules = gains
+        self._qd = np.array([sched.points[0].x_eq[:2] for sched, _ in gains])
+        self.reference = ShapedReference(venv, self.shaper)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.asarray(observation, dtype=np.float64)
+        d = decode_observation(obs, self.observation)
+        n = len(obs)
+        y = np.column_stack(
+            [d["q1_error"] + self._qd[:, 0], d["q2_error"] + self._qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
+            + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
+        )
+        if episode_start is not None and np.all(episode_start):
+            self._x = np.zeros((n, 8))
+            self._x[:, list(JOINTS)] = y[:, :6]
+            if self.observation == "full":
+                self._x[:, list(LIQUID)] = y[:, 6:]
+            self._z = np.zeros(n)
+            self.reference.start(d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
+        for i, (sched, designs) in enumerate(self.schedules):  # measurement update
+            M = designs[sched.index(self.reference.h[i])][1]
+            self._x[i] += M @ (y[i] - self._x[i, list(self.measured)])
+        r, m, dm = self.reference.step(self._x[:, 3] - self._x[:, 2])
+        w3 = np.empty(n)
+        for i, (sched, designs) in enumerate(self.schedules):
+            k = sched.index(self.reference.h[i])
+            p = sched.points[k]
+            x_ref = p.x_eq.copy()
+            x_ref[2], x_ref[6] = m[i], dm[i]
+            w3[i] = np.clip(r[i] - designs[k][0][0] @ np.append(self._x[i] - x_ref, self._z[i]), *W3_RANGE)
+            self._x[i] = p.x_eq + p.Ad @ (self._x[i] - p.x_eq) + p.Bd[:, 0] * (w3[i] - p.q_eq) + p.d  # time update
+            self._z[i] += self.period * (y[i, 2] - m[i])
+        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None

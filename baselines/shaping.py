@@ -1,0 +1,178 @@
+"""Input shaping: the paper's ID+PID with its tank reference passed through a time-varying ZV or ZVD shaper.
+
+A shaper replaces the step of the tank reference, from the tank's angle at the start to q_dt (the angle
+that pours the target), by a staircase of impulses timed on the slosh mode so that the oscillation each
+impulse excites cancels the previous ones' (Singer & Seering's ZV: 2 impulses over half a period; ZVD: 3
+over a period, robust to a frequency error). The mode changes as the tank empties, so the shaper is
+time-varying (as for tilting containers, Noda et al.): impulse i fires when the damped phase
+int omega_d(h(t)) dt reaches i pi, with omega_d and the damping ratio of the current level's mode. The
+level is estimated from the tank angle alone (the surface at the rim, the ratchet: baselines.schedule), so
+the controller needs no liquid sensor.
+
+The mode is the lightly damped pole pair of the closed loop this reference drives: law (8) with the PID
+(9) on the nominal plant, linearised at the level (``mode="linearized"``, default), or eq. (2)'s pendulum
+frequency with the pendulum's own viscous damping c / (2 m_p omega) (``mode="eq2"``), which ignore the
+tank's motion: at the paper's target level eq. (2) gives 14.8 rad/s and damping 0.025 where the closed
+loop has 15.7 rad/s and 0.076.
+
+The PID acts around the shaped reference: w3 = r + f1 e - f2 de/dt + f3 z with e = m - q_t, z = int e dt,
+where m(t) is the tank angle law (8) makes of w3 = r on the nominal model (its reference model: m'' = -k1 m'
++ k2 (r - m), from the tank's angle and rate at the start). Its operating point follows the reference (w3 = r
+holds the tank at r at rest under law (8)): the paper's fixed w3_op = -eta_c0 leaves the integrator to carry
+the whole move, which takes it about 11 s. And e is the tank's departure from the nominal response, not from
+r: an integrator of r - q_t winds up over the move and tilts past the target (measured: 160 g over-poured),
+while this one removes only the offset the nominal law leaves on the true plant (about 9 mrad at the paper's
+target, the law's model holding the full tank's liquid).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from baselines.schedule import LevelSchedule, slosh_mode
+from pour_env import sim
+from pour_env.control import K1, K2, W3_RANGE
+from pour_env.env import PourEnv
+from pour_env.observations import decode_observation
+
+SHAPERS = ("zv", "zvd")
+MODES = ("linearized", "eq2")
+SHAPED_GAINS = (1.0, 0.0, 4.0)
+"""Default PID gains (f1 (P) [-], f2 (D) [s], f3 (I) [1/s]) on the shaped reference: the feed-forward w3 = r
+moves the tank under law (8) (poles -5, -6 1/s); the integrator removes the offset the nominal law leaves on a
+plant whose tank mass and liquid differ from its model. Picked on a grid (f1 in {0.5, 1, 2}, f2 in {0, 0.1, 0.3},
+f3 in {2, 3, 4}) by the success of the ZVD shaper on the default randomisation's seeds 20000-20031, which no
+evaluation uses (``pour_env.evaluation.eval_seeds``)."""
+
+
+def impulses(kind: str, zeta: float) -> tuple[np.ndarray, np.ndarray]:
+    """The shaper's impulse amplitudes (summing to 1) and their times in half damped periods (0, 1[, 2])."""
+    if kind not in SHAPERS:
+        raise ValueError(f"shaper = {kind!r}: must be one of {list(SHAPERS)}")
+    K = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta * zeta))
+    if kind == "zv":
+        return np.array([1.0, K]) / (1.0 + K), np.array([0.0, 1.0])
+    return np.array([1.0, 2.0 * K, K * K]) / (1.0 + K) ** 2, np.array([0.0, 1.0, 2.0])
+
+
+def closed_loop_mode(A: np.ndarray, B: np.ndarray, gains) -> tuple[float, float]:
+    """Slosh mode (natural frequency [rad/s], damping ratio) of the linearised plant (A, B; input w3) closed by
+    the PID (9) on q_t with ``gains``."""
+    f1, f2, f3 = gains
+    Acl = np.zeros((9, 9))
+    Acl[:8, :8] = A - np.outer(B[:, 0], f1 * np.eye(8)[2] + f2 * np.eye(8)[6])
+    Acl[:8, 8] = B[:, 0] * f3
+    Acl[8, 2] = -1.0
+    return slosh_mode(Acl)
+
+
+class TimeVaryingShaper:
+    """A ``kind`` shaper ("zv", "zvd") per env for steps from r0 to r1 [rad]; the mode (omega_n [rad/s],
+    damping ratio) is given at each call, so it may follow the level."""
+
+    def __init__(self, kind: str, r0: np.ndarray, r1: np.ndarray):
+        impulses(kind, 0.0)  # validates kind
+        self.kind = kind
+        self.r0, self.r1 = np.array(r0, dtype=np.float64), np.array(r1, dtype=np.float64)
+        self.phase = np.zeros(len(self.r0))
+        self.fired = np.zeros(len(self.r0))
+        """The sum of the amplitudes fired so far (1 once the last has fired)."""
+        self.count = np.zeros(len(self.r0), dtype=np.int64)
+
+    def step(self, dt: float, omega: np.ndarray, zeta: np.ndarray) -> np.ndarray:
+        """The shaped reference [rad] now, then the phase advanced by dt [s]. Impulse i fires once the phase has
+        reached i pi; its amplitude is the current damping's, and the last one takes what is left (so r ends at r1
+        exactly)."""
+        n_imp = len(impulses(self.kind, 0.0)[0])
+        for i in range(len(self.r0)):
+            amps, times = impulses(self.kind, float(zeta[i]))
+            while self.count[i] < n_imp and self.phase[i] >= times[self.count[i]] * math.pi:
+                last = self.count[i] == n_imp - 1
+                self.fired[i] = 1.0 if last else self.fired[i] + amps[self.count[i]]
+                self.count[i] += 1
+        r = self.r0 + (self.r1 - self.r0) * self.fired
+        self.phase += dt * omega * np.sqrt(1.0 - zeta * zeta)
+        return r
+
+
+class ShapedReference:
+    """Per env: the tank reference r(t), a ``shaper`` step from the tank's angle at the start to q_dt timed on the
+    slosh mode at the estimated level, and m(t), m'(t), law (8)'s nominal tank response to w3 = r (the reference
+    model). ``gains`` are those of the PID (9) closing the loop the mode is taken from ((0, 0, 0): w3 held)."""
+
+    def __init__(self, venv, shaper: str = "zvd", gains=(0.0, 0.0, 0.0), mode: str = "linearized"):
+        impulses(shaper, 0.0)
+        if mode not in MODES:
+            raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
+        self.shaper = shaper
+        self.period = venv.config.step_time
+        self.scenarios = venv.scenarios
+        self.schedules, self.modes = [], []  # per env: the schedule, (levels ascending, omega_n, zeta)
+        for s in self.scenarios:
+            h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
+            sched = LevelSchedule(s.nominal, sim.controller_row(s.nominal, s.q_dt), self.period, h_target - 0.005)
+            if mode == "linearized":
+                pairs = [closed_loop_mode(p.A, p.B, gains) for p in sched.points]
+            else:
+                pairs = []
+                for h in sched.levels:
+                    omega = 2.0 * math.pi * s.nominal.slosh_frequency(h)
+                    pairs.append((omega, s.nominal.c / (2.0 * s.nominal.liquid_mass(h) * omega)))
+            omega, zeta = np.array(pairs).T
+            self.schedules.append(sched)
+            self.modes.append((sched.levels[::-1], omega[::-1], zeta[::-1]))
+
+    def start(self, q_t: np.ndarray, dq_t: np.ndarray, q_dt: np.ndarray) -> None:
+        """A new episode from the tank's angle q_t [rad] and rate dq_t [rad/s] towards q_dt [rad]."""
+        self._shaper = TimeVaryingShaper(self.shaper, q_t, q_dt)
+        self.h = np.array([s.nominal.h_s0 for s in self.scenarios])
+        self.m, self.dm = np.array(q_t, dtype=np.float64), np.array(dq_t, dtype=np.float64)
+
+    def step(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet); then one period on."""
+        omega, zeta = np.empty(len(eta)), np.empty(len(eta))
+        for i, (sched, (levels, om, ze)) in enumerate(zip(self.schedules, self.modes)):
+            self.h[i] = sched.update_level(self.h[i], eta[i])
+            omega[i] = np.interp(self.h[i], levels, om)
+            zeta[i] = np.interp(self.h[i], levels, ze)
+        r = self._shaper.step(self.period, omega, zeta)
+        m, dm = self.m.copy(), self.dm.copy()
+        n = max(1, int(round(self.period / 1e-3)))
+        h = self.period / n
+        for _ in range(n):  # semi-implicit Euler at 1 ms: well inside the 0.2 s and 0.17 s poles
+            self.dm += h * (-K1 * self.dm + K2 * (r - self.m))
+            self.m += h * self.dm
+        return r, m, dm
+
+
+class ShapedPID:
+    """The ID+PID with a time-varying ``shaper`` ("zv", "zvd") on its tank reference, as a PolicyPredictor of the
+    measured observation (module docstring); ``begin(venv)`` reads each env's nominal model, target angle and
+    control period."""
+
+    def __init__(self, shaper: str = "zvd", gains=SHAPED_GAINS, mode: str = "linearized"):
+        impulses(shaper, 0.0)
+        if mode not in MODES:
+            raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
+        self.shaper, self.gains, self.mode = shaper, tuple(float(g) for g in gains), mode
+
+    def begin(self, venv) -> None:
+        self.period = venv.config.step_time
+        self.observation = venv.config.observation
+        self.reference = ShapedReference(venv, self.shaper, self.gains, self.mode)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.asarray(observation, dtype=np.float64)
+        d = decode_observation(obs, self.observation)
+        q_t, dq_t = d["q_t"], d["dq_t"]
+        if episode_start is not None and np.all(episode_start):
+            self.reference.start(q_t, dq_t, d["e_t"] + q_t)
+            self._z = np.zeros(len(obs))
+        r, m, dm = self.reference.step(-q_t)
+        f1, f2, f3 = self.gains
+        e, de = m - q_t, dm - dq_t
+        w3 = np.clip(r + f1 * e + f2 * de + f3 * self._z, *W3_RANGE)
+        self._z += self.period * e
+        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
