@@ -58,6 +58,23 @@ def _ppo(name: str) -> Callable[[], Controller]:
     return lambda: ppo_controller(PRETRAINED / name, name)
 
 
+def _model_based(name: str, policy: str, args: tuple, env_kwargs: dict, description: str) -> Callable[[], Controller]:
+    """A controller of baselines/ whose module needs the ``control`` extra (casadi, python-control): ``policy`` is
+    ``module:class`` there, built with ``args``."""
+
+    def make() -> Controller:
+        module, _, cls = policy.partition(":")
+        try:
+            policy_class = getattr(importlib.import_module(f"baselines.{module}"), cls)
+        except ModuleNotFoundError as e:
+            raise UserError(
+                f"controller {name!r} needs the control extra ({e}): pip install 'pour-env[control]'"
+            ) from None
+        return Controller(name, lambda: policy_class(*args), env_kwargs, description)
+
+    return make
+
+
 REGISTRY: dict[str, Callable[[], Controller]] = {
     "paper_pid": lambda: _pid("paper_pid", PAPER_GAINS, f"the paper's ID+PID, its gains {describe_gains(PAPER_GAINS)}"),
     "metaheuristic_pid": _tuned("metaheuristic"),
@@ -65,8 +82,30 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "ppo_w3": _ppo("ppo_w3"),
     "ppo_w3_measured": _ppo("ppo_w3_measured"),
     "ppo_pid_gains": _ppo("ppo_pid_gains"),
+    "shaped_pid": _model_based(
+        "shaped_pid", "shaping:ShapedPID", ("zvd",), {}, "ID+PID on a time-varying ZVD-shaped reference"
+    ),
+    "shaped_pid_zv": _model_based(
+        "shaped_pid_zv", "shaping:ShapedPID", ("zv",), {}, "ID+PID on a time-varying ZV-shaped reference"
+    ),
+    "lqg": _model_based("lqg", "lqg:LQGPolicy", (), {}, "scheduled LQR + Kalman filter of the slosh from the joints"),
+    "lqg_full": _model_based(
+        "lqg_full", "lqg:LQGPolicy", ("full",), {"observation": "full"}, "scheduled LQG, the liquid measured"
+    ),
+    "mpc": _model_based(
+        "mpc", "mpc:LinearMPC", (), {"frame_skip": 5}, "constrained linear MPC on a joints-only Kalman estimate"
+    ),
+    "mpc_full": _model_based(
+        "mpc_full",
+        "mpc:LinearMPC",
+        ("full",),
+        {"frame_skip": 5, "observation": "full"},
+        "linear MPC, the liquid measured",
+    ),
 }
 """Controller factories by name (``pour compare --controllers``)."""
+DEFAULT = [name for name in REGISTRY if name != "shaped_pid_zv"]
+"""The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling)."""
 
 
 def register(name: str, factory: Callable[[], Controller]) -> None:
@@ -109,6 +148,7 @@ HEADLINE = (
     "residual_slosh",
     "pouring_time_s",
     "overpour_kg",
+    "compute_ms",
 )
 """The metrics of the headline table (all of evaluation.METRICS are in the per-scenario tables and files)."""
 LABELS = {
@@ -128,6 +168,7 @@ LABELS = {
     "pouring_time_s": "pouring time [s]",
     "outflow_interruptions": "outflow restarts",
     "control_effort": "control effort [N² m² s]",
+    "compute_ms": "compute [ms/decision]",
 }
 """Each metric as a table header or axis label, with its unit (pour_env/evaluation.py defines them)."""
 
@@ -296,7 +337,12 @@ def print_table(results: dict) -> None:
 def add_command(sub) -> None:
     p = sub.add_parser("compare", help="every controller on the same scenarios: table, CSV, JSON and plots")
     p.add_argument("--quick", action="store_true", help="2 scenarios x 4 seeds (a smoke run)")
-    p.add_argument("--controllers", nargs="+", default=None, help=f"default: {list(REGISTRY)}")
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=None,
+        help=f"default: {DEFAULT}; also {sorted(set(REGISTRY) - set(DEFAULT))}",
+    )
     p.add_argument("--scenarios", nargs="+", default=None, help=f"default: {list(scenarios.SUITE)}")
     p.add_argument("--seeds", type=int, default=None, help="episodes per randomised scenario (default 32; quick 4)")
     p.add_argument("--out", default="out/compare", help="output folder (default out/compare)")
@@ -311,7 +357,7 @@ def main(args) -> int:
         write_text,
     )
 
-    names = args.controllers or list(REGISTRY)
+    names = args.controllers or DEFAULT
     suite_names = args.scenarios or (["paper", "default"] if args.quick else list(scenarios.SUITE))
     unknown = [s for s in suite_names if s not in scenarios.SUITE]
     if unknown:

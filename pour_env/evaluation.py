@@ -30,6 +30,7 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | pouring_time_s | when the pour was over: the start of the settled window that made the success (successes only) |
 | outflow_interruptions | how often outflow stopped and restarted |
 | control_effort | int u3^2 dt over the horizon [N^2 m^2 s] |
+| compute_ms | the controller's wall time per decision and env [ms]: its predict calls' total over (decisions x envs), the same for every episode of a batch |
 
 :func:`summarize` gives each metric's mean over the episodes where it is defined, their count and a 95 %
 interval: Wilson's for the 0/1 metrics of one run, else a bootstrap (:func:`bootstrap_ci`; over runs and
@@ -38,6 +39,7 @@ episodes when there are several runs).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -65,6 +67,7 @@ METRICS = (
     "pouring_time_s",
     "outflow_interruptions",
     "control_effort",
+    "compute_ms",
 )
 SUCCESS_ONLY = ("success_not_final", "poured_after_success_kg", "residual_slosh", "pouring_time_s")
 """Metrics defined only in the episodes that succeed (NaN in the others): two controllers' values cover
@@ -129,8 +132,12 @@ def run_episodes(
     effort = np.zeros(n)
     state = None
     episode_start = np.ones(n, dtype=bool)
+    compute, decisions = 0.0, 0
     for _ in range(venv.max_episode_steps):
+        start = time.perf_counter()
         actions, state = controller.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+        compute += time.perf_counter() - start
+        decisions += 1
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)
         w3s.append(np.where(alive, PourEnv.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
@@ -174,6 +181,7 @@ def run_episodes(
         "pouring_time_s": np.where(success, t[k] - settled[k, cols], np.nan),
         "outflow_interruptions": outflow_interruptions(h).astype(float),
         "control_effort": effort,
+        "compute_ms": np.full(n, 1e3 * compute / (decisions * n)),
     }
     traj = {}
     if record:

@@ -18,7 +18,7 @@ def test_compare_quick_end_to_end(tmp_path):
     for name in ("compare.md", "compare.csv", "compare.json", "compare_metrics.png", "compare_paper_trajectories.png"):
         assert (tmp_path / name).stat().st_size > 0, name
     data = json.loads((tmp_path / "compare.json").read_text())
-    assert set(data["controllers"]) == set(compare.REGISTRY)
+    assert set(data["controllers"]) == set(compare.DEFAULT)
     for row in data["controllers"].values():
         for key in ("success", "success_final", "mass_error_kg", "q_l_abs_max", "overpour_kg"):
             m = row["overall"][key]
@@ -28,7 +28,7 @@ def test_compare_quick_end_to_end(tmp_path):
     assert data["controllers"]["paper_pid"]["privileged"] == []
     with open(tmp_path / "compare.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == len(compare.REGISTRY) * 2
+    assert len(rows) == len(compare.DEFAULT) * 2
     assert {"controller", "scenario", "episodes", "success_mean", "pouring_time_s_ci_high", "success_n"} <= set(rows[0])
 
 

@@ -1,0 +1,176 @@
+"""Model-predictive control of the pour: a linear MPC on the scheduled model.
+
+:class:`LinearMPC` (in the default comparison): every decision it solves, over N steps of the
+control period, the QP
+
+    min  sum_k (q_t,k - q_dt)^2 / s_qt^2 + q_l,k^2 / s_ql^2 + (w3_k - w3_k-1)^2 / s_dw^2 + rho (e1 + e2 + e1^2 + e2^2)
+    s.t. w3_k in W3_RANGE,
+         eta_k = q_l,k - q_t,k <= eta* - b + e1   (no mass beyond the target: eta* its tilt at rest, b BACK_OFF)
+         |q_l,k| <= q_l_max + e2,   e1, e2 >= 0   (soft: an estimate off by a little keeps the QP feasible)
+
+on the schedule's model at the estimated level (``baselines.schedule``), condensed (the inputs are the only
+unknowns besides the slacks), with DAQP (a dual active-set QP solver) through CasADi's ``conic``. Its state is a Kalman estimate from the
+joints (``baselines.lqg.kalman_gain``) augmented with a constant disturbance on w3, so that it removes the
+offset the nominal law leaves on the true plant (offset-free MPC). It decides every ``frame_skip`` control
+periods (50 ms by default: 1 s of horizon in 20 steps).
+
+Its solve time per decision is the ``compute_ms`` column of ``pour compare``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from baselines.lqg import LIQUID, kalman_gain, sensor_std
+from baselines.schedule import JOINTS, LevelSchedule
+from pour_env import sim
+from pour_env.control import W3_RANGE
+from pour_env.env import PourEnv
+from pour_env.observations import decode_observation
+
+HORIZON = 20
+"""Steps of the prediction (of frame_skip control periods each)."""
+SCALES = {"q_t": 0.005, "q_l": 0.005, "dw3": 0.05}
+"""The cost's scales s_qt, s_ql [rad] and s_dw [rad per step]."""
+Q_L_MAX = 0.02
+"""The bound on |q_l| [rad] (the task's q_l_limit)."""
+SLACK_WEIGHT = 1e6
+"""rho, the price of a unit of constraint violation [1/rad]."""
+BACK_OFF = 0.008
+"""How far [rad] the joints-only MPC keeps eta below the target's tilt (constraint tightening for the error of its
+q_l estimate; 0 with the liquid measured). Picked from 0.004 and 0.008 by success on the default randomisation's
+seeds 20000-20015 (no evaluation uses them); at rest it leaves the tank short of the target by as much, so the
+joints-only MPC's successes rely on its estimate's bias, and it stays behind the LQG."""
+QP_OPTIONS = {"error_on_fail": False}
+"""DAQP through CasADi's ``conic``: a failed solve returns its last iterate (clipped to W3_RANGE)."""
+FRAME_SKIP = 5
+"""Control periods per decision (the agents' 50 ms)."""
+
+
+class _Prediction:
+    """Condensed prediction at one schedule point: X = Phi x0 + Gamma U + c over N steps, for the 9-state model
+    (8 states, the w3 disturbance) in deviations from the point's x_eq, input w3 - q_eq."""
+
+    def __init__(self, point, n: int):
+        A = np.zeros((9, 9))
+        A[:8, :8], A[:8, 8], A[8, 8] = point.Ad, point.Bd[:, 0], 1.0
+        B = np.append(point.Bd[:, 0], 0.0)
+        c0 = np.append(point.d, 0.0)
+        self.A, self.B, self.point = A, B, point
+        self.Phi = np.zeros((n, 9, 9))
+        self.Gamma = np.zeros((n, 9, n))
+        self.c = np.zeros((n, 9))
+        Ak, ck = np.eye(9), np.zeros(9)
+        for k in range(n):
+            Ak = A @ Ak
+            ck = A @ ck + c0
+            self.Phi[k], self.c[k] = Ak, ck
+            for j in range(k + 1):
+                self.Gamma[k, :, j] = np.linalg.matrix_power(A, k - j) @ B
+
+
+class LinearMPC:
+    """The linear MPC (module docstring) as a PolicyPredictor of Pour-v0's w3 mode at ``frame_skip`` 5;
+    ``observation`` "measured" (joints) or "full" (the liquid too)."""
+
+    def __init__(
+        self,
+        observation: str = "measured",
+        horizon: int = HORIZON,
+        scales: dict = SCALES,
+        back_off: float | None = None,
+    ):
+        self.observation, self.horizon, self.scales = observation, int(horizon), scales
+        self.back_off = (BACK_OFF if observation == "measured" else 0.0) if back_off is None else float(back_off)
+
+    def begin(self, venv) -> None:
+        cfg = venv.config
+        self.period = cfg.step_time
+        self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
+        std = sensor_std(cfg, len(self.measured))
+        n = self.horizon
+        self.scenarios = venv.scenarios
+        self.plans = []
+        for s in self.scenarios:
+            h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
+            sched = LevelSchedule(s.nominal, sim.controller_row(s.nominal, s.q_dt), self.period, h_target - 0.005)
+            preds = [_Prediction(p, n) for p in sched.points]
+            gains = [kalman_gain(pr.A, self.period, self.measured, std) for pr in preds]
+            self.plans.append((sched, preds, gains, -s.q_dt - self.back_off))
+        self._qd = np.array([plan[0].points[0].x_eq[:2] for plan in self.plans])
+        nv, nc = n + 2, 3 * n
+        self._qp = ca.conic("mpc", "daqp", {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)}, QP_OPTIONS)
+        D = np.eye(n) - np.eye(n, k=-1)  # w3_k - w3_k-1
+        self._D = D
+        self.solve_times = []
+
+    def _solve(self, pred: _Prediction, x: np.ndarray, w3_prev: float, q_dt: float, eta_max: float) -> float:
+        n, s = self.horizon, self.scales
+        p = pred.point
+        dx0 = np.append(x[:8] - p.x_eq, x[8])
+        free = np.einsum("kij,j->ki", pred.Phi, dx0) + pred.c  # deviations with U = q_eq (zero input deviation)
+        G = pred.Gamma
+        qt_free, ql_free = free[:, 2] + p.x_eq[2], free[:, 3]
+        # cost in U (absolute w3): deviation input u - q_eq
+        Gt, Gl = G[:, 2, :], G[:, 3, :]
+        H = Gt.T @ Gt / s["q_t"] ** 2 + Gl.T @ Gl / s["q_l"] ** 2 + self._D.T @ self._D / s["dw3"] ** 2
+        e_prev = np.zeros(n)
+        e_prev[0] = w3_prev
+        off = -p.q_eq  # U_dev = U + off
+        g = (
+            Gt.T @ (qt_free + Gt @ np.full(n, off) - q_dt) / s["q_t"] ** 2
+            + Gl.T @ (ql_free + Gl @ np.full(n, off)) / s["q_l"] ** 2
+            - self._D.T @ e_prev / s["dw3"] ** 2
+        )
+        Hf = np.zeros((n + 2, n + 2))
+        Hf[:n, :n] = H
+        Hf[n, n] = Hf[n + 1, n + 1] = SLACK_WEIGHT  # and a quadratic price: DAQP wants a strictly convex QP
+        gf = np.concatenate([g, [SLACK_WEIGHT, SLACK_WEIGHT]])
+        # constraints: eta_k - e1 <= eta_max; q_l,k - e2 <= Q_L_MAX; -q_l,k - e2 <= Q_L_MAX
+        eta_free = ql_free - qt_free + (Gl - Gt) @ np.full(n, off)
+        ql_fixed = ql_free + Gl @ np.full(n, off)
+        A = np.zeros((3 * n, n + 2))
+        A[:n, :n], A[:n, n] = Gl - Gt, -1.0
+        A[n : 2 * n, :n], A[n : 2 * n, n + 1] = Gl, -1.0
+        A[2 * n :, :n], A[2 * n :, n + 1] = -Gl, -1.0
+        uba = np.concatenate([eta_max - eta_free, Q_L_MAX - ql_fixed, Q_L_MAX + ql_fixed])
+        lbx = np.concatenate([np.full(n, W3_RANGE[0]), [0.0, 0.0]])
+        ubx = np.concatenate([np.full(n, W3_RANGE[1]), [1.0, 1.0]])  # a slack beyond 1 rad is no solution
+        sol = self._qp(h=Hf, g=gf, a=A, lba=np.full(3 * n, -1e3), uba=uba, lbx=lbx, ubx=ubx)
+        return float(np.clip(float(sol["x"][0]), *W3_RANGE))
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.asarray(observation, dtype=np.float64)
+        d = decode_observation(obs, self.observation)
+        n = len(obs)
+        y = np.column_stack(
+            [d["q1_error"] + self._qd[:, 0], d["q2_error"] + self._qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
+            + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
+        )
+        if episode_start is not None and np.all(episode_start):
+            self._x = np.zeros((n, 9))
+            self._x[:, list(JOINTS)] = y[:, :6]
+            if self.observation == "full":
+                self._x[:, list(LIQUID)] = y[:, 6:]
+            self._w3 = d["q_t"].copy()
+            self._h = np.array([s.nominal.h_s0 for s in self.scenarios])
+            self._q_dt = d["e_t"] + d["q_t"]
+        w3 = np.empty(n)
+        for i, (sched, preds, gains, eta_max) in enumerate(self.plans):
+            x = self._x[i]
+            x += gains[sched.index(self._h[i])] @ (y[i] - x[list(self.measured)])
+            self._h[i] = sched.update_level(self._h[i], x[3] - x[2])
+            k = sched.index(self._h[i])
+            t0 = time.perf_counter()
+            w3[i] = self._solve(preds[k], x, self._w3[i], self._q_dt[i], eta_max)
+            self.solve_times.append(time.perf_counter() - t0)
+            pr = preds[k]
+            p = pr.point
+            dx = np.append(x[:8] - p.x_eq, x[8])
+            dx = pr.A @ dx + pr.B * (w3[i] - p.q_eq) + np.append(p.d, 0.0)
+            self._x[i] = np.append(dx[:8] + p.x_eq, dx[8])
+        self._w3 = w3
+        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
