@@ -22,7 +22,7 @@ import control
 import numpy as np
 
 from baselines.schedule import JOINTS, LevelSchedule
-from baselines.shaping import ShapedReference
+from baselines.shaping import RAMP_TIME, ShapedReference
 from pour_env import sim
 from pour_env.control import W3_RANGE
 from pour_env.env import PourEnv
@@ -30,12 +30,17 @@ from pour_env.observations import decode_observation
 
 WEIGHTS = {"q_arm": 1.0, "q_t": 0.01, "q_l": 0.005, "dq_arm": 0.1, "dq_t": 0.2, "dq_l": 0.05, "z": 0.005, "w3": 0.1}
 """Bryson's scales of the LQR: rad for angles, rad/s for rates, rad s for the integral z, rad for w3."""
-PROCESS_STD = 0.1
-"""Standard deviation [rad/s^2] of the model error on each acceleration (the Kalman filter's process noise).
+PROCESS_STD = {"joints": 0.1, "liquid": 0.7}
+"""Standard deviations [rad/s^2] of the model error on the joints' accelerations (the tank mass differs from the
+nominal model's) and on the liquid's (its viscosity, and the pendulum itself a model): the Kalman filter's process
+noise. A further state (the MPC's disturbance on w3) gets the joints' value.
 
-WEIGHTS' q_l, dq_l and PROCESS_STD were picked on a grid (process 0.03, 0.1, 0.3 rad/s^2; q_l 0.002, 0.005 rad) by
-success on the default randomisation's seeds 20000-20031 (no evaluation uses them): a filter that trusts the
-model more (0.03) reads the tank-mass mismatch as slosh; one that trusts it less (above 1) loses the slosh."""
+WEIGHTS' q_l, dq_l and the joints' value were picked on a grid (0.03, 0.1, 0.3 rad/s^2 on every acceleration; q_l
+0.002, 0.005 rad) by success on the default randomisation's seeds 20000-20031 (no evaluation uses them): a filter
+that trusts the model more (0.03) reads the tank-mass mismatch as slosh, one that trusts it less (above 1) loses the
+slosh. The liquid's value is the smallest of 0.3, 0.5, 0.7 rad/s^2 with which the estimate of a slosh converges to
+within 10 % in a second on the linear plant (24 %, 13 %, 7 %; tests/test_classical.py); its success on the design
+seeds: 0.91, 0.97, 0.88."""
 SENSOR_FLOOR = {"joint_angle": 1e-4, "joint_rate": 1e-3, "liquid_angle": 1e-4, "liquid_rate": 1e-3}
 """Sensor standard deviations the filter assumes where the env sets none (rad, rad/s)."""
 OBSERVATIONS = ("measured", "full")
@@ -63,11 +68,13 @@ def design(point, period: float, measured: tuple, sensor_std: np.ndarray, weight
 
 def kalman_gain(Ad: np.ndarray, period: float, measured: tuple, sensor_std: np.ndarray) -> np.ndarray:
     """The steady-state Kalman filter's measurement-update gain M (n x len(measured)) for x+ = Ad x + ..., the
-    first 8 states q, dq (a further state, e.g. a disturbance, gets process noise PROCESS_STD * period too)."""
+    first 8 states q, dq and any further state (PROCESS_STD)."""
     n = len(Ad)
     C = np.eye(n)[list(measured)]
     G = np.eye(n)[:, 4:] * period  # the model error enters the accelerations (and any further state)
-    QN = PROCESS_STD**2 * np.eye(n - 4)
+    std = np.full(n - 4, PROCESS_STD["joints"])
+    std[3] = PROCESS_STD["liquid"]  # ddq_l
+    QN = np.diag(std**2)
     RN = np.diag(np.square(sensor_std))
     _, P, _ = control.dlqe(Ad, G, C, QN, RN)
     return P @ C.T @ np.linalg.inv(C @ P @ C.T + RN)
@@ -85,10 +92,12 @@ class LQGPolicy:
     """The scheduled LQG as a PolicyPredictor of Pour-v0's w3 mode (``observation`` "measured" or "full": the
     joints, or the joints and the liquid); ``begin(venv)`` designs it for each env's nominal model and target."""
 
-    def __init__(self, observation: str = "measured", weights: dict = WEIGHTS, shaper: str = "zvd"):
+    def __init__(
+        self, observation: str = "measured", weights: dict = WEIGHTS, shaper: str = "zvd", ramp_time: float = RAMP_TIME
+    ):
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATIONS)}")
-        self.observation, self.weights, self.shaper = observation, weights, shaper
+        self.observation, self.weights, self.shaper, self.ramp_time = observation, weights, shaper, ramp_time
 
     def begin(self, venv) -> None:
         cfg = venv.config
@@ -106,7 +115,7 @@ class LQGPolicy:
             gains.append((sched, [design(p, self.period, self.measured, std, self.weights) for p in sched.points]))
         self.schedules = gains
         self._qd = np.array([sched.points[0].x_eq[:2] for sched, _ in gains])
-        self.reference = ShapedReference(venv, self.shaper)
+        self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)

@@ -6,7 +6,7 @@ control period, the QP
     min  sum_k (q_t,k - q_dt)^2 / s_qt^2 + q_l,k^2 / s_ql^2 + (w3_k - w3_k-1)^2 / s_dw^2 + rho (e1 + e2 + e1^2 + e2^2)
     s.t. w3_k in W3_RANGE,
          eta_k = q_l,k - q_t,k <= eta* - b + e1   (no mass beyond the target: eta* its tilt at rest, b BACK_OFF)
-         |q_l,k| <= q_l_max + e2,   e1, e2 >= 0   (soft: an estimate off by a little keeps the QP feasible)
+         |q_l,k| <= q_l_max - margin + e2,   e1, e2 >= 0   (soft: an estimate off by a little keeps the QP feasible)
 
 on the schedule's model at the estimated level (``baselines.schedule``), condensed (the inputs are the only
 unknowns besides the slacks), with DAQP (a dual active-set QP solver) through CasADi's ``conic``. Its state is a Kalman estimate from the
@@ -14,7 +14,9 @@ joints (``baselines.lqg.kalman_gain``) augmented with a constant disturbance on 
 offset the nominal law leaves on the true plant (offset-free MPC). It decides every ``frame_skip`` control
 periods (50 ms by default: 1 s of horizon in 20 steps).
 
-Its solve time per decision is the ``compute_ms`` column of ``pour compare``.
+The constraints hold at the decisions on the linear model; between decisions the tilt runs on, so on the paper
+scenario the liquid-measured MPC pours 2.6 g past the target (within the task's 5 g). Its solve time per decision
+is the ``compute_ms`` column of ``pour compare``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ SCALES = {"q_t": 0.005, "q_l": 0.005, "dw3": 0.05}
 """The cost's scales s_qt, s_ql [rad] and s_dw [rad per step]."""
 Q_L_MAX = 0.02
 """The bound on |q_l| [rad] (the task's q_l_limit)."""
+Q_L_MARGIN = 0.005
+"""How far [rad] inside Q_L_MAX the QP keeps its predicted |q_l|: the linear model's error over a swing (on the paper
+scenario with the liquid measured, a margin of 0.002 rad leaves a largest |q_l| of 0.0191 rad, 0.005 one of 0.0166)."""
 SLACK_WEIGHT = 1e6
 """rho, the price of a unit of constraint violation [1/rad]."""
 BACK_OFF = 0.008
@@ -136,7 +141,8 @@ class LinearMPC:
         A[:n, :n], A[:n, n] = Gl - Gt, -1.0
         A[n : 2 * n, :n], A[n : 2 * n, n + 1] = Gl, -1.0
         A[2 * n :, :n], A[2 * n :, n + 1] = -Gl, -1.0
-        uba = np.concatenate([eta_max - eta_free, Q_L_MAX - ql_fixed, Q_L_MAX + ql_fixed])
+        bound = Q_L_MAX - Q_L_MARGIN
+        uba = np.concatenate([eta_max - eta_free, bound - ql_fixed, bound + ql_fixed])
         lbx = np.concatenate([np.full(n, W3_RANGE[0]), [0.0, 0.0]])
         ubx = np.concatenate([np.full(n, W3_RANGE[1]), [1.0, 1.0]])  # a slack beyond 1 rad is no solution
         sol = self._qp(h=Hf, g=gf, a=A, lba=np.full(3 * n, -1e3), uba=uba, lbx=lbx, ubx=ubx)

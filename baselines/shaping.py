@@ -39,6 +39,10 @@ from pour_env.observations import decode_observation
 
 SHAPERS = ("zv", "zvd")
 MODES = ("linearized", "eq2")
+RAMP_TIME = 1.0
+"""The unshaped move's duration [s] (0: a step). Picked from 0, 0.25, 0.5, 1 and 1.5 s by the ZVD shaped PID's
+success on the default randomisation's seeds 20000-20031 (no evaluation uses them): 0.72, 0.84, 0.94, 1.0, 1.0
+(``pour compare`` on those seeds, mean pouring time 2.5, 2.6, 2.7, 3.2, 3.7 s)."""
 SHAPED_GAINS = (1.0, 0.0, 4.0)
 """Default PID gains (f1 (P) [-], f2 (D) [s], f3 (I) [1/s]) on the shaped reference: the feed-forward w3 = r
 moves the tank under law (8) (poles -5, -6 1/s); the integrator removes the offset the nominal law leaves on a
@@ -69,31 +73,42 @@ def closed_loop_mode(A: np.ndarray, B: np.ndarray, gains) -> tuple[float, float]
 
 
 class TimeVaryingShaper:
-    """A ``kind`` shaper ("zv", "zvd") per env for steps from r0 to r1 [rad]; the mode (omega_n [rad/s],
-    damping ratio) is given at each call, so it may follow the level."""
+    """A ``kind`` shaper ("zv", "zvd") per env for a move from r0 to r1 [rad] that is a ramp of ``ramp_time`` [s]
+    (0: a step); the mode (omega_n [rad/s], damping ratio) is given at each call, so it may follow the level.
+    Shaping is a convolution, so the shaped ramp leaves no residual vibration either."""
 
-    def __init__(self, kind: str, r0: np.ndarray, r1: np.ndarray):
+    def __init__(self, kind: str, r0: np.ndarray, r1: np.ndarray, ramp_time: float = 0.0):
         impulses(kind, 0.0)  # validates kind
-        self.kind = kind
+        self.kind, self.ramp_time = kind, float(ramp_time)
         self.r0, self.r1 = np.array(r0, dtype=np.float64), np.array(r1, dtype=np.float64)
-        self.phase = np.zeros(len(self.r0))
-        self.fired = np.zeros(len(self.r0))
-        """The sum of the amplitudes fired so far (1 once the last has fired)."""
-        self.count = np.zeros(len(self.r0), dtype=np.int64)
+        n, n_imp = len(self.r0), len(impulses(kind, 0.0)[0])
+        self.phase = np.zeros(n)
+        self.t = 0.0
+        self.fire_time = np.full((n, n_imp), np.inf)
+        """When each impulse fired [s] (inf: not yet)."""
+        self.amplitude = np.zeros((n, n_imp))
+        self.count = np.zeros(n, dtype=np.int64)
 
     def step(self, dt: float, omega: np.ndarray, zeta: np.ndarray) -> np.ndarray:
-        """The shaped reference [rad] now, then the phase advanced by dt [s]. Impulse i fires once the phase has
-        reached i pi; its amplitude is the current damping's, and the last one takes what is left (so r ends at r1
-        exactly)."""
-        n_imp = len(impulses(self.kind, 0.0)[0])
+        """The shaped reference [rad] held over the next dt [s]; then the phase advanced by dt. Impulse i fires at
+        the sample nearest to the phase reaching i pi (its ramp starts at that instant exactly); its amplitude is the
+        current damping's, and the last one takes what is left (so r ends at r1 exactly)."""
+        n_imp = self.amplitude.shape[1]
+        omega_d = omega * np.sqrt(1.0 - zeta * zeta)
         for i in range(len(self.r0)):
             amps, times = impulses(self.kind, float(zeta[i]))
-            while self.count[i] < n_imp and self.phase[i] >= times[self.count[i]] * math.pi:
-                last = self.count[i] == n_imp - 1
-                self.fired[i] = 1.0 if last else self.fired[i] + amps[self.count[i]]
+            while self.count[i] < n_imp and self.phase[i] + 0.5 * dt * omega_d[i] >= times[self.count[i]] * math.pi:
+                j = self.count[i]
+                self.amplitude[i, j] = 1.0 - self.amplitude[i, :j].sum() if j == n_imp - 1 else amps[j]
+                self.fire_time[i, j] = self.t + (times[j] * math.pi - self.phase[i]) / omega_d[i]
                 self.count[i] += 1
-        r = self.r0 + (self.r1 - self.r0) * self.fired
-        self.phase += dt * omega * np.sqrt(1.0 - zeta * zeta)
+        if self.ramp_time > 0:
+            progress = np.clip((self.t - self.fire_time) / self.ramp_time, 0.0, 1.0)
+        else:
+            progress = np.isfinite(self.fire_time) * 1.0
+        r = self.r0 + (self.r1 - self.r0) * (self.amplitude * progress).sum(axis=1)
+        self.phase += dt * omega_d
+        self.t += dt
         return r
 
 
@@ -102,11 +117,13 @@ class ShapedReference:
     slosh mode at the estimated level, and m(t), m'(t), law (8)'s nominal tank response to w3 = r (the reference
     model). ``gains`` are those of the PID (9) closing the loop the mode is taken from ((0, 0, 0): w3 held)."""
 
-    def __init__(self, venv, shaper: str = "zvd", gains=(0.0, 0.0, 0.0), mode: str = "linearized"):
+    def __init__(
+        self, venv, shaper: str = "zvd", gains=(0.0, 0.0, 0.0), mode: str = "linearized", ramp_time: float = 0.0
+    ):
         impulses(shaper, 0.0)
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
-        self.shaper = shaper
+        self.shaper, self.ramp_time = shaper, ramp_time
         self.period = venv.config.step_time
         self.scenarios = venv.scenarios
         self.schedules, self.modes = [], []  # per env: the schedule, (levels ascending, omega_n, zeta)
@@ -126,7 +143,7 @@ class ShapedReference:
 
     def start(self, q_t: np.ndarray, dq_t: np.ndarray, q_dt: np.ndarray) -> None:
         """A new episode from the tank's angle q_t [rad] and rate dq_t [rad/s] towards q_dt [rad]."""
-        self._shaper = TimeVaryingShaper(self.shaper, q_t, q_dt)
+        self._shaper = TimeVaryingShaper(self.shaper, q_t, q_dt, self.ramp_time)
         self.h = np.array([s.nominal.h_s0 for s in self.scenarios])
         self.m, self.dm = np.array(q_t, dtype=np.float64), np.array(dq_t, dtype=np.float64)
 
@@ -152,16 +169,21 @@ class ShapedPID:
     measured observation (module docstring); ``begin(venv)`` reads each env's nominal model, target angle and
     control period."""
 
-    def __init__(self, shaper: str = "zvd", gains=SHAPED_GAINS, mode: str = "linearized"):
+    def __init__(
+        self, shaper: str = "zvd", gains=SHAPED_GAINS, mode: str = "linearized", ramp_time: float = RAMP_TIME
+    ):
         impulses(shaper, 0.0)
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
+        if not (math.isfinite(ramp_time) and ramp_time >= 0):
+            raise ValueError(f"ramp_time = {ramp_time!r}: must be a finite number >= 0 [s]")
         self.shaper, self.gains, self.mode = shaper, tuple(float(g) for g in gains), mode
+        self.ramp_time = float(ramp_time)
 
     def begin(self, venv) -> None:
         self.period = venv.config.step_time
         self.observation = venv.config.observation
-        self.reference = ShapedReference(venv, self.shaper, self.gains, self.mode)
+        self.reference = ShapedReference(venv, self.shaper, self.gains, self.mode, self.ramp_time)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
