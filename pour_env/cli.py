@@ -52,6 +52,7 @@ COMMANDS = [
     "benchmarks.compare",
     "benchmarks.bench",
     "benchmarks.soak",
+    "benchmarks.sweep",
 ]
 """Modules that each define ``add_command(subparsers)``: one per subcommand, in help order."""
 

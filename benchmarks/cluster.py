@@ -1,0 +1,66 @@
+"""Ray for the jobs (``pour sweep``, ``pour compare --address``): connecting, numba in the workers, and calls
+spread over the cluster.
+
+``address`` is Ray's: ``None`` a local Ray with the machine's CPUs, ``"local"`` the same, ``"auto"`` or
+``HOST:PORT`` a running cluster (``ray start --head`` prints it). A connection already open in this process
+(``ray.init`` by a caller, e.g. a test with 2 CPUs) is used as it is.
+"""
+
+# Imported by Ray's workers to find the functions they run: nothing here imports pour_env or numba at module
+# level (numba reads its cache folder and thread count when it loads).
+from __future__ import annotations
+
+import os
+import pathlib
+import tempfile
+
+
+def numba_cache_dir() -> str:
+    """The numba cache folder the workers of a node share: $NUMBA_CACHE_DIR, else <tmp>/pour-env-numba (each
+    worker would otherwise compile every kernel it uses, ~20-35 s, where the package's own folder is read-only or
+    not the same path in every worker)."""
+    return os.environ.get("NUMBA_CACHE_DIR") or str(pathlib.Path(tempfile.gettempdir()) / "pour-env-numba")
+
+
+def connect(address: str | None) -> bool:
+    """Connect to Ray at ``address`` (module docstring); True if this call started the connection (the caller
+    shuts it down). A UserError if no cluster answers there."""
+    import ray
+
+    from pour_env.cli import UserError
+
+    if ray.is_initialized():
+        return False
+    try:
+        ray.init(address=address, log_to_driver=False, include_dashboard=False, configure_logging=False)
+    except ConnectionError as e:
+        raise UserError(f"--address {address}: no Ray cluster there ({' '.join(str(e).split())})") from None
+    return True
+
+
+def set_numba_threads(cpus: int) -> int:
+    """numba's threads in this worker: its CPU share (numba ignores OMP_NUM_THREADS); returns the count."""
+    import numba
+
+    numba.set_num_threads(max(1, min(cpus, numba.config.NUMBA_NUM_THREADS)))
+    return numba.get_num_threads()
+
+
+def _call(fn, args: tuple, cpus: int):
+    set_numba_threads(cpus)
+    return fn(*args)
+
+
+def map_remote(fn, calls: list[tuple], address: str | None = None, cpus: int = 1) -> list:
+    """``[fn(*args) for args in calls]``, each call a Ray task with ``cpus`` CPUs (numba's threads set to them)
+    and the shared numba cache, in the order of ``calls``."""
+    import ray
+
+    started = connect(address)
+    try:
+        env = {"NUMBA_CACHE_DIR": numba_cache_dir(), "NUMBA_NUM_THREADS": str(cpus)}
+        task = ray.remote(_call).options(num_cpus=cpus, runtime_env={"env_vars": env})
+        return ray.get([task.remote(fn, args, cpus) for args in calls])
+    finally:
+        if started:
+            ray.shutdown()
