@@ -132,43 +132,56 @@ LABELS = {
 """Each metric as a table header or axis label, with its unit (pour_env/evaluation.py defines them)."""
 
 
-def run(controllers: list[Controller], suites: list[scenarios.Suite], seeds: int, progress: bool = True) -> dict:
+def family(controllers: list[Controller], suite: scenarios.Suite, seeds: int, done=lambda name: None) -> dict:
+    """Every controller on one scenario family (``seeds`` episodes; one if the family is deterministic):
+    ``{controller name: evaluation.EpisodeBatch}``, the paper's trajectories recorded; ``done(name)`` after each."""
+    deterministic = suite.env_kwargs.get("randomize") is None and not suite.env_kwargs.get("sensor_noise")
+    seeds_ = evaluation.eval_seeds(1 if deterministic else seeds)
+    out = {}
+    for c in controllers:
+        kwargs = {**suite.env_kwargs, **c.env_kwargs}
+        out[c.name] = evaluation.run_episodes(c.make_policy(), seeds_, kwargs, record=suite.name == "paper")
+        done(c.name)
+    return out
+
+
+def run(
+    controllers: list[Controller], suites: list[scenarios.Suite], seeds: int, progress: bool = True, address=None
+) -> dict:
     """Score every controller on every suite (``seeds`` episodes each); returns the results dict: per
     controller its ``overall`` summary (the episodes of every suite pooled) and one per suite
-    (evaluation.summarize: mean, std, 95 % bootstrap interval, count)."""
+    (evaluation.summarize: mean, std, 95 % bootstrap interval, count). With ``address`` (benchmarks.cluster),
+    the suites are spread over Ray, one task each: the same scenarios, so the same numbers."""
     from rich.progress import Progress
 
     results = {"controllers": {}, "scenarios": {s.name: s.description for s in suites}, "seeds": seeds}
+    if address is None:
+        with Progress(disable=not progress, transient=True) as bar:
+            job = bar.add_task("comparing", total=len(controllers) * len(suites))
+            done = lambda name, s: bar.update(job, advance=1, description=f"{name} on {s.name}")
+            batches = [family(controllers, s, seeds, lambda name: done(name, s)) for s in suites]
+    else:
+        from benchmarks import cluster
+
+        batches = cluster.map_remote(family, [(controllers, s, seeds) for s in suites], address)
     paper_traj = {}
-    with Progress(disable=not progress, transient=True) as bar:
-        job = bar.add_task("comparing", total=len(controllers) * len(suites))
-        for c in controllers:
-            per = {}
-            pooled = {k: [] for k in evaluation.METRICS}
-            for s in suites:
-                bar.update(job, description=f"{c.name} on {s.name}")
-                kwargs = {**s.env_kwargs, **c.env_kwargs}
-                deterministic = s.env_kwargs.get("randomize") is None and not s.env_kwargs.get("sensor_noise")
-                n = 1 if deterministic else seeds
-                batch = evaluation.run_episodes(
-                    c.make_policy(), evaluation.eval_seeds(n), kwargs, record=s.name == "paper"
-                )
-                if s.name == "paper":
-                    paper_traj[c.name] = {
-                        "t": batch.t,
-                        **{k: v[:, 0] for k, v in batch.traj.items() if k != "target_mass"},
-                    }
-                per[s.name] = {"episodes": n, **evaluation.summarize(batch.metrics)}
-                for k, v in batch.metrics.items():
-                    pooled[k].append(v)
-                bar.advance(job)
-            results["controllers"][c.name] = {
-                "description": c.description,
-                "env_kwargs": c.env_kwargs,
-                "privileged": c.privileged,
-                "overall": evaluation.summarize({k: np.concatenate(v) for k, v in pooled.items()}),
-                "by_scenario": per,
-            }
+    for c in controllers:
+        per = {}
+        pooled = {k: [] for k in evaluation.METRICS}
+        for s, by_controller in zip(suites, batches):
+            batch = by_controller[c.name]
+            if s.name == "paper":
+                paper_traj[c.name] = {"t": batch.t, **{k: v[:, 0] for k, v in batch.traj.items() if k != "target_mass"}}
+            per[s.name] = {"episodes": len(batch.metrics["success"]), **evaluation.summarize(batch.metrics)}
+            for k, v in batch.metrics.items():
+                pooled[k].append(v)
+        results["controllers"][c.name] = {
+            "description": c.description,
+            "env_kwargs": c.env_kwargs,
+            "privileged": c.privileged,
+            "overall": evaluation.summarize({k: np.concatenate(v) for k, v in pooled.items()}),
+            "by_scenario": per,
+        }
     results["_paper_trajectories"] = paper_traj
     return results
 
@@ -301,6 +314,7 @@ def add_command(sub) -> None:
     p.add_argument("--seeds", type=int, default=None, help="episodes per randomised scenario (default 32; quick 4)")
     p.add_argument("--out", default="out/compare", help="output folder (default out/compare)")
     p.add_argument("--json", help="path of the JSON results (default OUT/compare.json)")
+    p.add_argument("--address", help="spread the scenario families over Ray: a cluster (HOST:PORT, auto) or local")
     p.set_defaults(func=main)
 
 
@@ -321,7 +335,7 @@ def main(args) -> int:
         raise UserError(f"--seeds {seeds}: must be >= 1")
     controllers = resolve(names)
     t0 = time.perf_counter()
-    results = run(controllers, [scenarios.SUITE[s] for s in suite_names], seeds)
+    results = run(controllers, [scenarios.SUITE[s] for s in suite_names], seeds, address=args.address)
     results["wall_time_s"] = time.perf_counter() - t0
     out = pathlib.Path(args.out)
     figures(results, out)
