@@ -22,17 +22,20 @@ def numba_cache_dir() -> str:
     return os.environ.get("NUMBA_CACHE_DIR") or str(pathlib.Path(tempfile.gettempdir()) / "pour-env-numba")
 
 
-def connect(address: str | None) -> bool:
-    """Connect to Ray at ``address`` (module docstring); True if this call started the connection (the caller
-    shuts it down). A UserError if no cluster answers there."""
+def connect(address: str | None, cpus: int | None = None) -> bool:
+    """Connect to Ray at ``address`` (module docstring), a local Ray with ``cpus`` CPUs (default: the machine's)
+    if none; True if this call started the connection (the caller shuts it down). A UserError if no cluster
+    answers there."""
     import ray
 
     from pour_env.cli import UserError
 
     if ray.is_initialized():
         return False
+    if cpus is not None and address not in (None, "local"):
+        raise UserError(f"--cpus sets a local Ray's CPUs; the cluster at --address {address} has its own")
     try:
-        ray.init(address=address, log_to_driver=False, include_dashboard=False, configure_logging=False)
+        ray.init(address=address, num_cpus=cpus, log_to_driver=False, include_dashboard=False, configure_logging=False)
     except ConnectionError as e:
         raise UserError(f"--address {address}: no Ray cluster there ({' '.join(str(e).split())})") from None
     return True

@@ -279,14 +279,17 @@ def trial(config: dict, spec: dict) -> None:
 # The driver ---------------------------------------------------------------------------------------------------
 
 
-def run_sweep(spec: dict, out: pathlib.Path, resume: bool = False, address: str | None = None) -> dict:
-    """Run (or continue) the sweep ``spec`` in the folder ``out``; returns the summary (:func:`summary`)."""
+def run_sweep(
+    spec: dict, out: pathlib.Path, resume: bool = False, address: str | None = None, cpus: int | None = None
+) -> dict:
+    """Run (or continue) the sweep ``spec`` in the folder ``out`` on Ray at ``address`` (a local Ray of ``cpus``
+    CPUs by default: benchmarks.cluster.connect); returns the summary (:func:`summary`)."""
     import ray
     from ray import tune
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
     out = out.expanduser().resolve()
-    started = cluster.connect(address)
+    started = cluster.connect(address, cpus)
     try:
         trainable = tune.with_resources(tune.with_parameters(trial, spec=spec), {"cpu": spec["cpus_per_trial"]})
         if resume:
@@ -385,7 +388,11 @@ def markdown(result: dict) -> str:
                 f"| {pathlib.Path(t['path']).name} | {t['seed']} | {t['cold_start_s']:.1f} | {t['wall_time_s']:.1f} "
                 f"| {t['cpu_use']:.2f} | {t['numba_threads']} |"
             )
-    lines.append(f"\nWall time of this pour sweep (finished trials are not rerun): {result['wall_time_s']:.1f} s.")
+    done = sum(t["wall_time_s"] for t in result["trials"] if "error" not in t)
+    lines.append(
+        f"\nWall time of this pour sweep (finished trials are not rerun): {result['wall_time_s']:.1f} s; the trials' "
+        f"own wall times sum to {done:.1f} s."
+    )
     return "\n".join(lines)
 
 
@@ -399,6 +406,8 @@ def add_command(sub) -> None:
     p = sub.add_parser("sweep", help="pour train over seeds and hyperparameters on Ray Tune (local or a cluster)")
     p.add_argument("--config", metavar="SWEEP.yml", help="the sweep (fields: benchmarks/sweep.py)")
     p.add_argument("--address", help="a running Ray cluster (e.g. HEAD:6379, or auto); default: a local Ray")
+    p.add_argument("--cpus", type=int, help="a local Ray's CPUs (default: the machine's; 1 runs the "
+                   "trials one after another)")  # fmt: skip
     p.add_argument("--out", default="out/sweep", help="the sweep's folder (default out/sweep)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out (its own SWEEP.yml)")
     p.set_defaults(func=main)
@@ -410,6 +419,8 @@ def main(args) -> int:
     from pour_env.files import write_json, write_text
 
     out = pathlib.Path(args.out)
+    if args.cpus is not None and args.cpus < 1:
+        raise _error(f"--cpus {args.cpus}: must be >= 1")
     if args.resume:
         if args.config:
             raise _error("--resume continues the sweep in --out with its own SWEEP.yml: drop --config")
@@ -423,7 +434,7 @@ def main(args) -> int:
             raise _error(f"--out {out} holds a sweep already: --resume it, or give another --out")
         spec = load_spec(pathlib.Path(args.config))
         write_text(out / SPEC, yaml.safe_dump(spec))
-    result = run_sweep(spec, out, resume=args.resume, address=args.address)
+    result = run_sweep(spec, out, resume=args.resume, address=args.address, cpus=args.cpus)
     write_json(out / "sweep.json", result)
     write_text(out / "sweep.md", markdown(result) + "\n")
     print(markdown(result))
