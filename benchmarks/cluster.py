@@ -1,8 +1,8 @@
 """Ray for the jobs (``pour sweep``, ``pour compare --address``): connecting, numba in the workers, and calls
 spread over the cluster.
 
-``address`` is Ray's: ``None`` a local Ray with the machine's CPUs, ``"local"`` the same, ``"auto"`` or
-``HOST:PORT`` a running cluster (``ray start --head`` prints it). A connection already open in this process
+``address`` is Ray's: ``"auto"`` or ``HOST:PORT`` a running cluster (``ray start --head`` prints it), ``None``
+the one in $RAY_ADDRESS if set (as in a Ray job), else a new local Ray with the machine's CPUs. A connection already open in this process
 (``ray.init`` by a caller, e.g. a test with 2 CPUs) is used as it is.
 """
 
@@ -32,8 +32,9 @@ def connect(address: str | None, cpus: int | None = None) -> bool:
 
     if ray.is_initialized():
         return False
-    if cpus is not None and address not in (None, "local"):
-        raise UserError(f"--cpus sets a local Ray's CPUs; the cluster at --address {address} has its own")
+    address = address or os.environ.get("RAY_ADDRESS") or "local"
+    if cpus is not None and address != "local":
+        raise UserError(f"--cpus sets a local Ray's CPUs; the cluster at {address} has its own")
     try:
         ray.init(address=address, num_cpus=cpus, log_to_driver=False, include_dashboard=False, configure_logging=False)
     except ConnectionError as e:

@@ -317,6 +317,8 @@ def run_sweep(
         entry = {"config": r.config["hp"], "seed": r.config["seed"], "path": r.path}
         if r.error is not None:
             entry["error"] = " ".join(str(r.error).split())[-400:]
+        elif "episodes_metrics" not in (r.metrics or {}):
+            entry["error"] = "not finished (the sweep was stopped)"
         else:
             entry.update({k: v for k, v in r.metrics.items() if k in _REPORTED})
         trials.append(entry)
@@ -440,6 +442,6 @@ def main(args) -> int:
     print(markdown(result))
     errors = [t for t in result["trials"] if "error" in t]
     if errors:
-        print(f"{len(errors)} trial(s) failed; see their folders, then --resume to rerun them")
+        print(f"{len(errors)} trial(s) failed or did not finish; see their folders, then --resume to rerun them")
         return 1
     return 0

@@ -8,8 +8,10 @@ tree (PYTHONPATH) and share the test's numba cache.
 import json
 import os
 import pathlib
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import yaml
@@ -84,6 +86,32 @@ def test_sweep_of_two_seeds_then_resume_reruns_nothing(pour, tmp_path, ray_local
     for t in trials:  # one report per trial (Tune appends a rerun's), one run folder
         assert len((pathlib.Path(t["path"]) / "progress.csv").read_text().splitlines()) == 2
         assert len(list((pathlib.Path(t["path"]) / "runs").iterdir())) == 1
+
+
+@pytest.mark.slow
+def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(start_pour, pour, tmp_path):
+    """A sweep (its own local Ray, 1 CPU: trials one after another) stopped by Ctrl-C while its second trial
+    trains: the first trial's result is kept, the status says a trial did not finish, --resume runs only it."""
+    pytest.importorskip("ray")
+    pytest.importorskip("stable_baselines3")
+    space = {**TINY_SWEEP["space"], "n_timesteps": {"grid": [128, 3200]}}
+    sweep = {k: v for k, v in TINY_SWEEP.items() if k != "timesteps"}  # each trial's n_timesteps from the grid
+    cfg = _write(tmp_path / "sweep.yml", {**sweep, "seeds": [0], "space": space})
+    out = tmp_path / "sw"
+    proc = start_pour("sweep", "--config", cfg, "--cpus", 1, "--out", out, cwd=tmp_path)
+    deadline = time.monotonic() + 300
+    while not list(out.glob("trial_*_00000_*/progress.csv")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, err[-2000:]
+    first = json.loads((out / "sweep.json").read_text())["trials"]
+    assert "error" not in first[0] and first[1]["error"].startswith("not finished")
+    r = pour("sweep", "--out", out, "--resume")
+    assert r.returncode == 0, r.stderr
+    trials = json.loads((out / "sweep.json").read_text())["trials"]
+    assert trials[0] == first[0] and "error" not in trials[1]  # the finished trial as it was, the other done
+    assert len((pathlib.Path(trials[0]["path"]) / "progress.csv").read_text().splitlines()) == 2
 
 
 @pytest.mark.slow
