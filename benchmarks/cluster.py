@@ -26,10 +26,12 @@ def connect(address: str | None, cpus: int | None = None) -> bool:
     """Connect to Ray at ``address`` (module docstring), a local Ray with ``cpus`` CPUs (default: the machine's)
     if none; True if this call started the connection (the caller shuts it down). A UserError if no cluster
     answers there."""
-    import ray
-
     from pour_env.cli import UserError
 
+    try:
+        import ray
+    except ImportError:
+        raise UserError("Ray is not installed: pip install 'pour-env[scale]'") from None
     if ray.is_initialized():
         return False
     address = address or os.environ.get("RAY_ADDRESS") or "local"
@@ -58,9 +60,9 @@ def _call(fn, args: tuple, cpus: int):
 def map_remote(fn, calls: list[tuple], address: str | None = None, cpus: int = 1) -> list:
     """``[fn(*args) for args in calls]``, each call a Ray task with ``cpus`` CPUs (numba's threads set to them)
     and the shared numba cache, in the order of ``calls``."""
+    started = connect(address)
     import ray
 
-    started = connect(address)
     try:
         env = {"NUMBA_CACHE_DIR": numba_cache_dir(), "NUMBA_NUM_THREADS": str(cpus)}
         task = ray.remote(_call).options(num_cpus=cpus, runtime_env={"env_vars": env})

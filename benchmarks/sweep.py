@@ -284,17 +284,19 @@ def run_sweep(
 ) -> dict:
     """Run (or continue) the sweep ``spec`` in the folder ``out`` on Ray at ``address`` (a local Ray of ``cpus``
     CPUs by default: benchmarks.cluster.connect); returns the summary (:func:`summary`)."""
+    out = out.expanduser().resolve()
+    started = cluster.connect(address, cpus)
     import ray
     from ray import tune
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
-    out = out.expanduser().resolve()
-    started = cluster.connect(address, cpus)
     try:
         trainable = tune.with_resources(tune.with_parameters(trial, spec=spec), {"cpu": spec["cpus_per_trial"]})
         if resume:
             if not tune.Tuner.can_restore(str(out)):
-                raise _error(f"--resume {out}: Ray Tune's experiment state is missing (killed before it was saved)")
+                raise _error(
+                    f"--resume {out}: no Ray Tune experiment state (stopped before it was saved): start it anew"
+                )
             tuner = tune.Tuner.restore(str(out), trainable, resume_errored=True)
         else:
             tuner = tune.Tuner(
@@ -432,7 +434,7 @@ def main(args) -> int:
     else:
         if not args.config:
             raise _error("--config SWEEP.yml is required (or --resume a sweep in --out)")
-        if (out / SPEC).exists():
+        if any(out.glob("experiment_state-*.json")):
             raise _error(f"--out {out} holds a sweep already: --resume it, or give another --out")
         spec = load_spec(pathlib.Path(args.config))
         write_text(out / SPEC, yaml.safe_dump(spec))

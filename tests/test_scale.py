@@ -202,6 +202,7 @@ def test_sweep_options_are_one_line_errors(pour, tmp_path):
     cfg = _write(tmp_path / "ok.yml", TINY_SWEEP)
     (tmp_path / "sw").mkdir()
     (tmp_path / "sw" / "sweep.yml").write_text("{}")
+    (tmp_path / "sw" / "experiment_state-2026-01-01_00-00-00.json").write_text("{}")
     cases = [
         (["--out", tmp_path / "other"], "--config SWEEP.yml is required"),
         (["--config", cfg, "--out", tmp_path / "sw"], "holds a sweep already: --resume it"),
@@ -211,3 +212,11 @@ def test_sweep_options_are_one_line_errors(pour, tmp_path):
     for args, message in cases:
         r = pour("sweep", *args)
         assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+
+
+def test_without_ray_the_jobs_say_what_to_install(pour, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    cfg = _write(tmp_path / "ok.yml", TINY_SWEEP)
+    for args in (["sweep", "--config", cfg, "--out", tmp_path / "sw"], ["compare", "--quick", "--address", "auto"]):
+        r = pour(*args)
+        assert r.returncode == 2 and "Ray is not installed: pip install 'pour-env[scale]'" in r.stderr, r.stderr
