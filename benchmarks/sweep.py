@@ -133,7 +133,7 @@ def load_spec(path: pathlib.Path) -> dict:
 def _check_dimension(where: str, base: dict, mode: str, key, dist) -> None:
     """One entry of ``space``: a known hyperparameter whose values (a grid's, a choice's, a range's ends) are each
     allowed in the config (agents.train.check_hyperparams) and, for env_kwargs, by the env."""
-    from agents.train import HyperparameterError
+    from agents.train import HyperparameterError, check_hyperparams
 
     name = f"{where}: space.{key}"
     if (
@@ -149,17 +149,18 @@ def _check_dimension(where: str, base: dict, mode: str, key, dist) -> None:
         if kind in ("uniform", "loguniform", "randint"):
             ok = len(values) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
             ok = ok and values[0] < values[1] and (kind != "loguniform" or values[0] > 0)
-            ok = ok and (kind != "randint" or all(_is_int(v, -(2**31)) for v in values))
+            ok = ok and (kind != "randint" or all(isinstance(v, int) for v in values))
             if not ok:
-                raise _error(f"{name}: {kind} takes [low, high] with low < high" + (" > 0" * (kind == "loguniform")))
+                low = "0 < low < high" if kind == "loguniform" else "low < high"
+                raise _error(
+                    f"{name}: {kind} takes [low, high] with {low}" + (", integers" if kind == "randint" else "")
+                )
             values = [values[0], values[1] - 1] if kind == "randint" else values
     else:
         values = [dist]
     for v in values:
+        hp = _with(base, key, v)
         try:
-            hp = _with(base, key, v)
-            from agents.train import check_hyperparams
-
             check_hyperparams(hp, name)
         except HyperparameterError as e:
             raise _error(str(e)) from None
@@ -213,6 +214,15 @@ def param_space(spec: dict) -> dict:
         return {"grid": tune.grid_search, "choice": tune.choice}.get(kind, lambda v: getattr(tune, kind)(*v))(values)
 
     return {"seed": tune.grid_search(spec["seeds"]), "hp": {k: dimension(d) for k, d in spec["space"].items()}}
+
+
+def tune_config(spec: dict):
+    """``samples`` draws of the random dimensions, each crossed with the grid (the seeds' included): one draw for
+    every seed of a configuration (``constant_grid_search``; by default each grid point draws its own)."""
+    from ray import tune
+    from ray.tune.search.basic_variant import BasicVariantGenerator
+
+    return tune.TuneConfig(num_samples=spec["samples"], search_alg=BasicVariantGenerator(constant_grid_search=True))
 
 
 # The trial (in a Ray worker) ----------------------------------------------------------------------------------
@@ -288,7 +298,6 @@ def run_sweep(
     started = cluster.connect(address, cpus)
     import ray
     from ray import tune
-    from ray.tune.search.basic_variant import BasicVariantGenerator
 
     try:
         trainable = tune.with_resources(tune.with_parameters(trial, spec=spec), {"cpu": spec["cpus_per_trial"]})
@@ -302,10 +311,7 @@ def run_sweep(
             tuner = tune.Tuner(
                 trainable,
                 param_space=param_space(spec),
-                tune_config=tune.TuneConfig(
-                    num_samples=spec["samples"],
-                    search_alg=BasicVariantGenerator(constant_grid_search=True),  # one draw for all the seeds
-                ),
+                tune_config=tune_config(spec),
                 run_config=tune.RunConfig(name=out.name, storage_path=str(out.parent), verbose=0),
             )
         t0 = time.perf_counter()

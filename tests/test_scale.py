@@ -115,6 +115,30 @@ def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(star
 
 
 @pytest.mark.slow
+def test_a_random_draw_is_the_same_for_every_seed(ray_local, tmp_path):
+    """samples x grid: 2 draws of the learning rate x 2 sloshing weights, each configuration with both seeds."""
+    from ray import tune
+
+    from benchmarks.sweep import param_space, tune_config
+
+    space = {"learning_rate": {"loguniform": [1e-4, 1e-3]}, "env_kwargs.w_slosh": {"grid": [10.0, 20.0]}}
+    spec = {"seeds": [0, 1], "space": space, "samples": 2}
+    tuner = tune.Tuner(
+        lambda config: tune.report({"lr": config["hp"]["learning_rate"]}),
+        param_space=param_space(spec),
+        tune_config=tune_config(spec),
+        run_config=tune.RunConfig(storage_path=str(tmp_path), verbose=0),
+    )
+    configs = [r.config for r in tuner.fit()]
+    assert len(configs) == 8
+    by_config = {}
+    for c in configs:
+        by_config.setdefault(json.dumps(c["hp"], sort_keys=True), []).append(c["seed"])
+    assert len(by_config) == 4 and all(sorted(seeds) == [0, 1] for seeds in by_config.values())
+    assert len({c["hp"]["learning_rate"] for c in configs}) == 2
+
+
+@pytest.mark.slow
 def test_distributed_compare_gives_the_local_numbers(ray_local):
     from benchmarks import compare
     from pour_env import scenarios
