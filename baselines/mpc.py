@@ -180,3 +180,97 @@ class LinearMPC:
             self._x[i] = np.append(dx[:8] + p.x_eq, dx[8])
         self._w3 = w3
         return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
+
+
+NMPC_STEP = 0.05
+"""The nonlinear MPC's decision period and shooting interval [s] (frame_skip 5)."""
+NMPC_HORIZON = 20
+NMPC_SCALES = {"h_s": 5e-4, "q_l": 0.005, "dw3": 0.05}
+"""Its cost's scales: the level [m] (0.5 mm is 10 g of the paper's liquid), q_l [rad], w3's change per step [rad]."""
+
+
+class NonlinearMPC:
+    """Nonlinear MPC on the symbolic model (:mod:`pour_env.symbolic`), opt-in (``pour compare --controllers nmpc``).
+
+    Every 50 ms it solves, by multiple shooting over NMPC_HORIZON intervals of RK4 (two substeps each) on the
+    nominal model with the smooth outflow (so that the poured mass has gradients), with IPOPT warm-started from the
+    previous solution:
+
+        min  sum_k ((h_s,k - h*) / s_h)^2 + (q_l,k / s_ql)^2 + ((w3_k - w3_k-1) / s_dw)^2 + rho e
+        s.t. w3_k in W3_RANGE,  h_s,k >= h* - e,  |q_l,k| <= Q_L_MAX - Q_L_MARGIN + e,  e >= 0,
+
+    h* the level at which the target has been poured. It needs the whole state, so it observes the liquid
+    (``observation="full"``: q_l, dq_l and the level; privileged).
+    """
+
+    def __init__(self, horizon: int = NMPC_HORIZON, scales: dict = NMPC_SCALES):
+        self.horizon, self.scales = int(horizon), scales
+
+    def begin(self, venv) -> None:
+        from pour_env import symbolic
+
+        cfg = venv.config
+        if cfg.observation != "full" or abs(cfg.step_time - NMPC_STEP) > 1e-12:
+            raise ValueError(f"NonlinearMPC runs on observation='full' every {NMPC_STEP} s (frame_skip 5)")
+        self.scenarios = venv.scenarios
+        f = symbolic.rk4(symbolic.dynamics("smooth"), NMPC_STEP, 2).expand()
+        n, s = self.horizon, self.scales
+        opti = ca.Opti()
+        X, U, e = opti.variable(symbolic.N_X, n + 1), opti.variable(1, n), opti.variable()
+        x0, w3_prev, h_min = opti.parameter(symbolic.N_X), opti.parameter(), opti.parameter()
+        P, K = opti.parameter(symbolic.N_P), opti.parameter(sim.N_CTRL)
+        opti.subject_to(X[:, 0] == x0)
+        cost = 0
+        for k in range(n):
+            opti.subject_to(X[:, k + 1] == f(X[:, k], U[k], P, P, K))
+            du = U[k] - (w3_prev if k == 0 else U[k - 1])
+            cost += ((X[8, k + 1] - h_min) / s["h_s"]) ** 2 + (X[3, k + 1] / s["q_l"]) ** 2 + (du / s["dw3"]) ** 2
+        bound = Q_L_MAX - Q_L_MARGIN
+        opti.subject_to(opti.bounded(W3_RANGE[0], U, W3_RANGE[1]))
+        opti.subject_to(X[8, 1:] >= h_min - e)
+        opti.subject_to(opti.bounded(-bound - e, X[3, 1:], bound + e))
+        opti.subject_to(e >= 0)
+        opti.minimize(cost + SLACK_WEIGHT * e)
+        opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": 200, "sb": "yes"})
+        self._opti, self._vars, self._params = opti, (X, U, e), (x0, w3_prev, h_min, P, K)
+        self._guess = [None] * len(self.scenarios)
+        self.solve_times = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.asarray(observation, dtype=np.float64)
+        d = decode_observation(obs, "full")
+        if episode_start is not None and np.all(episode_start):
+            self._w3 = d["q_t"].copy()
+            self._guess = [None] * len(obs)
+        X, U, e = self._vars
+        x0, w3_prev, h_min, P, K = self._params
+        w3 = np.empty(len(obs))
+        for i, s in enumerate(self.scenarios):
+            Kr = sim.controller_row(s.nominal, s.q_dt)
+            x = np.array(
+                [d["q1_error"][i] + Kr[sim.K_QD1], d["q2_error"][i] + Kr[sim.K_QD2], d["q_t"][i], d["q_l"][i]]
+                + [d["dq1"][i], d["dq2"][i], d["dq_t"][i], d["dq_l"][i], d["level_fraction"][i] * s.nominal.h_s0]
+            )
+            opti = self._opti
+            opti.set_value(x0, x)
+            opti.set_value(w3_prev, self._w3[i])
+            opti.set_value(h_min, s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0))
+            opti.set_value(P, s.nominal.as_array())
+            opti.set_value(K, Kr)
+            if self._guess[i] is None:
+                opti.set_initial(X, np.repeat(x[:, None], self.horizon + 1, axis=1))
+                opti.set_initial(U, np.full(self.horizon, s.q_dt))
+            else:
+                opti.set_initial(X, self._guess[i][0])
+                opti.set_initial(U, self._guess[i][1])
+            t0 = time.perf_counter()
+            try:
+                sol = opti.solve()
+                Xs, Us = sol.value(X), np.atleast_1d(sol.value(U))
+            except RuntimeError:  # IPOPT did not converge: its last iterate
+                Xs, Us = opti.debug.value(X), np.atleast_1d(opti.debug.value(U))
+            self.solve_times.append(time.perf_counter() - t0)
+            w3[i] = float(np.clip(Us[0], *W3_RANGE))
+            self._guess[i] = (np.column_stack([Xs[:, 1:], Xs[:, -1:]]), np.append(Us[1:], Us[-1]))
+        self._w3 = w3
+        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
