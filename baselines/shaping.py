@@ -169,9 +169,7 @@ class ShapedPID:
     measured observation (module docstring); ``begin(venv)`` reads each env's nominal model, target angle and
     control period."""
 
-    def __init__(
-        self, shaper: str = "zvd", gains=SHAPED_GAINS, mode: str = "linearized", ramp_time: float = RAMP_TIME
-    ):
+    def __init__(self, shaper: str = "zvd", gains=SHAPED_GAINS, mode: str = "linearized", ramp_time: float = RAMP_TIME):
         impulses(shaper, 0.0)
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
