@@ -184,7 +184,8 @@ class LinearMPC:
 
 NMPC_STEP = 0.05
 """The nonlinear MPC's decision period and shooting interval [s] (frame_skip 5)."""
-NMPC_HORIZON = 20
+NMPC_HORIZON = 12
+"""Shooting intervals (0.6 s, 1.5 slosh periods)."""
 NMPC_SCALES = {"h_s": 5e-4, "q_l": 0.005, "dw3": 0.05}
 """Its cost's scales: the level [m] (0.5 mm is 10 g of the paper's liquid), q_l [rad], w3's change per step [rad]."""
 

@@ -29,10 +29,11 @@ N_X = 9
 STATE_NAMES = ("q1", "q2", "q_t", "q_l", "dq1", "dq2", "dq_t", "dq_l", "h_s")
 N_P = sim.N_PARAMS
 OUTFLOW = ("hold", "pouring", "exact", "smooth")
-RATE_SHARPNESS = 200.0
-"""Default sharpness of the smooth outflow in deta/dt [s/rad]: the weight is 0.88 at 0.01 rad/s."""
-LEVEL_SHARPNESS = 2000.0
-"""Default sharpness of the smooth outflow in the level's margin to the rim [1/m]: 0.88 at 1 mm."""
+RATE_SHARPNESS = 1000.0
+"""Default sharpness of the smooth outflow in deta/dt [s/rad]: the weight is 0.88 at 2 mrad/s."""
+LEVEL_SHARPNESS = 2.0e4
+"""Default sharpness of the smooth outflow in the level's margin to the rim [1/m]: 0.88 at 0.1 mm (10 times softer,
+the nonlinear MPC's model pours below the rim and stops its tilt short of the target)."""
 
 CASADI = backends.namespace(ca, ca.if_else)
 _rhs = backends.retrace(sim.closed_loop_rhs, CASADI)
@@ -60,7 +61,8 @@ def closed_loop_rhs(
     margin = x[8] - rim(x, P)
     if outflow == "exact":
         return ca.if_else(ca.logic_and(deta > 0, margin >= 0), pour, hold)
-    weight = 1 / (1 + ca.exp(-rate_sharpness * deta)) / (1 + ca.exp(-level_sharpness * margin))
+    # the logistic function as 0.5 (1 + tanh(x / 2)): the same values, no overflow of exp far from the switch
+    weight = 0.25 * (1 + ca.tanh(0.5 * rate_sharpness * deta)) * (1 + ca.tanh(0.5 * level_sharpness * margin))
     return hold + weight * (pour - hold)
 
 

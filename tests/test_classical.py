@@ -173,3 +173,14 @@ def test_best_classical_controller_on_the_joints_succeeds_more_than_the_paper_pi
 def test_best_classical_controller_on_the_joints_sloshes_no_more_than_the_paper_pid(default_scenarios):
     m, best = default_scenarios
     assert m[best]["q_l_abs_max"].mean() <= m["paper_pid"]["q_l_abs_max"].mean()
+
+
+@pytest.mark.slow
+def test_nonlinear_mpc_respects_its_constraints_over_the_first_seconds_of_the_paper_scenario():
+    pol = mpc.NonlinearMPC()
+    b = evaluation.run_episodes(pol, [0], {"observation": "full", "frame_skip": 5, "episode_time": 2.0}, record=True)
+    w3, q_l, poured = b.traj["w3"][:, 0], b.traj["q_l"][:, 0], b.traj["poured_mass"][:, 0]
+    assert np.all((W3_RANGE[0] <= w3) & (w3 <= W3_RANGE[1]))
+    assert np.nanmax(np.abs(q_l)) <= mpc.Q_L_MAX + 0.002  # soft, on a model whose outflow is smoothed
+    assert poured.max() <= b.traj["target_mass"][0] + PourConfig().mass_tolerance
+    assert poured[-1] > 0.5 * b.traj["target_mass"][0]  # and it pours
