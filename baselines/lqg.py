@@ -21,7 +21,7 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from baselines.schedule import JOINTS, LevelSchedule
+from baselines.schedule import JOINTS, LevelSchedule, starts_all
 from baselines.shaping import RAMP_TIME, ShapedReference
 from pour_env import sim
 from pour_env.control import W3_RANGE
@@ -106,7 +106,7 @@ class LQGPolicy:
         self.period = cfg.step_time
         self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
         std = sensor_std(cfg, len(self.measured))
-        self.scenarios = venv.scenarios
+        self.scenarios, self._started = venv.scenarios, False
         gains = []
         for s in self.scenarios:
             K = sim.controller_row(s.nominal, s.q_dt)
@@ -119,13 +119,14 @@ class LQGPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
+        start = starts_all(self, episode_start, len(obs))
         d = decode_observation(obs, self.observation)
         n = len(obs)
         y = np.column_stack(
             [d["q1_error"] + self._qd[:, 0], d["q2_error"] + self._qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
             + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
         )
-        if episode_start is not None and np.all(episode_start):
+        if start:
             self._x = np.zeros((n, 8))
             self._x[:, list(JOINTS)] = y[:, :6]
             if self.observation == "full":

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from baselines.lqg import LIQUID, kalman_gain, sensor_std
-from baselines.schedule import JOINTS, LevelSchedule
+from baselines.schedule import JOINTS, LevelSchedule, starts_all
 from pour_env import sim
 from pour_env.control import W3_RANGE
 from pour_env.env import PourEnv
@@ -97,7 +97,7 @@ class LinearMPC:
         self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
         std = sensor_std(cfg, len(self.measured))
         n = self.horizon
-        self.scenarios = venv.scenarios
+        self.scenarios, self._started = venv.scenarios, False
         self.plans = []
         for s in self.scenarios:
             h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
@@ -150,13 +150,14 @@ class LinearMPC:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
+        start = starts_all(self, episode_start, len(obs))
         d = decode_observation(obs, self.observation)
         n = len(obs)
         y = np.column_stack(
             [d["q1_error"] + self._qd[:, 0], d["q2_error"] + self._qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
             + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
         )
-        if episode_start is not None and np.all(episode_start):
+        if start:
             self._x = np.zeros((n, 9))
             self._x[:, list(JOINTS)] = y[:, :6]
             if self.observation == "full":
@@ -213,7 +214,7 @@ class NonlinearMPC:
         cfg = venv.config
         if cfg.observation != "full" or abs(cfg.step_time - NMPC_STEP) > 1e-12:
             raise ValueError(f"NonlinearMPC runs on observation='full' every {NMPC_STEP} s (frame_skip 5)")
-        self.scenarios = venv.scenarios
+        self.scenarios, self._started = venv.scenarios, False
         f = symbolic.rk4(symbolic.dynamics("smooth"), NMPC_STEP, 2).expand()
         n, s = self.horizon, self.scales
         opti = ca.Opti()
@@ -239,8 +240,9 @@ class NonlinearMPC:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
+        start = starts_all(self, episode_start, len(obs))
         d = decode_observation(obs, "full")
-        if episode_start is not None and np.all(episode_start):
+        if start:
             self._w3 = d["q_t"].copy()
             self._guess = [None] * len(obs)
         X, U, e = self._vars

@@ -72,3 +72,21 @@ class LevelSchedule:
     def update_level(self, h: float, eta: float) -> float:
         """The ratchet on the estimate: min(h, rim level at eta) [m] on the nominal model (eq. (5))."""
         return min(h, self.nominal.rim_level(eta))
+
+
+def starts_all(policy, episode_start, n: int) -> bool:
+    """Whether every env starts an episode at this ``predict`` call. The model-based policies are designed per
+    scenario by ``begin(venv)`` and run a batch of episodes side by side, started together (as
+    pour_env.evaluation.run_episodes does); anything else is an error that says so."""
+    name = type(policy).__name__
+    if getattr(policy, "scenarios", None) is None:
+        raise RuntimeError(f"{name}.begin(venv) must see the scenarios before predict()")
+    if n != len(policy.scenarios):
+        raise ValueError(f"{name}: {n} observations for the {len(policy.scenarios)} envs begin(venv) saw")
+    starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(-1)
+    if starts.any() and not starts.all():
+        raise ValueError(f"{name} restarts all its envs together, not {int(starts.sum())} of {n}")
+    if not starts.all() and not getattr(policy, "_started", False):
+        raise RuntimeError(f"{name}: the first predict() after begin(venv) must pass episode_start (all True)")
+    policy._started = True
+    return bool(starts.all())

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from baselines.schedule import LevelSchedule, slosh_mode
+from baselines.schedule import LevelSchedule, slosh_mode, starts_all
 from pour_env import sim
 from pour_env.control import K1, K2, W3_RANGE
 from pour_env.env import PourEnv
@@ -182,12 +182,14 @@ class ShapedPID:
         self.period = venv.config.step_time
         self.observation = venv.config.observation
         self.reference = ShapedReference(venv, self.shaper, self.gains, self.mode, self.ramp_time)
+        self.scenarios, self._started = venv.scenarios, False
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
+        start = starts_all(self, episode_start, len(obs))
         d = decode_observation(obs, self.observation)
         q_t, dq_t = d["q_t"], d["dq_t"]
-        if episode_start is not None and np.all(episode_start):
+        if start:
             self.reference.start(q_t, dq_t, d["e_t"] + q_t)
             self._z = np.zeros(len(obs))
         r, m, dm = self.reference.step(-q_t)

@@ -184,3 +184,21 @@ def test_nonlinear_mpc_respects_its_constraints_over_the_first_seconds_of_the_pa
     assert np.nanmax(np.abs(q_l)) <= mpc.Q_L_MAX + 0.002  # soft, on a model whose outflow is smoothed
     assert poured.max() <= b.traj["target_mass"][0] + PourConfig().mass_tolerance
     assert poured[-1] > 0.5 * b.traj["target_mass"][0]  # and it pours
+
+
+@pytest.mark.parametrize("make", [shaping.ShapedPID, lqg.LQGPolicy, mpc.LinearMPC])
+def test_model_based_policies_say_what_they_need(make):
+    obs = np.zeros((2, 10), dtype=np.float32)
+    with pytest.raises(RuntimeError, match=r"begin\(venv\) must see the scenarios"):
+        make().predict(obs, episode_start=np.ones(2, bool))
+    venv = PourVectorEnv(2, frame_skip=5 if make is mpc.LinearMPC else 1)
+    obs, _ = venv.reset(seed=[1, 2])
+    pol = make()
+    pol.begin(venv)
+    with pytest.raises(RuntimeError, match="must pass episode_start"):
+        pol.predict(obs)
+    pol.predict(obs, episode_start=np.ones(2, bool))
+    with pytest.raises(ValueError, match="restarts all its envs together"):
+        pol.predict(obs, episode_start=np.array([True, False]))
+    action, _ = pol.predict(obs, episode_start=np.zeros(2, bool))
+    assert action.shape == (2, 1) and np.all(np.abs(action) <= 1)
