@@ -12,8 +12,13 @@ exact Jacobians and sampled at the control period) python-control designs
 
 The slosh mode is observable from the joints alone (its reaction on the tank, about 1 % of q_l's rate in
 dq_t at the operating point), so the filter estimates q_l and dq_l without a liquid sensor. The gains are
-scheduled on the level estimated from the largest tilt eta = q_l - q_t reached (the ratchet). The
-controller regulates to rest at q_dt, the angle that pours the target: w3 = q_dt - K [x_hat - x*; z].
+scheduled on the level estimated from the largest tilt eta = q_l - q_t reached (the ratchet).
+
+It tracks the shaped reference of ``baselines.shaping`` (a 1 s ramp to q_dt, the angle that pours the target,
+through a time-varying ZVD shaper) with its feed-forward: w3 = r - K [x_hat - x_ref; z], x_ref the nominal
+tank response m(t), m'(t) to w3 = r with the arm at its command and the liquid at rest, z = int (q_t - m) dt.
+Regulating straight to rest at q_dt instead saturates w3 and tilts 60 mrad past the target (measured on
+the paper's scenario): over-pour is irreversible, so the move must be planned, not left to the regulator.
 """
 
 from __future__ import annotations
@@ -21,9 +26,8 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from baselines.schedule import JOINTS, LevelSchedule, starts_all
+from baselines.schedule import JOINTS, starts_all
 from baselines.shaping import RAMP_TIME, ShapedReference
-from pour_env import sim
 from pour_env.control import W3_RANGE
 from pour_env.env import PourEnv
 from pour_env.observations import decode_observation
@@ -107,15 +111,12 @@ class LQGPolicy:
         self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
         std = sensor_std(cfg, len(self.measured))
         self.scenarios, self._started = venv.scenarios, False
-        gains = []
-        for s in self.scenarios:
-            K = sim.controller_row(s.nominal, s.q_dt)
-            h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
-            sched = LevelSchedule(s.nominal, K, self.period, h_target - 0.005)
-            gains.append((sched, [design(p, self.period, self.measured, std, self.weights) for p in sched.points]))
-        self.schedules = gains
-        self._qd = np.array([sched.points[0].x_eq[:2] for sched, _ in gains])
         self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
+        self.schedules = [
+            (sched, [design(p, self.period, self.measured, std, self.weights) for p in sched.points])
+            for sched in self.reference.schedules
+        ]
+        self._qd = np.array([sched.points[0].x_eq[:2] for sched in self.reference.schedules])
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
