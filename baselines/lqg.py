@@ -32,12 +32,18 @@ from pour_env.control import W3_RANGE
 from pour_env.env import PourEnv
 from pour_env.observations import decode_observation
 
-WEIGHTS = {"q_arm": 1.0, "q_t": 0.01, "q_l": 0.005, "dq_arm": 0.1, "dq_t": 0.2, "dq_l": 0.05, "z": 0.005, "w3": 0.1}
-"""Bryson's scales of the LQR: rad for angles, rad/s for rates, rad s for the integral z, rad for w3."""
-PROCESS_STD = {"joints": 0.1, "liquid": 0.7}
+WEIGHTS = {"q_t": 0.01, "q_l": 0.1, "dq_t": 0.2, "dq_l": 1.0, "z": 0.005, "w3": 0.1}
+"""Bryson's scales of the LQR: rad for angles, rad/s for rates, rad s for the integral z, rad for w3. The liquid's
+(q_l 0.1 rad, dq_l 1 rad/s) are loose on purpose: the joints see the slosh only through its reaction, so the
+estimate of q_l carries the rate encoders' noise, and with q_l at 0.005 rad the LQR put 0.02 rad of jitter per
+step into w3 (robot sensors), and every jitter above the target's tilt pours (the ratchet). On the default
+randomisation's seeds 20000-20015 (success at the end: default / robot sensors / 0.005 noise): q_l 0.005 rad
+0.81 / 0 / 0, 0.02 rad 0.94 / 0 / 0, 0.05 rad 0.94 / 0.88 / 0.25, 0.1 rad 0.94 / 0.94 / 0.62, 1 rad
+0.81 / 0.75 / 0.50 (dq_l ten times q_l each)."""
+PROCESS_STD = {"joints": 0.1, "liquid": 0.7, "disturbance": 0.02}
 """Standard deviations [rad/s^2] of the model error on the joints' accelerations (the tank mass differs from the
 nominal model's) and on the liquid's (its viscosity, and the pendulum itself a model): the Kalman filter's process
-noise. A further state (the MPC's disturbance on w3) gets the joints' value.
+noise; and the rate [rad/s] at which the disturbance on w3 (the 9th state) may drift.
 
 WEIGHTS' q_l, dq_l and the joints' value were picked on a grid (0.03, 0.1, 0.3 rad/s^2 on every acceleration; q_l
 0.002, 0.005 rad) by success on the default randomisation's seeds 20000-20031 (no evaluation uses them): a filter
@@ -50,24 +56,33 @@ SENSOR_FLOOR = {"joint_angle": 1e-4, "joint_rate": 1e-3, "liquid_angle": 1e-4, "
 OBSERVATIONS = ("measured", "full")
 LIQUID = (3, 7)
 """q_l and dq_l among the 8 states."""
+TANK = (2, 3, 6, 7)
+"""q_t, q_l, dq_t, dq_l among the 8 states: what the LQR feeds back."""
 
 
 def lqr_weights(weights: dict = WEIGHTS) -> tuple[np.ndarray, np.ndarray]:
-    """Q (9x9, states and z) and R (1x1) from Bryson's scales."""
+    """Q (5x5: q_t, q_l, dq_t, dq_l, z) and R (1x1) from Bryson's scales."""
     w = weights
-    scales = [w["q_arm"], w["q_arm"], w["q_t"], w["q_l"], w["dq_arm"], w["dq_arm"], w["dq_t"], w["dq_l"], w["z"]]
+    scales = [w["q_t"], w["q_l"], w["dq_t"], w["dq_l"], w["z"]]
     return np.diag(1.0 / np.square(scales)), np.array([[1.0 / w["w3"] ** 2]])
 
 
 def design(point, period: float, measured: tuple, sensor_std: np.ndarray, weights: dict = WEIGHTS):
-    """(K (1x9) of the LQR with integral action, M (8 x len(measured)) the Kalman filter's measurement-update
-    gain) at one ``LinearPoint``."""
-    Ad, Bd = point.Ad, point.Bd
-    Aa = np.zeros((9, 9))
-    Aa[:8, :8], Aa[8, :8], Aa[8, 8] = Ad, period * np.eye(8)[2], 1.0
+    """(K (1x9 over the 8 states and z) of the LQR with integral action, M (9 x len(measured)) the measurement-update
+    gain of the Kalman filter of the 8 states and the disturbance on w3) at one ``LinearPoint``.
+
+    The LQR is designed on the tank and the liquid (q_t, q_l and their rates) with the arm held by law (8): it
+    leaves the arm's joints to their own loop (gain 0). On all 8 states it fed the arm's encoders back with a gain
+    of 44 on q1 (the arm's small motions move the tank's pivot), which put 0.2 rad into w3 from 5 mrad of encoder
+    noise."""
+    Ad, Bd = point.Ad[np.ix_(TANK, TANK)], point.Bd[list(TANK)]
+    Aa = np.zeros((5, 5))
+    Aa[:4, :4], Aa[4, 0], Aa[4, 4] = Ad, period, 1.0
     Ba = np.vstack([Bd, [[0.0]]])
-    K, _, _ = control.dlqr(Aa, Ba, *lqr_weights(weights))
-    return np.asarray(K), kalman_gain(Ad, period, measured, sensor_std)
+    K_tank, _, _ = control.dlqr(Aa, Ba, *lqr_weights(weights))
+    K = np.zeros((1, 9))
+    K[0, list(TANK)], K[0, 8] = K_tank[0, :4], K_tank[0, 4]
+    return K, kalman_gain(point.Ad9, period, measured, sensor_std)
 
 
 def kalman_gain(Ad: np.ndarray, period: float, measured: tuple, sensor_std: np.ndarray) -> np.ndarray:
@@ -76,8 +91,7 @@ def kalman_gain(Ad: np.ndarray, period: float, measured: tuple, sensor_std: np.n
     n = len(Ad)
     C = np.eye(n)[list(measured)]
     G = np.eye(n)[:, 4:] * period  # the model error enters the accelerations (and any further state)
-    std = np.full(n - 4, PROCESS_STD["joints"])
-    std[3] = PROCESS_STD["liquid"]  # ddq_l
+    std = np.array([PROCESS_STD["joints"]] * 3 + [PROCESS_STD["liquid"]] + [PROCESS_STD["disturbance"]] * (n - 8))
     QN = np.diag(std**2)
     RN = np.diag(np.square(sensor_std))
     _, P, _ = control.dlqe(Ad, G, C, QN, RN)
@@ -128,7 +142,7 @@ class LQGPolicy:
             + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
         )
         if start:
-            self._x = np.zeros((n, 8))
+            self._x = np.zeros((n, 9))
             self._x[:, list(JOINTS)] = y[:, :6]
             if self.observation == "full":
                 self._x[:, list(LIQUID)] = y[:, 6:]
@@ -144,7 +158,8 @@ class LQGPolicy:
             p = sched.points[k]
             x_ref = p.x_eq.copy()
             x_ref[2], x_ref[6] = m[i], dm[i]
-            w3[i] = np.clip(r[i] - designs[k][0][0] @ np.append(self._x[i] - x_ref, self._z[i]), *W3_RANGE)
-            self._x[i] = p.x_eq + p.Ad @ (self._x[i] - p.x_eq) + p.Bd[:, 0] * (w3[i] - p.q_eq) + p.d  # time update
+            feedback = designs[k][0][0] @ np.append(self._x[i, :8] - x_ref, self._z[i])
+            w3[i] = np.clip(r[i] - feedback - self._x[i, 8], *W3_RANGE)  # the disturbance estimate cancelled
+            self._x[i] = p.step(self._x[i], w3[i])  # time update
             self._z[i] += self.period * (y[i, 2] - m[i])
         return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None

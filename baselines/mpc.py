@@ -60,11 +60,8 @@ class _Prediction:
     (8 states, the w3 disturbance) in deviations from the point's x_eq, input w3 - q_eq."""
 
     def __init__(self, point, n: int):
-        A = np.zeros((9, 9))
-        A[:8, :8], A[:8, 8], A[8, 8] = point.Ad, point.Bd[:, 0], 1.0
-        B = np.append(point.Bd[:, 0], 0.0)
-        c0 = np.append(point.d, 0.0)
-        self.A, self.B, self.point = A, B, point
+        A, B, c0 = point.Ad9, point.Bd9, point.d9
+        self.point = point
         self.Phi = np.zeros((n, 9, 9))
         self.Gamma = np.zeros((n, 9, n))
         self.c = np.zeros((n, 9))
@@ -103,7 +100,7 @@ class LinearMPC:
             h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
             sched = LevelSchedule(s.nominal, sim.controller_row(s.nominal, s.q_dt), self.period, h_target - 0.005)
             preds = [_Prediction(p, n) for p in sched.points]
-            gains = [kalman_gain(pr.A, self.period, self.measured, std) for pr in preds]
+            gains = [kalman_gain(p.Ad9, self.period, self.measured, std) for p in sched.points]
             self.plans.append((sched, preds, gains, -s.q_dt - self.back_off))
         self._qd = np.array([plan[0].points[0].x_eq[:2] for plan in self.plans])
         nv, nc = n + 2, 3 * n
@@ -174,11 +171,7 @@ class LinearMPC:
             t0 = time.perf_counter()
             w3[i] = self._solve(preds[k], x, self._w3[i], self._q_dt[i], eta_max)
             self.solve_times.append(time.perf_counter() - t0)
-            pr = preds[k]
-            p = pr.point
-            dx = np.append(x[:8] - p.x_eq, x[8])
-            dx = pr.A @ dx + pr.B * (w3[i] - p.q_eq) + np.append(p.d, 0.0)
-            self._x[i] = np.append(dx[:8] + p.x_eq, dx[8])
+            self._x[i] = preds[k].point.step(x, w3[i])
         self._w3 = w3
         return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
 

@@ -36,7 +36,9 @@ def slosh_mode(A: np.ndarray) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class LinearPoint:
-    """The sampled model at one level h [m] around the tank angle q_eq [rad]."""
+    """The sampled model at one level h [m] around the tank angle q_eq [rad] (A, B continuous; Ad, Bd, d sampled),
+    and the same with a constant disturbance on w3 as a 9th state (Ad9, Bd9, d9), so that an estimator absorbs the
+    offset the nominal law leaves on the true plant (offset-free estimation) instead of reading it as slosh."""
 
     h: float
     q_eq: float
@@ -46,6 +48,14 @@ class LinearPoint:
     Ad: np.ndarray
     Bd: np.ndarray
     d: np.ndarray
+    Ad9: np.ndarray
+    Bd9: np.ndarray
+    d9: np.ndarray
+
+    def step(self, x9: np.ndarray, w3: float) -> np.ndarray:
+        """The 9-state (the 8 states and the w3 disturbance [rad]) one sample on with w3 [rad] held."""
+        x_eq9 = np.append(self.x_eq, 0.0)
+        return x_eq9 + self.Ad9 @ (x9 - x_eq9) + self.Bd9 * (w3 - self.q_eq) + self.d9
 
 
 class LevelSchedule:
@@ -63,7 +73,10 @@ class LevelSchedule:
         A, B, f0 = symbolic.linearize(q, h, self.nominal, self.nominal, K)
         x_eq = np.array([K[sim.K_QD1], K[sim.K_QD2], q, 0, 0, 0, 0, 0])
         sampled = control.c2d(control.ss(A, np.column_stack([B, f0]), np.eye(8), 0), self.period, "zoh")
-        return LinearPoint(h, q, x_eq, A, B, sampled.A, sampled.B[:, :1], sampled.B[:, 1])
+        Ad, Bd, d = sampled.A, sampled.B[:, :1], sampled.B[:, 1]
+        Ad9 = np.zeros((9, 9))
+        Ad9[:8, :8], Ad9[:8, 8], Ad9[8, 8] = Ad, Bd[:, 0], 1.0
+        return LinearPoint(h, q, x_eq, A, B, Ad, Bd, d, Ad9, np.append(Bd[:, 0], 0.0), np.append(d, 0.0))
 
     def index(self, h: float) -> int:
         """The grid point nearest to level h [m]."""

@@ -78,13 +78,14 @@ def _point(period=0.01):
 
 
 def test_kalman_estimate_of_the_slosh_from_the_joints_converges_on_the_linear_plant():
-    """The linear plant with 0.01 rad of slosh; the filter starts at q_l = 0 and sees only the joints."""
+    """The linear plant with 0.01 rad of slosh; the filter (the 8 states and the disturbance on w3) starts at
+    q_l = 0 and sees only the joints."""
     p, T = _point(), 0.01
     _, M = lqg.design(p, T, JOINTS, lqg.sensor_std(PourConfig(), 6))
     omega, _ = slosh_mode(p.A)
-    x = p.x_eq.copy()
+    x = np.append(p.x_eq, 0.0)
     x[3] = 0.01
-    xh = p.x_eq.copy()
+    xh = np.append(p.x_eq, 0.0)
 
     def amplitude(e):  # of the slosh error: angle and rate on one scale
         return math.hypot(e[3], e[7] / omega)
@@ -94,8 +95,7 @@ def test_kalman_estimate_of_the_slosh_from_the_joints_converges_on_the_linear_pl
     for k in range(150):
         xh = xh + M @ (x[list(JOINTS)] - xh[list(JOINTS)])
         errors.append(amplitude(x - xh))
-        x = p.x_eq + p.Ad @ (x - p.x_eq) + p.d
-        xh = p.x_eq + p.Ad @ (xh - p.x_eq) + p.d
+        x, xh = p.step(x, p.q_eq), p.step(xh, p.q_eq)
     assert max(errors[100:]) < 0.1 * initial  # below 10 % after 1 s
     assert errors[5] > 0.1 * initial  # and not instantly: the joints see the slosh only through its reaction
 
