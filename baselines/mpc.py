@@ -1,22 +1,28 @@
-"""Model-predictive control of the pour: a linear MPC on the scheduled model.
+"""Model-predictive control of the pour: a linear MPC on the scheduled model, and an opt-in nonlinear MPC.
 
-:class:`LinearMPC` (in the default comparison): every decision it solves, over N steps of the
-control period, the QP
+:class:`LinearMPC` (in the default comparison): every decision it solves, over N steps of the decision
+period, the QP
 
-    min  sum_k (q_t,k - q_dt)^2 / s_qt^2 + q_l,k^2 / s_ql^2 + (w3_k - w3_k-1)^2 / s_dw^2 + rho (e1 + e2 + e1^2 + e2^2)
+    min  sum_k (q_t,k - m_k)^2 / s_qt^2 + q_l,k^2 / s_ql^2 + (w3_k - w3_k-1)^2 / s_dw^2 + rho (e1 + e2 + e1^2 + e2^2)
     s.t. w3_k in W3_RANGE,
-         eta_k = q_l,k - q_t,k <= eta* - b + e1   (no mass beyond the target: eta* its tilt at rest, b BACK_OFF)
-         |q_l,k| <= q_l_max - margin + e2,   e1, e2 >= 0   (soft: an estimate off by a little keeps the QP feasible)
+         eta_k = q_l,k - q_t,k <= eta* - b + e1   (no mass beyond the target: eta* its tilt at rest, b a back-off)
+         |q_l,k| <= q_l_bound + e2,   e1, e2 >= 0   (soft: an estimate off by a little keeps the QP feasible)
 
 on the schedule's model at the estimated level (``baselines.schedule``), condensed (the inputs are the only
-unknowns besides the slacks), with DAQP (a dual active-set QP solver) through CasADi's ``conic``. Its state is a Kalman estimate from the
-joints (``baselines.lqg.kalman_gain``) augmented with a constant disturbance on w3, so that it removes the
-offset the nominal law leaves on the true plant (offset-free MPC). It decides every ``frame_skip`` control
-periods (50 ms by default: 1 s of horizon in 20 steps).
+unknowns besides the slacks), with DAQP (a dual active-set QP solver) through CasADi's ``conic``. m_k is the
+planned tank angle of ``baselines.shaping`` (a 1 s ramp to q_dt through a time-varying ZVD shaper, law (8)'s
+nominal response to it) over the horizon: regulating straight to q_dt, the QP tilted fast and, on a joints-only
+estimate, over-poured (0.28 success at the end on the design seeds against 0.88). Its state is the offset-free
+Kalman estimate of ``baselines.lqg`` (the 8 states and a disturbance on w3). It decides every ``frame_skip``
+control periods (50 ms: 1 s of horizon in 20 steps).
 
-The constraints hold at the decisions on the linear model; between decisions the tilt runs on, so on the paper
-scenario the liquid-measured MPC pours 2.6 g past the target (within the task's 5 g). Its solve time per decision
-is the ``compute_ms`` column of ``pour compare``.
+The |q_l| bound is on with the liquid measured (Q_L_MAX - Q_L_MARGIN) and off on the joints alone, where it acts
+on an estimate that carries the encoders' noise (design seeds: 0.81 success with a bound of 0.03 rad, 0.88
+without). The constraints hold at the decisions on the linear model; between decisions the tilt runs on, so on
+the paper's scenario the liquid-measured MPC pours 2.6 g past the target (within the task's 5 g). Its solve time
+per decision is the ``compute_ms`` column of ``pour compare``.
+
+:class:`NonlinearMPC` (opt-in, ``pour compare --controllers nmpc``): the same task on the symbolic model.
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ import casadi as ca
 import numpy as np
 
 from baselines.lqg import LIQUID, kalman_gain, sensor_std
-from baselines.schedule import JOINTS, LevelSchedule, starts_all
+from baselines.schedule import JOINTS, starts_all
+from baselines.shaping import RAMP_TIME, ShapedReference
 from pour_env import sim
 from pour_env.control import W3_RANGE
 from pour_env.env import PourEnv
@@ -35,8 +42,10 @@ from pour_env.observations import decode_observation
 
 HORIZON = 20
 """Steps of the prediction (of frame_skip control periods each)."""
-SCALES = {"q_t": 0.005, "q_l": 0.005, "dw3": 0.05}
-"""The cost's scales s_qt, s_ql [rad] and s_dw [rad per step]."""
+SCALES = {"q_t": 0.005, "q_l": 0.1, "dw3": 0.01}
+"""The cost's scales s_qt, s_ql [rad] and s_dw [rad per step]: q_l loose for the reason of ``baselines.lqg.WEIGHTS``
+(its estimate from the joints carries their noise). On the default randomisation's seeds 20000-20015 the joints-only
+MPC's success at the end was 0.75 with s_ql 0.005 rad and s_dw 0.05 rad, 0.88 with these."""
 Q_L_MAX = 0.02
 """The bound on |q_l| [rad] (the task's q_l_limit)."""
 Q_L_MARGIN = 0.005
@@ -44,11 +53,6 @@ Q_L_MARGIN = 0.005
 scenario with the liquid measured, a margin of 0.002 rad leaves a largest |q_l| of 0.0191 rad, 0.005 one of 0.0166)."""
 SLACK_WEIGHT = 1e6
 """rho, the price of a unit of constraint violation [1/rad]."""
-BACK_OFF = 0.008
-"""How far [rad] the joints-only MPC keeps eta below the target's tilt (constraint tightening for the error of its
-q_l estimate; 0 with the liquid measured). Picked from 0.004 and 0.008 by success on the default randomisation's
-seeds 20000-20015 (no evaluation uses them); at rest it leaves the tank short of the target by as much, so the
-joints-only MPC's successes rely on its estimate's bias, and it stays behind the LQG."""
 QP_OPTIONS = {"error_on_fail": False}
 """DAQP through CasADi's ``conic``: a failed solve returns its last iterate (clipped to W3_RANGE)."""
 FRAME_SKIP = 5
@@ -83,10 +87,17 @@ class LinearMPC:
         observation: str = "measured",
         horizon: int = HORIZON,
         scales: dict = SCALES,
-        back_off: float | None = None,
+        back_off: float = 0.0,
+        q_l_bound: float | None | str = "auto",
+        shaper: str = "zvd",
+        ramp_time: float = RAMP_TIME,
     ):
         self.observation, self.horizon, self.scales = observation, int(horizon), scales
-        self.back_off = (BACK_OFF if observation == "measured" else 0.0) if back_off is None else float(back_off)
+        self.back_off = float(back_off)
+        if q_l_bound == "auto":
+            q_l_bound = Q_L_MAX - Q_L_MARGIN if observation == "full" else None
+        self.q_l_bound = q_l_bound
+        self.shaper, self.ramp_time = shaper, ramp_time
 
     def begin(self, venv) -> None:
         cfg = venv.config
@@ -95,21 +106,20 @@ class LinearMPC:
         std = sensor_std(cfg, len(self.measured))
         n = self.horizon
         self.scenarios, self._started = venv.scenarios, False
+        self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
         self.plans = []
-        for s in self.scenarios:
-            h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
-            sched = LevelSchedule(s.nominal, sim.controller_row(s.nominal, s.q_dt), self.period, h_target - 0.005)
+        for s, sched in zip(self.scenarios, self.reference.schedules):
             preds = [_Prediction(p, n) for p in sched.points]
             gains = [kalman_gain(p.Ad9, self.period, self.measured, std) for p in sched.points]
             self.plans.append((sched, preds, gains, -s.q_dt - self.back_off))
         self._qd = np.array([plan[0].points[0].x_eq[:2] for plan in self.plans])
-        nv, nc = n + 2, 3 * n
+        nv, nc = n + 2, (3 if self.q_l_bound is not None else 1) * n
         self._qp = ca.conic("mpc", "daqp", {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)}, QP_OPTIONS)
         D = np.eye(n) - np.eye(n, k=-1)  # w3_k - w3_k-1
         self._D = D
         self.solve_times = []
 
-    def _solve(self, pred: _Prediction, x: np.ndarray, w3_prev: float, q_dt: float, eta_max: float) -> float:
+    def _solve(self, pred: _Prediction, x: np.ndarray, w3_prev: float, ref: np.ndarray, eta_max: float) -> float:
         n, s = self.horizon, self.scales
         p = pred.point
         dx0 = np.append(x[:8] - p.x_eq, x[8])
@@ -123,7 +133,7 @@ class LinearMPC:
         e_prev[0] = w3_prev
         off = -p.q_eq  # U_dev = U + off
         g = (
-            Gt.T @ (qt_free + Gt @ np.full(n, off) - q_dt) / s["q_t"] ** 2
+            Gt.T @ (qt_free + Gt @ np.full(n, off) - ref) / s["q_t"] ** 2
             + Gl.T @ (ql_free + Gl @ np.full(n, off)) / s["q_l"] ** 2
             - self._D.T @ e_prev / s["dw3"] ** 2
         )
@@ -138,11 +148,12 @@ class LinearMPC:
         A[:n, :n], A[:n, n] = Gl - Gt, -1.0
         A[n : 2 * n, :n], A[n : 2 * n, n + 1] = Gl, -1.0
         A[2 * n :, :n], A[2 * n :, n + 1] = -Gl, -1.0
-        bound = Q_L_MAX - Q_L_MARGIN
+        bound = np.inf if self.q_l_bound is None else self.q_l_bound
         uba = np.concatenate([eta_max - eta_free, bound - ql_fixed, bound + ql_fixed])
+        rows = n if self.q_l_bound is None else 3 * n
         lbx = np.concatenate([np.full(n, W3_RANGE[0]), [0.0, 0.0]])
         ubx = np.concatenate([np.full(n, W3_RANGE[1]), [1.0, 1.0]])  # a slack beyond 1 rad is no solution
-        sol = self._qp(h=Hf, g=gf, a=A, lba=np.full(3 * n, -1e3), uba=uba, lbx=lbx, ubx=ubx)
+        sol = self._qp(h=Hf, g=gf, a=A[:rows], lba=np.full(rows, -1e3), uba=uba[:rows], lbx=lbx, ubx=ubx)
         return float(np.clip(float(sol["x"][0]), *W3_RANGE))
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -160,16 +171,17 @@ class LinearMPC:
             if self.observation == "full":
                 self._x[:, list(LIQUID)] = y[:, 6:]
             self._w3 = d["q_t"].copy()
-            self._h = np.array([s.nominal.h_s0 for s in self.scenarios])
-            self._q_dt = d["e_t"] + d["q_t"]
+            self.reference.start(d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
+        for i, (sched, _, gains, _) in enumerate(self.plans):  # measurement update
+            self._x[i] += gains[sched.index(self.reference.h[i])] @ (y[i] - self._x[i, list(self.measured)])
+        self.reference.step(self._x[:, 3] - self._x[:, 2])
+        future = self.reference.preview(self.horizon)
         w3 = np.empty(n)
         for i, (sched, preds, gains, eta_max) in enumerate(self.plans):
             x = self._x[i]
-            x += gains[sched.index(self._h[i])] @ (y[i] - x[list(self.measured)])
-            self._h[i] = sched.update_level(self._h[i], x[3] - x[2])
-            k = sched.index(self._h[i])
+            k = sched.index(self.reference.h[i])
             t0 = time.perf_counter()
-            w3[i] = self._solve(preds[k], x, self._w3[i], self._q_dt[i], eta_max)
+            w3[i] = self._solve(preds[k], x, self._w3[i], future[i], eta_max)
             self.solve_times.append(time.perf_counter() - t0)
             self._x[i] = preds[k].point.step(x, w3[i])
         self._w3 = w3

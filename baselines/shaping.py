@@ -27,6 +27,7 @@ target, the law's model holding the full tank's liquid).
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -149,11 +150,29 @@ class ShapedReference:
 
     def step(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet); then one period on."""
-        omega, zeta = np.empty(len(eta)), np.empty(len(eta))
-        for i, (sched, (levels, om, ze)) in enumerate(zip(self.schedules, self.modes)):
+        for i, sched in enumerate(self.schedules):
             self.h[i] = sched.update_level(self.h[i], eta[i])
-            omega[i] = np.interp(self.h[i], levels, om)
-            zeta[i] = np.interp(self.h[i], levels, ze)
+        return self._advance(*self._mode())
+
+    def preview(self, n: int) -> np.ndarray:
+        """m [rad] at the next n periods (n columns per env) with the mode at the level estimated now; the
+        reference's own state is left as it was."""
+        saved = copy.deepcopy(self._shaper), self.m.copy(), self.dm.copy()
+        omega, zeta = self._mode()
+        future = np.empty((len(self.m), n))
+        for k in range(n):
+            self._advance(omega, zeta)
+            future[:, k] = self.m
+        self._shaper, self.m, self.dm = saved
+        return future
+
+    def _mode(self) -> tuple[np.ndarray, np.ndarray]:
+        """The slosh mode (omega_n [rad/s], damping ratio) per env at the estimated level."""
+        omega = np.array([np.interp(h, levels, om) for h, (levels, om, _) in zip(self.h, self.modes)])
+        zeta = np.array([np.interp(h, levels, ze) for h, (levels, _, ze) in zip(self.h, self.modes)])
+        return omega, zeta
+
+    def _advance(self, omega: np.ndarray, zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r = self._shaper.step(self.period, omega, zeta)
         m, dm = self.m.copy(), self.dm.copy()
         n = max(1, int(round(self.period / 1e-3)))
