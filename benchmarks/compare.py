@@ -262,7 +262,15 @@ def markdown(results: dict) -> str:
         "the successes a successes-only metric is over. Intervals: Wilson's for rates of one family, a bootstrap "
         "otherwise. 'privileged': what the controller knows that a real robot's would not (docs/BENCHMARK.md).",
         "",
+        "Success at the end, per family:",
+        "",
+        "| family | " + " | ".join(ctrls) + " |",
+        "|---|" + "---|" * len(ctrls),
     ]
+    for s in results["scenarios"]:
+        cells = [f"{r['by_scenario'][s]['success_final']['mean']:.2f}" for r in ctrls.values()]
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    lines.append("")
     for s, desc in results["scenarios"].items():
         lines += [f"### {s}: {desc}", ""]
         lines += _table({n: (r, r["by_scenario"][s]) for n, r in ctrls.items()}, evaluation.METRICS)
