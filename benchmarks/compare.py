@@ -298,6 +298,7 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
     from pour_env.files import save_figure
 
     names = list(results["controllers"])
+    color = {n: plt.get_cmap("tab20")(j % 20) for j, n in enumerate(names)}  # 11+ controllers: more than 10 colours
     suites = list(results["scenarios"])
     keys = ("success_final", "success", "mass_error_kg", "q_l_abs_max", "pouring_time_s", "overpour_kg")
     fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.3 * len(keys)), layout="constrained", sharex=True)
@@ -310,11 +311,11 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
             lo = np.array([per[s][k]["ci_low"] for s in suites])
             hi = np.array([per[s][k]["ci_high"] for s in suites])
             err = np.nan_to_num(np.stack([mean - lo, hi - mean]))
-            ax.bar(x + (j - (len(names) - 1) / 2) * width, mean, width, yerr=err, capsize=2, label=n)
+            ax.bar(x + (j - (len(names) - 1) / 2) * width, mean, width, yerr=err, capsize=2, label=n, color=color[n])
         ax.set_ylabel(LABELS[k])
         ax.set_ylim(bottom=0)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(ncol=len(names), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0))
+    axes[0].legend(ncol=min(len(names), 6), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     axes[-1].set_xticks(x, suites)
     fig.supxlabel("scenario family (bars: mean, whiskers: 95 % bootstrap interval)")
     paths = [save_figure(fig, out / "compare_metrics.png", dpi=90)]
@@ -326,7 +327,7 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
             axes.flat, ("q_t", "q_l", "poured_mass", "w3"), ("q_t [rad]", "q_l [rad]", "poured mass [kg]", "w3 [rad]")
         ):
             for n, tr in traj.items():
-                ax.plot(tr["t"], tr[key], lw=1.1, label=n)
+                ax.plot(tr["t"], tr[key], lw=1.1, label=n, color=color.get(n))
             ax.set(ylabel=label)
             ax.grid(alpha=0.3)
         axes[0, 1].axhline(0, color="k", lw=0.5)
