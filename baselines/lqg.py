@@ -98,6 +98,21 @@ def kalman_gain(Ad: np.ndarray, period: float, measured: tuple, sensor_std: np.n
     return P @ C.T @ np.linalg.inv(C @ P @ C.T + RN)
 
 
+def measurements(d: dict, qd: np.ndarray, observation: str) -> np.ndarray:
+    """The measured states per env (columns q1, q2, q_t, dq1, dq2, dq_t, and q_l, dq_l with ``observation="full"``)
+    from a decoded observation ``d``; qd (envs x 2) the arm's commands q_d1, q_d2 [rad]."""
+    y = [d["q1_error"] + qd[:, 0], d["q2_error"] + qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
+    return np.column_stack(y + ([d["q_l"], d["dq_l"]] if observation == "full" else []))
+
+
+def initial_estimate(y: np.ndarray) -> np.ndarray:
+    """The filters' first estimate of the 8 states and the w3 disturbance: what is measured (``measurements``), the
+    rest (the liquid on the joints alone, the disturbance) zero."""
+    x = np.zeros((len(y), 9))
+    x[:, list(JOINTS + LIQUID)[: y.shape[1]]] = y
+    return x
+
+
 def sensor_std(config, n_measured: int) -> np.ndarray:
     """The standard deviations of the first ``n_measured`` of q1, q2, q_t, dq1, dq2, dq_t, q_l, dq_l that the
     filter assumes: the env's sensor_noise, SENSOR_FLOOR where it sets none."""
@@ -106,7 +121,24 @@ def sensor_std(config, n_measured: int) -> np.ndarray:
     return np.array([noise.get(k) or SENSOR_FLOOR[k] for k in kinds[:n_measured]])
 
 
-class LQGPolicy:
+class JointsObserver:
+    """What the LQG and the MPC share: a batch's observations decoded into measurements, and at the episodes' start
+    the Kalman estimate initialised and the shaped reference started (``self._qd``, ``self.reference`` and
+    ``self.observation`` set by the subclass's ``begin``)."""
+
+    def _observe(self, observation, episode_start):
+        """(decoded observation, measurements, whether the episodes start now)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        start = starts_all(self, episode_start, len(obs))
+        d = decode_observation(obs, self.observation)
+        y = measurements(d, self._qd, self.observation)
+        if start:
+            self._x = initial_estimate(y)
+            self.reference.start(d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
+        return d, y, start
+
+
+class LQGPolicy(JointsObserver):
     """The scheduled LQG as a PolicyPredictor of Pour-v0's w3 mode (``observation`` "measured" or "full": the
     joints, or the joints and the liquid); ``begin(venv)`` designs it for each env's nominal model and target."""
 
@@ -133,21 +165,10 @@ class LQGPolicy:
         self._qd = np.array([sched.points[0].x_eq[:2] for sched in self.reference.schedules])
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        obs = np.asarray(observation, dtype=np.float64)
-        start = starts_all(self, episode_start, len(obs))
-        d = decode_observation(obs, self.observation)
-        n = len(obs)
-        y = np.column_stack(
-            [d["q1_error"] + self._qd[:, 0], d["q2_error"] + self._qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
-            + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
-        )
+        d, y, start = self._observe(observation, episode_start)
+        n = len(y)
         if start:
-            self._x = np.zeros((n, 9))
-            self._x[:, list(JOINTS)] = y[:, :6]
-            if self.observation == "full":
-                self._x[:, list(LIQUID)] = y[:, 6:]
             self._z = np.zeros(n)
-            self.reference.start(d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
         for i, (sched, designs) in enumerate(self.schedules):  # measurement update
             M = designs[sched.index(self.reference.h[i])][1]
             self._x[i] += M @ (y[i] - self._x[i, list(self.measured)])

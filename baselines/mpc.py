@@ -32,7 +32,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from baselines.lqg import LIQUID, kalman_gain, sensor_std
+from baselines.lqg import LIQUID, JointsObserver, kalman_gain, sensor_std
 from baselines.schedule import JOINTS, starts_all
 from baselines.shaping import RAMP_TIME, ShapedReference
 from pour_env import sim
@@ -78,7 +78,7 @@ class _Prediction:
                 self.Gamma[k, :, j] = np.linalg.matrix_power(A, k - j) @ B
 
 
-class LinearMPC:
+class LinearMPC(JointsObserver):
     """The linear MPC (module docstring) as a PolicyPredictor of Pour-v0's w3 mode at ``frame_skip`` 5;
     ``observation`` "measured" (joints) or "full" (the liquid too)."""
 
@@ -157,21 +157,10 @@ class LinearMPC:
         return float(np.clip(float(sol["x"][0]), *W3_RANGE))
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        obs = np.asarray(observation, dtype=np.float64)
-        start = starts_all(self, episode_start, len(obs))
-        d = decode_observation(obs, self.observation)
-        n = len(obs)
-        y = np.column_stack(
-            [d["q1_error"] + self._qd[:, 0], d["q2_error"] + self._qd[:, 1], d["q_t"], d["dq1"], d["dq2"], d["dq_t"]]
-            + ([d["q_l"], d["dq_l"]] if self.observation == "full" else [])
-        )
+        d, y, start = self._observe(observation, episode_start)
+        n = len(y)
         if start:
-            self._x = np.zeros((n, 9))
-            self._x[:, list(JOINTS)] = y[:, :6]
-            if self.observation == "full":
-                self._x[:, list(LIQUID)] = y[:, 6:]
             self._w3 = d["q_t"].copy()
-            self.reference.start(d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
         for i, (sched, _, gains, _) in enumerate(self.plans):  # measurement update
             self._x[i] += gains[sched.index(self.reference.h[i])] @ (y[i] - self._x[i, list(self.measured)])
         self.reference.step(self._x[:, 3] - self._x[:, 2])
