@@ -239,6 +239,9 @@ class PourEnv(gym.Env):
       so fixing one leaves the others unchanged (the draws of a seed differ from 0.2's); the success term is
       a potential (``w_band`` in the mass band, ``w_success`` over the settled window) instead of a one-off
       bonus; ``info["cost"]``; the load cell's and the level's bounds leave room for noise; PourHard-v0.
+      Since 0.4: the env, its observations, rewards and dynamics are unchanged (every bit-exactness test
+      passes as before); the evaluation adds the metric ``compute_ms``, and the comparison the classical
+      competitors (input shaping, LQG, MPC; docs/BENCHMARK.md section 6).
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
