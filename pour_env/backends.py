@@ -47,10 +47,10 @@ def _retrace(py, namespace: dict, done: dict):
 
 
 def namespace(lib, select: Callable) -> dict:
-    """The rebinding for an array library ``lib`` that has sin, cos, tan, tanh, atan and sqrt (casadi, torch) and
-    its element-wise ``select(condition, if_true, if_false)``."""
+    """The rebinding for an array library ``lib`` that has sin, cos, tan, tanh, atan, sqrt and copysign (casadi,
+    torch) and its element-wise ``select(condition, if_true, if_false)``."""
     mathlib = types.SimpleNamespace(
-        pi=math.pi, **{f: getattr(lib, f) for f in ("sin", "cos", "tan", "tanh", "atan", "sqrt")}
+        pi=math.pi, **{f: getattr(lib, f) for f in ("sin", "cos", "tan", "tanh", "atan", "sqrt", "copysign")}
     )
     return {
         "math": mathlib,

@@ -29,7 +29,7 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from pour_env.control import commanded_accelerations, inverse_dynamics_sc, pid_w3
 from pour_env.model import I_HS0, I_HT, I_MP0, I_RT, accelerations_sc, rim_level_sc, sincos, stage_geometry
-from pour_env.params import INLINED, KERNEL, PourParams, pendulum_length, rim_level_tan
+from pour_env.params import INLINED, KERNEL, PourParams, pendulum_length, rim_level_tan, select
 
 # OpenMP threads that spin between parallel regions (libgomp's default) fight for the CPU when the
 # machine is oversubscribed (e.g. training processes alongside): measured on 2 cores with other jobs
@@ -187,9 +187,16 @@ def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, control
 
 
 @njit(**INLINED)
+def outflow_on(dql, dqt, rim, h_prev):
+    """The outflow rule, eq. (7b) rather than (7c): eta rising (dq_l > dq_t [rad/s]) with the rim level [m] at or
+    below the level h_prev [m]. Element-wise (``&``), so :mod:`pour_env.backends` runs it on batched tensors."""
+    return (dql > dqt) & (rim <= h_prev)
+
+
+@njit(**INLINED)
 def outflow_mode(dql, dqt, rim, h_prev, R, lp_prev):
     """Eq. (7b) or (7c) at a stage: (pouring, h_s = min(h_prev, rim) [m], l_p(h_s) and its derivatives)."""
-    pouring = dql > dqt and rim <= h_prev  # at (or past) the rim with eta rising
+    pouring = outflow_on(dql, dqt, rim, h_prev)
     if rim < h_prev:
         lp, dlp_dh, d2lp_dh2 = pendulum_length(rim, R)
         return pouring, rim, lp, dlp_dh, d2lp_dh2
@@ -260,21 +267,27 @@ def _rim_at(ql, qt, R, h_t):
 
 
 @njit(**INLINED)
+def peak_inside(deta0, deta1):
+    """eta rising at a step's start (deta0 > 0) and falling at its end (deta1 < 0) [rad/s]: it peaked inside."""
+    return (deta0 > 0.0) & (deta1 < 0.0)
+
+
+@njit(**INLINED)
 def _hermite_peak(y0, dy0, y1, dy1, dt_sub):
     """Maximum over the step of dt_sub [s] of the cubic Hermite interpolant through (y0, dy0), (y1, dy1), given
-    dy0 > 0 > dy1 (exactly one stationary point inside)."""
+    dy0 > 0 > dy1 (exactly one stationary point inside). Branches through ``select`` (traceable)."""
     d = y0 - y1
     a = 6.0 * d + 3.0 * dt_sub * (dy0 + dy1)
     b = -6.0 * d - dt_sub * (4.0 * dy0 + 2.0 * dy1)
     c = dt_sub * dy0
-    if abs(a) < 1e-14 * (abs(b) + abs(c)):
-        s = -c / b
-    else:  # the stable quadratic formula; take the root inside [0, 1]
-        q = -0.5 * (b + math.copysign(math.sqrt(max(b * b - 4.0 * a * c, 0.0)), b))
-        s = q / a
-        if not 0.0 <= s <= 1.0 and q != 0.0:
-            s = c / q
-    s = min(max(s, 0.0), 1.0)
+    disc = b * b - 4.0 * a * c
+    # the stable quadratic formula; take the root inside [0, 1]; nearly linear (a ~ 0): the linear root
+    q = -0.5 * (b + math.copysign(math.sqrt(select(disc < 0.0, 0.0, disc)), b))
+    s = q / a
+    s = select((0.0 <= s) & (s <= 1.0) | (q == 0.0), s, c / q)
+    s = select(abs(a) < 1e-14 * (abs(b) + abs(c)), -c / b, s)
+    s = select(s < 0.0, 0.0, s)  # min(max(s, 0), 1), as Python's max and min order their operands
+    s = select(s > 1.0, 1.0, s)
     s2, s3 = s * s, s * s * s
     return (
         (2 * s3 - 3 * s2 + 1) * y0
@@ -302,7 +315,7 @@ def rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, R, h_t):
     effort = x[EFFORT] + w * (rate1[9] + 2.0 * rate2[9] + 2.0 * rate3[9] + rate4[9])
     eta1, deta0, deta1 = ql - qt, x[DQL] - x[DQT], dql - dqt
     peaked = False
-    if deta0 > 0.0 and deta1 < 0.0:  # eta peaked inside the step: pour up to the peak, not the endpoint
+    if peak_inside(deta0, deta1):  # eta peaked inside the step: pour up to the peak, not the endpoint
         peak = _hermite_peak(x[QL] - x[QT], deta0, eta1, deta1, dt_sub)
         peaked = peak > eta1
     if peaked:
