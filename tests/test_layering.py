@@ -55,7 +55,7 @@ def test_no_private_name_is_imported_across_modules():
 
 LIBRARY_ORDER = [
     "files", "params", "_generated", "_derive", "model", "control", "sim", "backends", "lanes", "reference", "observations",
-    "task", "scenarios", "config", "core", "linear", "symbolic", "render", "env", "vector", "sb3", "evaluation", "cli",
+    "task", "scenarios", "config", "core", "linear", "symbolic", "torch", "render", "env", "vector", "sb3", "evaluation", "cli",
 ]  # fmt: skip
 """pour_env's modules in the order of README's Layout table: data flows one way, down this list."""
 
