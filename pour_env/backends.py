@@ -16,7 +16,9 @@ only test arguments that stay Python values, such as ``pouring`` or ``control``)
 
 from __future__ import annotations
 
+import itertools
 import math
+import sys
 import types
 from collections.abc import Callable
 
@@ -34,7 +36,7 @@ def retrace(func: Callable, namespace: dict) -> Callable:
 def _retrace(py, namespace: dict, done: dict):
     if py in done:
         return done[py]
-    scope = dict(py.__globals__)
+    scope = _scope(py.__globals__)
     out = types.FunctionType(py.__code__, scope, py.__name__, py.__defaults__, py.__closure__)
     done[py] = out
     for name in py.__code__.co_names:
@@ -44,6 +46,21 @@ def _retrace(py, namespace: dict, done: dict):
         elif name in namespace:
             scope[name] = value
     return out
+
+
+def _scope(module_globals: dict) -> dict:
+    """A copy of a module's globals, as the dict of a new module registered under a name of its own: tracers that
+    resolve a function's globals by importing its ``__name__`` (``torch.compile``) find the rebound names, not the
+    compiled originals."""
+    name = f"{__name__}.retraced{next(_COUNT)}_{module_globals['__name__'].replace('.', '_')}"
+    module = types.ModuleType(name)
+    module.__dict__.update(module_globals)
+    module.__name__ = name
+    sys.modules[name] = module
+    return module.__dict__
+
+
+_COUNT = itertools.count()
 
 
 def namespace(lib, select: Callable) -> dict:

@@ -20,6 +20,8 @@ outflow switch. Needs torch (the ``diff`` extra); nothing in the core imports th
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from pour_env import backends, sim
@@ -111,6 +113,12 @@ def _rk4(x, dt_sub, w3, K, P, Pc, lp0c, smooth):
     return tuple(y)
 
 
+@functools.cache
+def _compiled_rk4():
+    """:func:`_rk4` through torch.compile, made once per process (it recompiles for new shapes or ratchets)."""
+    return torch.compile(_rk4, dynamic=False)
+
+
 def _columns(a, n: int, name: str, device):
     t = torch.as_tensor(a, dtype=torch.float64, device=device)
     if t.ndim != 2 or t.shape[1] != n:
@@ -131,12 +139,15 @@ def rollout(
     level_sharpness: float = LEVEL_SHARPNESS,
     rate_sharpness: float = RATE_SHARPNESS,
     device=None,
+    compile: bool = False,
 ) -> torch.Tensor:
     """B envs under the sampled PID (9) for ``n_steps`` control periods of dt [s] (n_sub RK4 substeps each, w3
     clipped to ``w3_range`` [rad] and held, then z += dt e), as ``task``'s PID rollouts and ``baselines.objective``
     run them. x0 (B, 11), K (B, 9), P and Pc (B, 19, default P) in ``sim``'s layouts, arrays or tensors (their
     autograd graph is kept). Returns the states at the samples, (n_steps + 1, B, 11), float64 on ``device``
-    (default: that of a tensor argument, else the CPU)."""
+    (default: that of a tensor argument, else the CPU). ``compile=True`` runs the RK4 step through
+    ``torch.compile``: about a minute of compilation per process (forward and backward), then on the CPU some 15x
+    fewer seconds per step, for long optimisations (the same numbers)."""
     if ratchet not in RATCHETS:
         raise ValueError(f"ratchet = {ratchet!r}: must be one of {list(RATCHETS)}")
     if not (level_sharpness > 0 and rate_sharpness > 0):
@@ -151,6 +162,7 @@ def rollout(
     lo, hi = w3_range
     dt_sub = dt / n_sub
     lp0c = _pendulum_length(Pc[I_HS0], Pc[I_RT])[0]
+    step = _compiled_rk4() if compile else _rk4
     x = tuple(X)
     out = [torch.stack(x, dim=1)]
     for _ in range(n_steps):
@@ -159,7 +171,7 @@ def rollout(
         w3 = torch.clamp(w3, lo, hi)
         e = qdt - x[sim.QT]
         for _ in range(n_sub):
-            x = _rk4(x, dt_sub, w3, K, P, Pc, lp0c, smooth)
+            x = step(x, dt_sub, w3, K, P, Pc, lp0c, smooth)
         x = x[: sim.Z] + (x[sim.Z] + dt * e,) + x[sim.Z + 1 :]
         out.append(torch.stack(x, dim=1))
     return torch.stack(out)
