@@ -1,13 +1,17 @@
 """``pour tune``: tune the PID gains f1 (P), f2 (D) [s], f3 (I) [1/s] of eq. (9) on the constrained problem of
-``baselines/objective.py`` with the paper's metaheuristic, CMA-ES or differential evolution.
+``baselines/objective.py`` with the paper's metaheuristic, CMA-ES, differential evolution or Adam through
+differentiable rollouts (``gradient``, needs torch).
 
     pour tune --method metaheuristic                 # the paper's tuner, on the linearisation
     pour tune --method cmaes --json out/tune/cmaes.json --gains-out out/tune/cmaes.gains
+    pour tune --method gradient --json out/tune/gradient.json   # then CMA-ES at its wall time and its rollouts:
+    pour tune --method cmaes --budget 100000000 --time-limit T  # T, R: wall_time_s, rollouts of gradient.json
+    pour tune --method cmaes --budget R
     pour paper --gains $(cat out/tune/cmaes.gains)   # the tuned gains in the paper's Section 4
     pour paper --gains $(python -c "import json; print(*json.load(open('out/tune/cmaes.json'))['gains'])")
 
 ``--model`` defaults to ``linear`` for the metaheuristic (as the paper tunes) and to
-``nonlinear`` (the hybrid model of Pour-v0) for CMA-ES and DE. Whatever the model tuned
+``nonlinear`` (the hybrid model of Pour-v0) for CMA-ES, DE and the gradient tuner (which needs it). Whatever the model tuned
 on, the result is also re-scored on the other one (``rescored`` in the JSON), and the
 paper's gains are scored by the same objective in the same run (``paper_gains_cost``).
 ``IDPIDPolicy.from_file(PATH)`` reads either file.
@@ -20,9 +24,9 @@ import time
 
 from baselines.objective import LINEAR_STARTS, MODELS, PourObjective, paper_scores
 from baselines.policy import describe_gains
-from baselines.tuners import DEFAULT_BUDGET, METHODS, tune
+from baselines.tuners import DEFAULT_BUDGET, DEFAULT_GRADIENT_BUDGET, METHODS, default_budget, tune
 
-DEFAULT_MODEL = {"metaheuristic": "linear", "cmaes": "nonlinear", "de": "nonlinear"}
+DEFAULT_MODEL = {"metaheuristic": "linear", "cmaes": "nonlinear", "de": "nonlinear", "gradient": "nonlinear"}
 RESCORE = [
     ("linear", "linear", "rest"),
     ("linear_scenario_start", "linear", "scenario"),
@@ -34,17 +38,21 @@ RESCORE = [
 def run(
     method: str,
     model: str | None = None,
-    budget: int = DEFAULT_BUDGET,
+    budget: int | None = None,
     seed: int = 0,
     target_mass: float | None = None,
     progress: bool = False,
     linear_start: str = "rest",
+    time_limit: float | None = None,
+    options: dict | None = None,
 ) -> dict:
-    """Tune, then score the result and the paper's gains on every model; returns the JSON report."""
+    """Tune, then score the result and the paper's gains on every model; returns the JSON report. ``budget``
+    defaults to the method's (``tuners.default_budget``); ``options`` are the tuner's own keywords."""
     model = model or DEFAULT_MODEL[method]
+    budget = default_budget(method) if budget is None else budget
     obj = PourObjective(model, target_mass=target_mass, linear_start=linear_start)
     paper = paper_scores(obj)
-    res = tune(method, obj, budget=budget, seed=seed, progress=progress)
+    res = tune(method, obj, budget=budget, seed=seed, progress=progress, time_limit=time_limit, **(options or {}))
     tuned = obj.evaluate(res.gains).row(0)
     rescored = {}
     for name, m, start in RESCORE:
@@ -62,8 +70,11 @@ def run(
         "cost": float(res.cost),
         "feasible": tuned["feasible"],
         "evaluations": int(res.evaluations),
+        "rollouts": int(res.rollouts),
         "iterations": int(res.iterations),
         "wall_time_s": float(res.wall_time_s),
+        "time_limit_s": time_limit,
+        "tuner_details": res.details,
         "paper_gains_cost": paper["cost"],
         "paper_gains_feasible": paper["feasible"],
         "scores": tuned,
@@ -81,7 +92,7 @@ def add_command(sub) -> None:
 
     p = sub.add_parser(
         "tune",
-        help="tune the PID gains (paper's metaheuristic, CMA-ES or DE)",
+        help="tune the PID gains (paper's metaheuristic, CMA-ES, DE or gradient descent)",
         description="Tune the PID gains f1 (P), f2 (D) [s], f3 (I) [1/s] of eq. (9): minimise the pouring time subject to no excess outpouring, uninterrupted outflow, bounded sloshing and stability (baselines/objective.py).",
     )
     p.add_argument(
@@ -101,7 +112,22 @@ def add_command(sub) -> None:
         "scenario's initial rates (default: rest)",
     )
     p.add_argument(
-        "--budget", type=_budget, default=DEFAULT_BUDGET, help=f"candidates to score (default {DEFAULT_BUDGET})"
+        "--budget",
+        type=_count,
+        default=None,
+        help=f"candidates to score (default {DEFAULT_BUDGET}; gradient: {DEFAULT_GRADIENT_BUDGET})",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=positive("--time-limit"),
+        default=None,
+        help="also stop after this many seconds of wall time (for comparisons at equal time)",
+    )
+    p.add_argument(
+        "--scenarios",
+        type=_count,
+        default=None,
+        help="gradient tuner: scenarios its surrogate averages over, the objective's and N-1 plant draws (default 4)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument(
@@ -122,15 +148,15 @@ def add_command(sub) -> None:
     p.set_defaults(func=main)
 
 
-def _budget(text):
+def _count(text):
     import argparse
 
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--budget must be an integer, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
     if v < 1:
-        raise argparse.ArgumentTypeError(f"--budget must be >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
     return v
 
 
@@ -138,10 +164,20 @@ def main(args) -> int:
     from pour_env.cli import UserError
     from pour_env.files import write_json, write_text
 
+    if args.scenarios is not None and args.method != "gradient":
+        raise UserError("--scenarios is an option of --method gradient")
     t0 = time.perf_counter()
     try:
         report = run(
-            args.method, args.model, args.budget, args.seed, args.target_mass, not args.no_progress, args.linear_start
+            args.method,
+            args.model,
+            args.budget,
+            args.seed,
+            args.target_mass,
+            not args.no_progress,
+            args.linear_start,
+            args.time_limit,
+            None if args.scenarios is None else {"n_scenarios": args.scenarios},
         )
     except ValueError as e:
         raise UserError(str(e)) from None
@@ -154,7 +190,9 @@ def main(args) -> int:
     print(f"gains                 {describe_gains(report['gains'])}")
     print(f"cost                  {report['cost']:.4f}  feasible {report['feasible']}")
     print(f"paper gains' cost     {report['paper_gains_cost']:.4f}  feasible {report['paper_gains_feasible']}")
-    print(f"evaluations           {report['evaluations']} in {report['wall_time_s']:.2f} s")
+    print(
+        f"evaluations           {report['evaluations']} ({report['rollouts']} rollouts) in {report['wall_time_s']:.2f} s"
+    )
     rows = [("tuned", s), ("paper", ps)]
     for name, r in report["rescored"].items():
         rows += [(f"tuned on {name}", r["gains"]), (f"paper on {name}", r["paper_gains"])]

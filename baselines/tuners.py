@@ -18,6 +18,11 @@ fixed ``seed``. ``progress=True`` shows a tqdm bar (on stderr) over the budget.
   remains.
 * :func:`de` - ``scipy.optimize.differential_evolution`` with ``vectorized=True``
   (so ``updating="deferred"``), no polishing.
+* :func:`gradient` - Adam through batched, differentiable rollouts of the nonlinear model
+  (``baselines.gradient``, torch: the ``diff`` extra), every iterate scored by the objective.
+
+``time_limit`` [s] also stops a tuner once that much wall time has passed (after the generation
+under way), for comparisons at equal wall time.
 """
 
 from __future__ import annotations
@@ -30,9 +35,11 @@ import numpy as np
 
 from pour_env.control import GAIN_HIGH, GAIN_LOW
 
-METHODS = ("metaheuristic", "cmaes", "de")
+METHODS = ("metaheuristic", "cmaes", "de", "gradient")
 DEFAULT_BUDGET = 3000
 """Default number of candidates scored per run (a few seconds on the nonlinear model on 2 cores)."""
+DEFAULT_GRADIENT_BUDGET = 320
+"""The gradient tuner's default: 40 Adam steps of 8 starts (each differentiates 32 rollouts of 4 s)."""
 
 
 @dataclass
@@ -47,14 +54,21 @@ class TuneResult:
     wall_time_s: float
     history: list = field(default_factory=list)
     """Best cost after each iteration (generation)."""
+    rollouts: int = 0
+    """Rollouts simulated: the objective's (one per candidate) and any the tuner runs itself (the gradient
+    tuner's torch rollouts, of ``details["torch_horizon_s"]`` each)."""
+    details: dict = field(default_factory=dict)
 
 
 class _Tracker:
     """Counts evaluations, keeps the best point, and drives the progress bar."""
 
-    def __init__(self, objective, budget, method, progress, low, high):
+    def __init__(self, objective, budget, method, progress, low, high, time_limit=None):
         if not (isinstance(budget, (int, np.integer)) and budget >= 1):
             raise ValueError(f"budget = {budget!r}: must be an integer >= 1")
+        if time_limit is not None and not time_limit > 0:
+            raise ValueError(f"time_limit = {time_limit!r}: must be > 0 [s]")
+        self.time_limit = time_limit
         self.objective, self.budget, self.method = objective, int(budget), method
         self.low, self.high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
         if self.low.shape != (3,) or self.high.shape != (3,) or not np.all(self.low < self.high):
@@ -71,6 +85,8 @@ class _Tracker:
 
     @property
     def remaining(self) -> int:
+        if self.time_limit is not None and time.perf_counter() - self.t0 >= self.time_limit:
+            return 0
         return self.budget - self.evaluations
 
     def __call__(self, X) -> np.ndarray:
@@ -100,6 +116,7 @@ class _Tracker:
             self.iterations,
             time.perf_counter() - self.t0,
             list(self.history),
+            self.evaluations,
         )
 
 
@@ -114,6 +131,7 @@ def metaheuristic(
     low=GAIN_LOW,
     high=GAIN_HIGH,
     progress: bool = False,
+    time_limit: float | None = None,
 ) -> TuneResult:
     """The paper's repeated random search in a shrinking, re-centred hyperrectangle (module docstring).
 
@@ -124,7 +142,7 @@ def metaheuristic(
         raise ValueError(f"shrink = {shrink!r}: must be in (0, 1)")
     if not (isinstance(samples, (int, np.integer)) and samples >= 1):
         raise ValueError(f"samples = {samples!r}: must be an integer >= 1")
-    f = _Tracker(objective, budget, "metaheuristic", progress, low, high)
+    f = _Tracker(objective, budget, "metaheuristic", progress, low, high, time_limit)
     rng = np.random.default_rng(seed)
     r0 = 0.5 * (f.high - f.low)
     first = 0.5 * (f.low + f.high) if x0 is None else np.clip(np.asarray(x0, dtype=np.float64), f.low, f.high)
@@ -153,6 +171,7 @@ def cmaes(
     low=GAIN_LOW,
     high=GAIN_HIGH,
     progress: bool = False,
+    time_limit: float | None = None,
 ) -> TuneResult:
     """CMA-ES (``cma``) on the gains normalised to [0, 1]^3, one objective call per generation.
 
@@ -163,7 +182,7 @@ def cmaes(
     """
     import cma
 
-    f = _Tracker(objective, budget, "cmaes", progress, low, high)
+    f = _Tracker(objective, budget, "cmaes", progress, low, high, time_limit)
     span = f.high - f.low
     rng = np.random.default_rng(seed)
     start = np.full(3, 0.5) if x0 is None else (np.asarray(x0, dtype=np.float64) - f.low) / span
@@ -199,13 +218,14 @@ def de(
     low=GAIN_LOW,
     high=GAIN_HIGH,
     progress: bool = False,
+    time_limit: float | None = None,
 ) -> TuneResult:
     """Differential evolution (scipy, ``vectorized=True``): ``popsize * 3`` members per generation and as
     many generations as the budget allows, so it scores ``popsize * 3 * (generations + 1)`` <= budget
     candidates (but at least two generations, 90 candidates with the default popsize)."""
     from scipy.optimize import differential_evolution
 
-    f = _Tracker(objective, budget, "de", progress, low, high)
+    f = _Tracker(objective, budget, "de", progress, low, high, time_limit)
     members = popsize * 3
     maxiter = max(1, f.budget // members - 1)
 
@@ -224,6 +244,7 @@ def de(
         recombination=recombination,
         rng=seed,
         polish=False,
+        callback=lambda *_: f.remaining <= 0,
         init="latinhypercube",
         updating="deferred",
         vectorized=True,
@@ -231,13 +252,48 @@ def de(
     return f.result()
 
 
-TUNERS = {"metaheuristic": metaheuristic, "cmaes": cmaes, "de": de}
+def gradient(
+    objective,
+    budget: int = DEFAULT_GRADIENT_BUDGET,
+    seed: int = 0,
+    low=GAIN_LOW,
+    high=GAIN_HIGH,
+    progress: bool = False,
+    time_limit: float | None = None,
+    **kwargs,
+) -> TuneResult:
+    """Adam through batched, differentiable torch rollouts (``baselines.gradient.descend``, its keywords in
+    ``kwargs``); ``objective`` must be a ``PourObjective`` on the nonlinear model (its scenario and constraints
+    define the surrogate)."""
+    if getattr(objective, "model", None) != "nonlinear":
+        raise ValueError("the gradient tuner descends the nonlinear model: use model nonlinear")
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise ValueError("the gradient tuner needs torch: pip install 'pour-env[diff]'") from None
+    from baselines.gradient import descend
+
+    f = _Tracker(objective, budget, "gradient", progress, low, high, time_limit)
+    details = descend(objective, f, seed=seed, **kwargs)
+    res = f.result()
+    res.rollouts += details["torch_rollouts"]
+    res.details = details
+    return res
+
+
+TUNERS = {"metaheuristic": metaheuristic, "cmaes": cmaes, "de": de, "gradient": gradient}
 
 
 def tune(
-    method: str, objective, budget: int = DEFAULT_BUDGET, seed: int = 0, progress: bool = False, **kwargs
+    method: str, objective, budget: int | None = None, seed: int = 0, progress: bool = False, **kwargs
 ) -> TuneResult:
-    """Run the tuner ``method`` (one of METHODS)."""
+    """Run the tuner ``method`` (one of METHODS); ``budget`` defaults to :func:`default_budget`."""
     if method not in TUNERS:
         raise ValueError(f"method = {method!r}: must be one of {list(METHODS)}")
+    budget = default_budget(method) if budget is None else budget
     return TUNERS[method](objective, budget=budget, seed=seed, progress=progress, **kwargs)
+
+
+def default_budget(method: str) -> int:
+    """Candidates scored by default: DEFAULT_GRADIENT_BUDGET for the gradient tuner, else DEFAULT_BUDGET."""
+    return DEFAULT_GRADIENT_BUDGET if method == "gradient" else DEFAULT_BUDGET

@@ -2,6 +2,7 @@
 
 import json
 import math
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -223,7 +224,11 @@ def test_target_mass_moves_the_target():
 # Tuners ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("method", METHODS)
+DERIVATIVE_FREE = [m for m in METHODS if m != "gradient"]
+"""The tuners that only score candidates (the gradient tuner: tests/test_torch.py)."""
+
+
+@pytest.mark.parametrize("method", DERIVATIVE_FREE)
 def test_tuners_beat_the_paper_on_the_linearisation_and_are_deterministic(method):
     obj = ob.PourObjective("linear")
     paper_cost = ob.paper_scores(obj)["cost"]
@@ -236,7 +241,7 @@ def test_tuners_beat_the_paper_on_the_linearisation_and_are_deterministic(method
     assert np.all(a.gains >= GAIN_LOW) and np.all(a.gains <= GAIN_HIGH)
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", DERIVATIVE_FREE)
 def test_tuners_find_feasible_gains_on_the_hybrid_model(method):
     obj = ob.PourObjective("nonlinear")
     paper_cost = ob.paper_scores(obj)["cost"]
@@ -260,6 +265,18 @@ def test_tuners_validate_and_show_progress(capsys):
     np.testing.assert_allclose(bowl.gains, [1.0, 2.0, 0.5], atol=1e-2)
     bowl = de(lambda X: ((X - [1.0, 2.0, 0.5]) ** 2).sum(axis=1), budget=900, seed=1)
     np.testing.assert_allclose(bowl.gains, [1.0, 2.0, 0.5], atol=5e-2)
+    with pytest.raises(ValueError, match="nonlinear"):
+        tune("gradient", obj)
+
+
+@pytest.mark.parametrize("method", DERIVATIVE_FREE)
+def test_a_time_limit_stops_a_tuner_at_equal_wall_time(method):
+    def slow_bowl(X):
+        time.sleep(0.01)
+        return ((X - 1.0) ** 2).sum(axis=1)
+
+    r = tune(method, slow_bowl, budget=10**9, time_limit=0.2)
+    assert 0.2 <= r.wall_time_s < 1.0 and r.rollouts == r.evaluations
 
 
 # pour tune ------------------------------------------------------------------------------

@@ -97,3 +97,20 @@ def test_bad_arguments_raise_one_clear_error():
         pt.rollout(X, K, P, Pc, n_steps=1, ratchet="soft")
     with pytest.raises(ValueError, match=r"x0 must have shape \(B, 11\)"):
         pt.rollout(X[:, :5], K, P, Pc, n_steps=1)
+
+
+@pytest.mark.slow
+def test_pour_tune_gradient_with_a_small_budget_beats_the_paper_gains():
+    """Five Adam steps of 8 starts (1 s rollouts, eager) reach feasible gains; the objective scores them."""
+    from baselines.tune import run
+
+    options = {"n_scenarios": 1, "horizon": 1.0, "compile": False, "lr": 0.1}
+    r = run("gradient", budget=40, seed=0, options=options)
+    assert r["feasible"] and r["cost"] <= r["paper_gains_cost"]
+    assert r["evaluations"] == 40 and r["rollouts"] == 40 + 40
+    assert r["cost"] == pytest.approx(r["scores"]["cost"]) and r["scores"]["settling_time"] < 15.0
+
+
+def test_pour_tune_gradient_refuses_the_linear_model(pour, tmp_path):
+    r = pour("tune", "--method", "gradient", "--model", "linear", "--budget", "8", "--no-progress", cwd=tmp_path)
+    assert r.returncode == 2 and "nonlinear" in r.stderr and "Traceback" not in r.stderr
