@@ -21,6 +21,21 @@ def test_generated_file_is_up_to_date(derived):
     assert text == _derive.generate(derived), "run `python -m pour_env._derive` to regenerate pour_env/_generated.py"
 
 
+@pytest.mark.slow
+def test_the_torch_model_runs_a_fresh_generation(derived):
+    """pour_env.torch executes the code objects of a fresh generation: its retraced model terms compare equal
+    (bytecode, constants, names) to the functions compiled from the text the derivation gives now."""
+    pytest.importorskip("torch")
+    from pour_env import torch as pt
+
+    fresh = compile(_derive.generate(derived), "fresh generation", "exec")
+    codes = {c.co_name: c for c in fresh.co_consts if hasattr(c, "co_name")}
+    system = pt._rhs.__globals__["accelerations_sc"].__globals__["_system"]
+    inverse = pt._rhs.__globals__["control_forces"].__globals__["inverse_dynamics_sc"]
+    assert system.__globals__["dynamics_terms_sc"].__code__ == codes["dynamics_terms_sc"]
+    assert inverse.__globals__["controller_terms_sc"].__code__ == codes["controller_terms_sc"]
+
+
 def _random_states(n, seed=0):
     rng = np.random.default_rng(seed)
     for _ in range(n):
