@@ -64,10 +64,10 @@ _COUNT = itertools.count()
 
 
 def namespace(lib, select: Callable) -> dict:
-    """The rebinding for an array library ``lib`` that has sin, cos, tan, tanh, atan, sqrt and copysign (casadi,
-    torch) and its element-wise ``select(condition, if_true, if_false)``."""
+    """The rebinding for an array library ``lib`` that has sin, cos, tan, tanh, atan, sqrt, copysign and floor
+    (casadi, torch) and its element-wise ``select(condition, if_true, if_false)``."""
     mathlib = types.SimpleNamespace(
-        pi=math.pi, **{f: getattr(lib, f) for f in ("sin", "cos", "tan", "tanh", "atan", "sqrt", "copysign")}
+        pi=math.pi, **{f: getattr(lib, f) for f in ("sin", "cos", "tan", "tanh", "atan", "sqrt", "copysign", "floor")}
     )
     return {
         "math": mathlib,

@@ -47,7 +47,9 @@ _C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.1359
 @njit(**INLINED)
 def sincos(x):
     """(sin x, cos x) within an ulp for |x| < 1e6 rad (the reduction is exact there; angles that large
-    lie far outside the model's domain). NaN and inf give NaN."""
+    lie far outside the model's domain). NaN and inf give NaN. The quadrant's choices go through ``select``, so
+    :mod:`pour_env.torch` runs the same arithmetic on tensors (the same roundings, hence the same outflow
+    decisions at the rim)."""
     n = math.floor(x * _INV_PIO2 + 0.5)
     r = ((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
     z = r * r
@@ -57,10 +59,10 @@ def sincos(x):
     c = w + (((1.0 - w) - hz) + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
     quadrant = n - 4.0 * math.floor(0.25 * n)  # n mod 4, as a float (no int conversion of NaN)
     odd = (quadrant == 1.0) | (quadrant == 3.0)
-    sin_x = c if odd else s
-    cos_x = s if odd else c
-    sin_x = -sin_x if quadrant >= 2.0 else sin_x
-    cos_x = -cos_x if (quadrant == 1.0) | (quadrant == 2.0) else cos_x
+    sin_x = select(odd, c, s)
+    cos_x = select(odd, s, c)
+    sin_x = select(quadrant >= 2.0, -sin_x, sin_x)
+    cos_x = select((quadrant == 1.0) | (quadrant == 2.0), -cos_x, cos_x)
     return sin_x, cos_x
 
 

@@ -8,7 +8,8 @@ outflow rule (:func:`pour_env.sim.outflow_on`), the peak test and the Hermite pe
 (``sim.peak_inside``, ``sim._hermite_peak``) are retraced the same way. What is written here is only the
 bookkeeping the numba kernels do with Python branches: the RK4 loop, the stage's level
 min(h_prev, rim), the ratchet's choice between the peak and the endpoint, the sampled PID's clip and
-integrator. A test holds the rollouts to the numba path to 1e-9 rad and checks that the torch path runs
+integrator. Sine and cosine are the kernels' own (``model.sincos``, retraced), not torch's: a state at the
+rim (every scenario starts there) compares with the level as in the kernels, ulp for ulp. A test holds the rollouts to the numba path to 1e-9 rad and checks that the torch path runs
 ``_generated``'s code objects.
 
 Every env is a column: x0 (B, 11), K (B, 9), P and Pc (B, 19) in ``sim``'s layouts; any of them (and the
@@ -26,7 +27,7 @@ import torch
 
 from pour_env import backends, sim
 from pour_env.control import W3_RANGE, pid_w3
-from pour_env.model import I_HS0, I_HT, I_RT, rim_level_sc
+from pour_env.model import I_HS0, I_HT, I_RT, rim_level_sc, sincos
 from pour_env.params import pendulum_length, rim_level_tan
 
 RATCHETS = ("exact", "smooth")
@@ -36,7 +37,10 @@ LEVEL_SHARPNESS = 1e5
 RATE_SHARPNESS = 200.0
 """Default sharpness of the smoothed outflow rule in deta/dt [s/rad]: weight 0.88 at 0.01 rad/s."""
 
-TORCH = backends.namespace(torch, torch.where)
+_LIB = backends.namespace(torch, torch.where)
+TORCH = {**_LIB, "sincos": backends.retrace(sincos, _LIB)}
+"""The rebinding: torch's functions, and the kernels' own sine and cosine (``model.sincos``), so that a state at
+the rim compares with the level as it does in the kernels."""
 _rhs = backends.retrace(sim._rhs_sc, TORCH)
 _outflow_on = backends.retrace(sim.outflow_on, TORCH)
 _peak_inside = backends.retrace(sim.peak_inside, TORCH)
@@ -46,6 +50,7 @@ _rim_tan = backends.retrace(rim_level_tan, TORCH)
 _pendulum_length = backends.retrace(pendulum_length, TORCH)
 _pid_w3 = backends.retrace(pid_w3, TORCH)
 _rim_sc = backends.retrace(rim_level_sc, TORCH)
+_sincos = TORCH["sincos"]
 _N_STAGE = sim.N_RATES - 1
 """A stage's state: q, dq and z (the effort and h_s are not inputs of the rates)."""
 
@@ -59,9 +64,10 @@ def _stage(x, c, rate, dt_sub, h_prev, w3, K, P, Pc, lp0c, smooth):
     """The rates of one RK stage at x + c dt_sub rate, with the outflow mode from the stage's own state (as
     ``sim._stage``)."""
     q1, q2, qt, ql, dq1, dq2, dqt, dql, z = (x[j] + c * dt_sub * rate[j] for j in range(_N_STAGE))
-    q12 = q1 + q2
-    s1, c1, s12, c12 = torch.sin(q1), torch.cos(q1), torch.sin(q12), torch.cos(q12)
-    st, ct, sl, cl = torch.sin(qt), torch.cos(qt), torch.sin(ql), torch.cos(ql)
+    s1, c1 = _sincos(q1)
+    s12, c12 = _sincos(q1 + q2)
+    st, ct = _sincos(qt)
+    sl, cl = _sincos(ql)
     rim, dh_deta, d2h_deta2 = _rim_sc(sl, cl, st, ct, P[I_RT], P[I_HT])
     if smooth:
         lk, rk = smooth
@@ -90,9 +96,8 @@ def _ratchet(x, y, dt_sub, R, h_t, smooth):
         x[sim.QL] - x[sim.QT], torch.where(inside, deta0, 1.0), eta1, torch.where(inside, deta1, -1.0), dt_sub
     )
     peaked = inside & (peak > eta1)
-    rim = torch.where(
-        peaked, _rim_tan(torch.sin(peak) / torch.cos(peak), R, h_t)[0], _rim_at(y[sim.QL], y[sim.QT], R, h_t)
-    )
+    sp, cp = _sincos(peak)
+    rim = torch.where(peaked, _rim_tan(sp / cp, R, h_t)[0], _rim_at(y[sim.QL], y[sim.QT], R, h_t))
     return _soft_min(x[sim.HS], rim, smooth[0]) if smooth else torch.minimum(x[sim.HS], rim)
 
 

@@ -10,12 +10,25 @@ from pour_env import torch as pt  # noqa: E402
 from pour_env.control import PAPER_GAINS, W3_RANGE  # noqa: E402
 from pour_env.params import PourParams  # noqa: E402
 
+AT_THE_RIM = {
+    "target_mass": 0.30934391430432984,
+    "h_s0": 0.12122482804178589,
+    "c_scale": 1.4390146847121699,
+    "m_t_scale": 1.0206564189562044,
+    "dq_t0": -0.10472034403390085,
+    "dq_l0": 0.3432055683175378,
+}
+"""A scenario whose initial state is at the rim to the last ulp: with torch's own sin and cos the first stage's
+outflow decision flipped (1.6e-4 rad/s after one step), with the kernels' sincos it does not."""
+
 
 def _batch(n_random, seed=1):
-    """The paper's scenario under the paper's gains, then random scenarios (hard ranges) under random gains."""
+    """The paper's scenario under the paper's gains, the scenario at the rim, then random scenarios (hard ranges)
+    under random gains."""
     rng = np.random.default_rng(seed)
-    scs = [scenarios.build({})] + [scenarios.sample(rng, scenarios.HARD_RANGES, {}) for _ in range(n_random)]
-    gains = [PAPER_GAINS] + [rng.uniform(0.0, 3.0, 3) for _ in range(n_random)]
+    scs = [scenarios.build({}), scenarios.build(AT_THE_RIM)]
+    scs += [scenarios.sample(rng, scenarios.HARD_RANGES, {}) for _ in range(n_random)]
+    gains = [PAPER_GAINS, PAPER_GAINS] + [rng.uniform(0.0, 3.0, 3) for _ in range(n_random)]
     K = np.stack([sim.controller_row(s.nominal, s.q_dt, g) for s, g in zip(scs, gains)])
     X = np.stack([s.x0 for s in scs])
     return X, K, np.stack([s.plant.as_array() for s in scs]), np.stack([s.nominal.as_array() for s in scs])
@@ -36,8 +49,8 @@ def test_the_torch_path_runs_the_generated_code_objects():
 
 
 def test_rollouts_equal_the_numba_path_with_the_exact_ratchet():
-    X, K, P, Pc = _batch(7)
-    n = 400
+    X, K, P, Pc = _batch(30)
+    n = 300
     ref, Xn = [X.copy()], X.copy()
     for _ in range(n):
         sim.advance_sampled_pid(Xn, K, P, Pc, 0.01, 1, *W3_RANGE)
