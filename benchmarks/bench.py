@@ -4,7 +4,8 @@ Figures: single-env steps/s through ``gym.make`` (random actions pre-sampled for
 every env alike) next to Acrobot-v1 and Pendulum-v1; PourVectorEnv env-steps/s at
 N = 1, 64, 1024 next to CartPoleVectorEnv; batched pid_gains episodes per second;
 the reference solver's real-time factor; the fast integrator's energy drift;
-memory per env; the cold start of a new process.
+memory per env; the cold start of a new process; the torch rollouts (pour_env.torch) next to
+the numba path on the same batch, on the CPU and on a GPU when there is one.
 """
 
 from __future__ import annotations
@@ -148,7 +149,57 @@ def run(quick: bool = False) -> dict:
     res["cold_start"] = _cold_start(empty_cache=False)
     res["cold_start_empty_cache"] = _cold_start(empty_cache=True)
     res["threads"] = int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))
+    res["torch"] = _torch_rollouts(quick)
     return res
+
+
+def _torch_rollouts(quick: bool) -> dict | None:
+    """Sampled-PID rollouts (paper's gains, default randomisation) of pour_env.torch against
+    ``sim.advance_sampled_pid`` (numba, one thread) on the same batch: env-steps/s of each, their ratio and
+    largest difference; with autograd (smoothed ratchet, forward and backward); on CUDA when available.
+    None without torch."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    from pour_env import scenarios, sim
+    from pour_env import torch as pt
+    from pour_env.control import PAPER_GAINS, W3_RANGE
+
+    n, steps = (256, 20) if quick else (1024, 100)
+    rng = np.random.default_rng(0)
+    scs = [scenarios.sample(rng, scenarios.DEFAULT_RANGES, {}) for _ in range(n)]
+    X = np.stack([s.x0 for s in scs])
+    K = np.stack([sim.controller_row(s.nominal, s.q_dt, PAPER_GAINS) for s in scs])
+    P, Pc = np.stack([s.plant.as_array() for s in scs]), np.stack([s.nominal.as_array() for s in scs])
+    Xn = X.copy()
+    sim.advance_sampled_pid(Xn[:1], K[:1], P[:1], Pc[:1], 0.01, 1, *W3_RANGE)  # compiled before timing
+    Xn = X.copy()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.advance_sampled_pid(Xn, K, P, Pc, 0.01, 1, *W3_RANGE)
+    numba_rate = n * steps / (time.perf_counter() - t0)
+    out = {"envs": n, "steps": steps, "numba_env_steps_per_s": numba_rate, "devices": {}}
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    for device in devices:
+        with torch.no_grad():
+            pt.rollout(X[:8], K[:8], P[:8], Pc[:8], n_steps=2, device=device)  # warm-up
+            t0 = time.perf_counter()
+            Xt = pt.rollout(X, K, P, Pc, n_steps=steps, device=device)[-1].cpu().numpy()
+            rate = n * steps / (time.perf_counter() - t0)
+        Kg = torch.tensor(K, device=device, requires_grad=True)
+        t0 = time.perf_counter()
+        pt.rollout(X, Kg, P, Pc, n_steps=steps, ratchet="smooth")[-1, :, sim.QT].sum().backward()
+        grad_rate = n * steps / (time.perf_counter() - t0)
+        out["devices"][device] = {
+            "name": torch.cuda.get_device_name() if device == "cuda" else "cpu",
+            "env_steps_per_s": rate,
+            "ratio_to_numba": rate / numba_rate,
+            "max_abs_difference": float(np.abs(Xt - Xn).max()),
+            "grad_env_steps_per_s": grad_rate,
+        }
+    out["torch_threads"] = torch.get_num_threads()
+    return out
 
 
 def report(res: dict) -> str:
@@ -181,6 +232,20 @@ def report(res: dict) -> str:
             f"{c['first_step_s']:.3f} s, then a 128-env vector env's first step {c['vector_first_step_s']:.3f} s "
             f"(total {c['total_s']:.2f} s)"
         )
+    t = res.get("torch")
+    if t is None:
+        lines.append("torch rollouts: torch not installed (pip install 'pour-env[diff]')")
+    else:
+        lines.append(
+            f"sampled-PID rollouts, {t['envs']} envs x {t['steps']} steps: numba (sim.advance_sampled_pid, "
+            f"one thread) {t['numba_env_steps_per_s']:,.0f} env-steps/s"
+        )
+        for device, d in t["devices"].items():
+            lines.append(
+                f"  torch on {device} ({d['name']}, float64, {t['torch_threads']} threads): {d['env_steps_per_s']:,.0f} "
+                f"env-steps/s, ratio {d['ratio_to_numba']:.4f}x, max |difference| {d['max_abs_difference']:.1e}; "
+                f"with autograd (smoothed ratchet, forward + backward) {d['grad_env_steps_per_s']:,.0f} env-steps/s"
+            )
     return "\n".join(lines)
 
 
