@@ -13,11 +13,13 @@ the sampled-PID rollout (smoothed ratchet), at the samples t_k of the control pe
       + W sum_k [relu(abs(q_l,k) - 0.8 q_l_bound) / (0.1 q_l_bound)]^2      (bounded sloshing)
 
 (tol, band and q_l_bound are the objective's; the logarithm saturates the start's large errors, which no gain
-can remove quickly, and the penalties start inside the feasible set, so the descent stops short of its edge), averaged over the objective's
-scenario and ``n_scenarios - 1`` draws around it (the plant's viscosity and tank mass and the initial rates
-drawn from ``pour_env.scenarios.DEFAULT_RANGES``; target and level fixed), so the gains it descends to are not
-fitted to one initial state. ``starts`` descents run side by side in the batch: the paper's gains and
-uniform draws in the box, on the gains normalised to [0, 1]^3, projected back into the box after each step.
+removes quickly; the overshoot and slosh penalties start inside the feasible set), averaged over the
+objective's scenario and ``n_scenarios - 1`` plants drawn around it (viscosity and tank mass from
+``pour_env.scenarios.DEFAULT_RANGES``; target, level and initial rates fixed: drawn initial rates that start
+with eta falling make an unbroken stream impossible and pull the descent away from the objective's scenario).
+``starts`` descents run side by side in the batch, the paper's gains and uniform draws in the box, on the gains
+normalised to [0, 1]^3: Adam on the logarithm of the surrogate (it spans decades), a cosine-annealed step,
+projected back into the box after each step.
 """
 
 from __future__ import annotations
