@@ -11,9 +11,11 @@ differentiable rollouts (``gradient``, needs torch).
     pour paper --gains $(python -c "import json; print(*json.load(open('out/tune/cmaes.json'))['gains'])")
 
 ``--model`` defaults to ``linear`` for the metaheuristic (as the paper tunes) and to
-``nonlinear`` (the hybrid model of Pour-v0) for CMA-ES, DE and the gradient tuner (which needs it). Whatever the model tuned
-on, the result is also re-scored on the other one (``rescored`` in the JSON), and the
-paper's gains are scored by the same objective in the same run (``paper_gains_cost``).
+``nonlinear`` (the hybrid model of Pour-v0) for CMA-ES, DE and the gradient tuner (which needs
+it). Whatever the model tuned on, the result is also re-scored on the other one (``rescored`` in
+the JSON), and the paper's gains are scored by the same objective in the same run
+(``paper_gains_cost``). ``rollouts`` counts every simulated rollout (the gradient tuner's torch
+rollouts too), ``--time-limit`` stops any tuner at a wall time.
 ``IDPIDPolicy.from_file(PATH)`` reads either file.
 """
 

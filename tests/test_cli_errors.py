@@ -253,6 +253,16 @@ def test_tune_zero_budget(pour, tmp_path):
     assert_usage_error(pour("tune", "--budget", "0", cwd=tmp_path), "tune", "--budget")
 
 
+def test_tune_scenarios_without_the_gradient_tuner(pour, tmp_path):
+    r = pour("tune", "--method", "cmaes", "--scenarios", "2", "--budget", "5", cwd=tmp_path)
+    assert_user_error(r, "tune", "--scenarios", "gradient")
+
+
+def test_tune_gradient_on_the_linear_model(pour, tmp_path):
+    r = pour("tune", "--method", "gradient", "--model", "linear", "--budget", "8", "--no-progress", cwd=tmp_path)
+    assert_user_error(r, "tune", "nonlinear")
+
+
 # pour paper ------------------------------------------------------------------------------
 
 

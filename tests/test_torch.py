@@ -122,8 +122,3 @@ def test_pour_tune_gradient_with_a_small_budget_beats_the_paper_gains():
     assert r["feasible"] and r["cost"] <= r["paper_gains_cost"]
     assert r["evaluations"] == 40 and r["rollouts"] == 40 + 40
     assert r["cost"] == pytest.approx(r["scores"]["cost"]) and r["scores"]["settling_time"] < 15.0
-
-
-def test_pour_tune_gradient_refuses_the_linear_model(pour, tmp_path):
-    r = pour("tune", "--method", "gradient", "--model", "linear", "--budget", "8", "--no-progress", cwd=tmp_path)
-    assert r.returncode == 2 and "nonlinear" in r.stderr and "Traceback" not in r.stderr
