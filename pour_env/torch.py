@@ -151,8 +151,8 @@ def rollout(
     run them. x0 (B, 11), K (B, 9), P and Pc (B, 19, default P) in ``sim``'s layouts, arrays or tensors (their
     autograd graph is kept). Returns the states at the samples, (n_steps + 1, B, 11), float64 on ``device``
     (default: that of a tensor argument, else the CPU). ``compile=True`` runs the RK4 step through
-    ``torch.compile``: about a minute of compilation per process (forward and backward), then on the CPU some 15x
-    fewer seconds per step, for long optimisations (the same numbers)."""
+    ``torch.compile``: minutes of compilation (forward and backward; torch caches it on disk), then on the CPU an
+    order of magnitude fewer seconds per step, for long optimisations (the same numbers)."""
     if ratchet not in RATCHETS:
         raise ValueError(f"ratchet = {ratchet!r}: must be one of {list(RATCHETS)}")
     if not (level_sharpness > 0 and rate_sharpness > 0):
