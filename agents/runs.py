@@ -1,4 +1,5 @@
-"""Trained runs as controllers: the loader of a ``pour train`` run folder and the PPO controller factory.
+"""Trained runs as controllers: the loader of a ``pour train`` run folder (any algorithm of agents/algos.py) and
+the controller factory.
 
 ``pour evaluate`` and ``pour compare`` both load runs through :func:`ppo_controller`, so a run acts and
 observes in the comparison as it was trained to (``RUN_KWARGS``). This module imports no job (benchmarks/),
@@ -43,8 +44,8 @@ STATS_KEYS = ("obs_mean", "obs_var", "obs_count", "ret_mean", "ret_var", "ret_co
 returns), and its settings."""
 SAFE_ENTRIES = ("policy_class", "observation_space", "action_space", "learning_rate", "lr_schedule", "clip_range",
                 "clip_range_vf", "_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
-                "ep_success_buffer", "rollout_buffer_class")  # fmt: skip
-"""The pickled entries of a PPO model.zip that :func:`load_ppo` replaces (none of them is unpickled)."""
+                "ep_success_buffer", "rollout_buffer_class", "replay_buffer_class", "train_freq", "action_noise", "policy_kwargs")  # fmt: skip
+"""The pickled entries of a model.zip that :func:`load_model` replaces (none of them is unpickled)."""
 
 
 def shipped(run: str | pathlib.Path) -> bool:
@@ -211,14 +212,16 @@ def normalized(venv, stats: dict, training: bool):
 # The model ---------------------------------------------------------------------------------------------
 
 
-def load_ppo(path: pathlib.Path, observation_space, action_space, env=None, schedules: dict | None = None,
-             trust_pickle: bool = False):  # fmt: skip
-    """A PPO model.zip loaded without unpickling anything (module docstring), for the given spaces (checked
-    against the file's) and ``env``; ``schedules`` (learning_rate, clip_range) replace the saved ones. Its
-    weights must be finite."""
+def load_model(path: pathlib.Path, observation_space, action_space, env=None, schedules: dict | None = None,
+               trust_pickle: bool = False, algo: str = "ppo", policy_kwargs: dict | None = None):  # fmt: skip
+    """A model.zip of ``algo`` loaded without unpickling anything (module docstring), for the given spaces
+    (checked against the file's) and ``env``; ``schedules`` (learning_rate, clip_range) replace the saved ones,
+    ``policy_kwargs`` (the run config's, agents.algos.policy_kwargs) a pickled one. Its weights must be finite."""
     import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from agents.algos import get_algo
+
+    a = get_algo(algo)
 
     try:
         with zipfile.ZipFile(path) as z:
@@ -242,10 +245,11 @@ def load_ppo(path: pathlib.Path, observation_space, action_space, env=None, sche
                 "(config.yml's env_kwargs or frame_stack do not match the model)"
             )
     safe = {
-        "policy_class": ActorCriticPolicy, "observation_space": observation_space, "action_space": action_space,
+        "policy_class": a.policy_class(), "observation_space": observation_space, "action_space": action_space,
         "learning_rate": 0.0, "lr_schedule": None, "clip_range": 0.2, "clip_range_vf": None, "_last_obs": None,
         "_last_episode_starts": None, "_last_original_obs": None, "ep_info_buffer": None, "ep_success_buffer": None,
-        "rollout_buffer_class": None,
+        "rollout_buffer_class": None, "replay_buffer_class": None, "train_freq": 1, "action_noise": None,
+        **({} if policy_kwargs is None else {"policy_kwargs": policy_kwargs}),
     }  # fmt: skip
     pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
     unknown = sorted(pickled - set(safe))
@@ -254,7 +258,7 @@ def load_ppo(path: pathlib.Path, observation_space, action_space, env=None, sche
     custom = {k: v for k, v in safe.items() if k in pickled or k in ("observation_space", "action_space")}
     custom.update(schedules or {})
     try:
-        model = PPO.load(str(path), env=env, device="cpu", custom_objects=custom)
+        model = a.model_class().load(str(path), env=env, device="cpu", custom_objects=custom)
     except Exception as e:  # another architecture, a truncated weight file, a pickle in a .pth
         raise UserError(f"{path}: cannot load ({type(e).__name__}: {' '.join(str(e).split())[:300]})") from None
     if not all(bool(p.isfinite().all()) for p in model.policy.parameters()):
@@ -268,24 +272,30 @@ def load_ppo(path: pathlib.Path, observation_space, action_space, env=None, sche
 class NormalizedPolicy:
     """A trained run as a PolicyPredictor on raw observations: VecNormalize's statistics applied, then the
     last ``frame_stack`` observations stacked as VecFrameStack does (the stack is the ``state`` that
-    ``predict`` returns and takes back, zeroed where ``episode_start`` is set)."""
+    ``predict`` returns and takes back, zeroed where ``episode_start`` is set); a recurrent_ppo run's state is
+    its LSTM's."""
 
     def __init__(self, run: str | pathlib.Path, best: bool = False, trust_pickle: bool = False):
         run = pathlib.Path(run)
         model_path = run / ("best/best_model.zip" if best else "model.zip")
         if not model_path.exists():
             raise UserError(f"{run}: no {model_path.relative_to(run)} (not a finished pour train run folder?)")
+        from agents.algos import normalize_kwargs, policy_kwargs
+
         trust = trust_pickle or shipped(run)
         config = read_yaml(run / "config.yml") if (run / "config.yml").exists() else {}
+        saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}
+        self.algo = saved.get("algo", "ppo")
         self.env_kwargs = config.get("env_kwargs") or {}
         self.mode = self.env_kwargs.get("action_mode", "w3") if isinstance(self.env_kwargs, dict) else "w3"
         cfg = env_config(self.env_kwargs, self.mode, run / "config.yml")
         self.frame_stack = config_frame_stack(config, run / "config.yml")
-        normalize = config.get("normalize", True)
-        if not isinstance(normalize, bool):
-            raise UserError(f"{run / 'config.yml'}: normalize = {normalize!r} must be true or false")
+        normalize = normalize_kwargs(config, run / "config.yml") is not None
         obs_space = stacked(cfg.observation_space, self.frame_stack)
-        self.model = load_ppo(model_path, obs_space, cfg.action_space, trust_pickle=trust)
+        self.model = load_model(
+            model_path, obs_space, cfg.action_space, trust_pickle=trust, algo=self.algo,
+            policy_kwargs=policy_kwargs(config, run / "config.yml"),
+        )  # fmt: skip
         self.stats = None
         if normalize:
             path = stats_file(run)
@@ -309,6 +319,8 @@ class NormalizedPolicy:
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         observation = np.asarray(observation, dtype=np.float32)
+        if self.algo == "recurrent_ppo":
+            return self.model.predict(self.normalize(observation), state, episode_start, deterministic)
         if self.frame_stack > 1 and observation.ndim == 1:  # one observation: SB3's predict gives one action
             action, state = self.predict(observation[None], state, episode_start, deterministic)
             return action[0], state
@@ -330,6 +342,7 @@ class NormalizedPolicy:
 def ppo_controller(run, name: str | None = None, best: bool = False, trust_pickle: bool = False) -> Controller:
     """A ``pour train`` run folder as a Controller, run as it was trained to act and observe (RUN_KWARGS):
     a w3 run acts directly; a pid_gains run picks the PID's gains per scenario (``GainScheduledPID``)."""
+    from agents.algos import ALGOS
     from baselines.policy import GainScheduledPID
 
     run = pathlib.Path(run)
@@ -338,7 +351,7 @@ def ppo_controller(run, name: str | None = None, best: bool = False, trust_pickl
     how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
     again = lambda: NormalizedPolicy(run, best=best, trust_pickle=trust_pickle)
     if policy.mode == "w3":
-        return Controller(name or run.name, again, kwargs, f"PPO setting w3 ({how})")
+        return Controller(name or run.name, again, kwargs, f"{ALGOS[policy.algo].cls} setting w3 ({how})")
     layout = policy.env_kwargs.get("observation") or "scenario"
     return Controller(
         name or run.name,

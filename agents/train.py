@@ -1,11 +1,11 @@
-"""PPO on Pour-v0 with stable-baselines3, following rl-baselines3-zoo's conventions.
+"""Agents on Pour-v0 with stable-baselines3 and sb3-contrib, following rl-baselines3-zoo's conventions.
 
-``pour train --mode {w3,pid_gains}`` reads ``agents/hyperparams/ppo.yml`` (keyed by env
-id: Pour-v0 for w3, PourGains-v0 for pid_gains), trains through the batched SB3 VecEnv
-(pour_env/sb3.py) with VecNormalize, an EvalCallback on separately seeded envs, a
-CheckpointCallback, TensorBoard logs and a progress bar, and writes into a new run
-folder: model.zip, vecnormalize.npz, config.yml, args.yml, train.yml, evaluations.npz,
-best/best_model.zip, the learning curve learning_curve.png, and checkpoints/.
+``pour train --algo {ppo,sac,td3,recurrent_ppo} --mode {w3,pid_gains}`` reads the algorithm's config
+``agents/hyperparams/<zoo name>.yml`` (agents/algos.py), keyed by registered env id (``--env`` picks an
+entry; else the one for the mode), trains through the batched SB3 VecEnv (pour_env/sb3.py) with
+VecNormalize, an EvalCallback on separately seeded envs, a CheckpointCallback, TensorBoard logs and a
+progress bar, and writes into a new run folder: model.zip, vecnormalize.npz, config.yml, args.yml,
+train.yml, evaluations.npz, best/best_model.zip, the learning curve learning_curve.png, and checkpoints/.
 
 Nothing is lost: every file is written by rename (a kill leaves the previous version); SIGINT
 (Ctrl-C, also in a background job, whose inherited SIG_IGN is overridden) and SIGTERM save a
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import math
 import os
 import pathlib
 import shutil
@@ -30,79 +29,37 @@ import threading
 import time
 import types
 from dataclasses import dataclass
-from importlib.resources import files
 
 import numpy as np
 import yaml
 
+from agents.algos import (  # noqa: F401 (HyperparameterError, PPO_KEYS: the config's rules, re-exported)
+    ALGOS,
+    PPO_KEYS,
+    HyperparameterError,
+    _integer,
+    check_hyperparams,
+    get_algo,
+    model_kwargs,
+    normalize_kwargs,
+)
 from agents.runs import (
     config_frame_stack,
-    load_ppo,
+    load_model,
     normalized,
     read_stats,
     read_yaml,
     save_stats,
     stats_file,
 )
-from pour_env import ENV_ID, GAINS_ENV_ID
+from pour_env import ENV_ID, GAINS_ENV_ID, VARIANTS
 from pour_env.cli import UserError
 from pour_env.files import atomic_write, remove_stale, write_text
 
-HYPERPARAMS = files("agents") / "hyperparams" / "ppo.yml"
-"""The shipped hyperparameters (package data: found in an installed wheel as in the source tree)."""
+HYPERPARAMS = ALGOS["ppo"].config
+"""The shipped PPO hyperparameters (package data: found in an installed wheel as in the source tree)."""
 MODE_ENV_IDS = {"w3": ENV_ID, "pid_gains": GAINS_ENV_ID}
-
-
-def _integer(lo, hi=None):
-    return lambda v: not isinstance(v, bool) and isinstance(v, int) and lo <= v and (hi is None or v <= hi)
-
-
-def _number(lo, hi=math.inf, open_low=False):
-    def ok(v):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            return False
-        return (lo < v if open_low else lo <= v) and v <= hi
-
-    return ok
-
-
-def _schedule(v) -> bool:
-    if isinstance(v, str) and v.startswith("lin_"):
-        try:
-            v = float(v[4:])
-        except ValueError:
-            return False
-    return _number(0.0, open_low=True)(v)
-
-
-_flag = lambda v: isinstance(v, bool)
-_optional_positive = lambda v: v is None or _number(0.0, open_low=True)(v)
-PPO_KEYS = {  # SB3 PPO's arguments that a config may set: what each must be
-    "learning_rate": ("a number > 0 or 'lin_<number > 0>'", _schedule),
-    "n_steps": ("an integer >= 1", _integer(1)),
-    "batch_size": ("an integer >= 2", _integer(2)),
-    "n_epochs": ("an integer >= 1", _integer(1)),
-    "gamma": ("a number in [0, 1]", _number(0.0, 1.0)),
-    "gae_lambda": ("a number in [0, 1]", _number(0.0, 1.0)),
-    "clip_range": ("a number > 0 or 'lin_<number > 0>'", _schedule),
-    "clip_range_vf": ("null or a number > 0", _optional_positive),
-    "normalize_advantage": ("true or false", _flag),
-    "ent_coef": ("a number >= 0", _number(0.0)),
-    "vf_coef": ("a number >= 0", _number(0.0)),
-    "max_grad_norm": ("a number > 0", _number(0.0, open_low=True)),
-    "use_sde": ("true or false", _flag),
-    "sde_sample_freq": ("an integer >= -1", _integer(-1)),
-    "target_kl": ("null or a number > 0", _optional_positive),
-    "policy_kwargs": ("a mapping (configs are never evaluated)", lambda v: isinstance(v, dict)),
-}
-ZOO_KEYS = {  # rl-zoo3's keys (frame_stack: agents.runs.config_frame_stack)
-    "n_envs": ("an integer in [1, 4096]", _integer(1, 4096)),
-    "n_timesteps": ("a number >= 1", _number(1.0)),
-    "policy": ("'MlpPolicy' (the observation is a flat Box)", lambda v: v == "MlpPolicy"),
-    "normalize": ("true or false", _flag),
-    "frame_stack": ("an integer in [1, 64]", _integer(1, 64)),
-    "env_kwargs": ("a mapping of env arguments", lambda v: isinstance(v, dict)),
-}
+"""The env ids whose config entries old configs key each mode by (new ones: a registered variant, VARIANTS)."""
 EVAL_SEED_OFFSET = 10_000
 """Evaluation envs are seeded apart from the training envs."""
 LOCK = ".pour-train.lock"
@@ -113,11 +70,13 @@ LOCK = ".pour-train.lock"
 class TrainArgs:
     """The command line of ``pour train`` (saved as args.yml)."""
 
-    mode: str = "w3"
+    mode: str | None = None  # None: the --env variant's, else w3
+    algo: str = "ppo"
+    env: str | None = None  # the config's entry (a registered id); None: its one entry for the mode
     timesteps: int | None = None
     seed: int = 0
     n_envs: int | None = None
-    config: str = str(HYPERPARAMS)
+    config: str | None = None  # None: the algorithm's shipped config (agents/algos.py)
     out: str = "runs"
     resume: str | None = None
     eval_freq: int = 20_000
@@ -125,11 +84,6 @@ class TrainArgs:
     checkpoint_freq: int = 100_000
     progress: bool = True
     trust_pickle: bool = False
-
-
-class HyperparameterError(UserError, TypeError):
-    """A config with an unknown key or a value outside its range: a TypeError, as an unknown keyword argument
-    is, that the CLI prints as one line (a UserError)."""
 
 
 class Interrupted(Exception):
@@ -140,44 +94,48 @@ class Interrupted(Exception):
         self.signum = signum
 
 
-def check_hyperparams(hp: dict, where) -> dict:
-    """``hp`` if every key is known and every value allowed; else HyperparameterError naming each bad key, its
-    value and what it must be (one line)."""
-    rules = {**PPO_KEYS, **ZOO_KEYS}
-    unknown = sorted(set(hp) - set(rules))
-    if unknown:
-        raise HyperparameterError(f"{where}: unknown hyperparameter(s) {unknown}; allowed: {sorted(rules)}")
-    bad = [f"{k} = {v!r} must be {rules[k][0]}" for k, v in hp.items() if not rules[k][1](v)]
-    if bad:
-        raise HyperparameterError(f"{where}: " + "; ".join(bad))
-    return hp
-
-
-def load_hyperparams(path: str | pathlib.Path, env_id: str) -> dict:
-    """The entry ``env_id`` of an rl-zoo3 hyperparameter file, checked (:func:`check_hyperparams`)."""
+def load_hyperparams(path: str | pathlib.Path, env_id: str, algo: str = "ppo") -> dict:
+    """The entry ``env_id`` of an rl-zoo3 hyperparameter file, checked for ``algo`` (agents.algos)."""
     path = pathlib.Path(path)
     data = read_yaml(path, "a mapping of env ids to hyperparameters")
     if env_id not in data:
         raise UserError(f"config {path} has no entry for {env_id!r}")
     if not isinstance(data[env_id], dict):
         raise UserError(f"config {path}: the entry {env_id!r} must be a mapping of hyperparameters")
-    return check_hyperparams(dict(data[env_id]), f"config {path} ({env_id})")
+    return check_hyperparams(dict(data[env_id]), f"config {path} ({env_id})", algo)
 
 
-def _schedules(ppo_kwargs: dict) -> dict:
-    """rl-zoo3's "lin_<value>" strings for learning_rate / clip_range -> linear schedules to 0."""
-    out = dict(ppo_kwargs)
-    for key in ("learning_rate", "clip_range"):
-        v = out.get(key)
-        if isinstance(v, str):
-            start = float(v[4:])
-            out[key] = lambda progress_remaining, start=start: progress_remaining * start
-    return out
+def variant_mode(env_id: str) -> str:
+    """The action mode of the registered id ``env_id``."""
+    return VARIANTS[env_id].get("action_mode", "w3")
 
 
-def _new_run_dir(out: str, mode: str, seed: int) -> pathlib.Path:
+def config_entry(path: str | pathlib.Path, mode: str | None, algo: str = "ppo", env: str | None = None):
+    """``(env_id, hyperparameters)``: the entry ``env`` (a registered id) of an rl-zoo3 config, or else its one
+    entry for ``mode`` (w3 if None), checked; env_kwargs carry the id's own arguments under the config's."""
+    path = pathlib.Path(path)
+    if env is None:
+        data = read_yaml(path, "a mapping of env ids to hyperparameters")
+        mode_ids = [i for i in VARIANTS if variant_mode(i) == (mode or "w3")]
+        ids = [i for i in data if i in mode_ids]
+        if not ids:
+            raise UserError(f"config {path} has no entry for mode {mode or 'w3'} (one of the ids {mode_ids})")
+        if len(ids) > 1:
+            raise UserError(f"config {path} has entries {ids} for mode {mode or 'w3'}: name one with --env")
+        env = ids[0]
+    elif env not in VARIANTS:
+        raise UserError(f"--env {env!r}: must be a registered id, one of {list(VARIANTS)}")
+    hp = load_hyperparams(path, env, algo)
+    env_kwargs = {**VARIANTS[env], **(hp.get("env_kwargs") or {})}
+    env_kwargs["action_mode"] = env_kwargs.get("action_mode", "w3")
+    if mode is not None and env_kwargs["action_mode"] != mode:
+        raise UserError(f"--mode {mode}: the config's entry {env} is {env_kwargs['action_mode']}")
+    return env, {**hp, "env_kwargs": env_kwargs}
+
+
+def _new_run_dir(out: str, algo: str, mode: str, seed: int) -> pathlib.Path:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = pathlib.Path(out) / f"ppo_{mode}_seed{seed}_{stamp}"
+    base = pathlib.Path(out) / f"{algo}_{mode}_seed{seed}_{stamp}"
     run, k = base, 1
     while True:
         try:
@@ -193,14 +151,15 @@ def make_envs(
     n_envs: int,
     seed: int,
     env_kwargs: dict,
-    normalize: bool,
+    normalize: dict | bool | None,
     training: bool = True,
     frame_stack: int = 1,
     stats: dict | None = None,
 ):
-    """The batched SB3 VecEnv seeded at ``seed``, wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, or
-    with the statistics ``stats`` of :func:`agents.runs.read_stats`) if ``normalize``, then VecFrameStack if
-    ``frame_stack`` > 1."""
+    """The batched SB3 VecEnv seeded at ``seed``, wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, with
+    the arguments ``normalize`` (agents.algos.normalize_kwargs; True: the defaults), or with the statistics
+    ``stats`` of :func:`agents.runs.read_stats`) if ``normalize``, then VecFrameStack if ``frame_stack`` > 1.
+    Evaluation envs (not ``training``) normalise no reward."""
     from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
 
     from pour_env.sb3 import PourSB3VecEnv
@@ -211,7 +170,9 @@ def make_envs(
     if normalize and stats is not None:
         venv = normalized(venv, stats, training)
     elif normalize:
-        venv = VecNormalize(venv, training=training, norm_obs=True, norm_reward=training, gamma=0.99)
+        kwargs = {"gamma": 0.99, **({} if normalize is True else normalize)}
+        kwargs["norm_reward"] = training and kwargs.get("norm_reward", True)
+        venv = VecNormalize(venv, training=training, **kwargs)
     if frame_stack > 1:
         venv = VecFrameStack(venv, frame_stack)
     return venv
@@ -230,7 +191,8 @@ def _lock(run: pathlib.Path):
 
 
 def train(args: TrainArgs) -> pathlib.Path:
-    """Train (or continue) a PPO run; returns its folder. Raises :class:`Interrupted` after a signal."""
+    """Train (or continue) a run of ``args.algo``; returns its folder. Raises :class:`Interrupted` after a
+    signal."""
     import torch
 
     lock = None
@@ -239,30 +201,33 @@ def train(args: TrainArgs) -> pathlib.Path:
         if not (run / "config.yml").is_file():
             raise UserError(f"--resume {run}: not a run folder (no config.yml)")
         lock = _lock(run)
-        hp = check_hyperparams(read_yaml(run / "config.yml"), run / "config.yml")
         saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}
+        algo = get_algo(saved.get("algo", "ppo"))
+        if not algo.on_policy:
+            raise UserError(f"--resume {run}: a {algo.name} run cannot continue (its replay buffer is not saved)")
+        hp = check_hyperparams(read_yaml(run / "config.yml"), run / "config.yml", algo.name)
         mode = hp.get("env_kwargs", {}).get("action_mode", saved.get("mode", args.mode))
         seed = saved.get("seed", args.seed)
         if mode not in MODE_ENV_IDS or not _integer(0)(seed):
             raise UserError(f"--resume {run}: args.yml's mode {mode!r} / seed {seed!r} are not a pour train run's")
-        args = dataclasses.replace(args, mode=mode, seed=seed)
+        args = dataclasses.replace(args, mode=mode, seed=seed, algo=algo.name)
         where = run / "config.yml"
     else:
-        if args.mode not in MODE_ENV_IDS:
-            raise UserError(f"--mode {args.mode!r}: must be one of {list(MODE_ENV_IDS)}")
-        hp = load_hyperparams(args.config, MODE_ENV_IDS[args.mode])
-        where = f"config {args.config}"
+        algo = get_algo(args.algo)
+        config = args.config or str(algo.config)
+        env_id, hp = config_entry(config, args.mode, algo.name, args.env)
+        args = dataclasses.replace(args, mode=hp["env_kwargs"]["action_mode"], env=env_id, config=config)
+        where = f"config {config}"
     torch.set_num_threads(1)
     n_envs = int(hp.get("n_envs", 8) if args.n_envs is None else args.n_envs)
     timesteps = int(hp.get("n_timesteps", 1e5) if args.timesteps is None else args.timesteps)
     if not 1 <= n_envs <= 4096 or timesteps < 1:
         raise UserError(f"--n-envs {n_envs} must be in [1, 4096] and --timesteps {timesteps} >= 1")
-    env_kwargs = dict(hp.get("env_kwargs") or {})
-    normalize = hp.get("normalize", True)
+    env_kwargs = {k: v for k, v in hp["env_kwargs"].items() if k != "action_mode"} if "env_kwargs" in hp else {}
+    normalize = normalize_kwargs(hp, where)
     frame_stack = config_frame_stack(hp, where)
-    ppo_kwargs = _schedules({k: v for k, v in hp.items() if k in PPO_KEYS})
-    if n_envs * ppo_kwargs.get("n_steps", 2048) < 2:
-        raise UserError(f"{where}: n_steps x n_envs = {n_envs * ppo_kwargs['n_steps']} must be >= 2 (a rollout)")
+    if algo.on_policy and n_envs * hp.get("n_steps", 2048) < 2:
+        raise UserError(f"{where}: n_steps x n_envs = {n_envs * hp['n_steps']} must be >= 2 (a rollout)")
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
         env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
         eval_env = make_envs(
@@ -276,38 +241,43 @@ def train(args: TrainArgs) -> pathlib.Path:
         )
     except (TypeError, ValueError) as e:
         raise UserError(f"{where}: env_kwargs {env_kwargs}: {' '.join(str(e).split())}") from None
+    kwargs = model_kwargs(hp, algo.name, env.action_space.shape[0], where)
     if args.resume:
         remove_stale(run)  # a killed segment's temporary files
-        latest = _latest_checkpoint(run)
-        if normalize:  # the same envs with the checkpoint's statistics
-            stats = stats_file(latest.parent, f"ppo_vecnormalize_{_steps(latest)}_steps")
+        latest = _latest_checkpoint(run, algo.name)
+        if normalize is not None:  # the same envs with the checkpoint's statistics
+            stem = f"{algo.name}_vecnormalize_{_steps(latest)}_steps"
+            stats = stats_file(latest.parent, stem)
             if stats is None:
-                raise UserError(f"--resume {run}: no ppo_vecnormalize_{_steps(latest)}_steps.npz beside {latest.name}")
+                raise UserError(f"--resume {run}: no {stem}.npz beside {latest.name}")
             obs_dim = env.venv.observation_space.shape[0] if frame_stack > 1 else env.observation_space.shape[0]
             loaded = read_stats(stats, obs_dim, args.trust_pickle)
             env.close()
             env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, stats=loaded)
         schedules = {
-            "learning_rate": ppo_kwargs.get("learning_rate", 3e-4),
-            "clip_range": ppo_kwargs.get("clip_range", 0.2),
-            "clip_range_vf": ppo_kwargs.get("clip_range_vf"),
+            "learning_rate": kwargs.get("learning_rate", 3e-4),
+            "clip_range": kwargs.get("clip_range", 0.2),
+            "clip_range_vf": kwargs.get("clip_range_vf"),
         }
-        model = load_ppo(latest, env.observation_space, env.action_space, env, schedules, args.trust_pickle)
+        model = load_model(
+            latest, env.observation_space, env.action_space, env, schedules, args.trust_pickle, algo.name,
+            kwargs["policy_kwargs"],
+        )  # fmt: skip
         model.tensorboard_log = str(run / "tb")
         done = model.num_timesteps
         if done >= timesteps:
             raise UserError(f"--resume {run}: the run has {done} steps already; --timesteps {timesteps} must be more")
     else:
-        model = _new_model(hp, ppo_kwargs, env, args.seed, where)
+        model = _new_model(algo, hp, kwargs, env, args.seed, where)
         done = 0
-        run = _new_run_dir(args.out, args.mode, args.seed)
+        run = _new_run_dir(args.out, algo.name, args.mode, args.seed)
         lock = _lock(run)
         model.tensorboard_log = str(run / "tb")
     try:
         if not args.resume:
             write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
             write_text(run / "args.yml", yaml.safe_dump(dataclasses.asdict(args)))
-        return _learn(args, run, model, env, eval_env, normalize, timesteps, done)
+        return _learn(args, run, model, env, eval_env, normalize is not None, timesteps, done)
     except BaseException:
         if not args.resume and model.num_timesteps == 0:  # failed before its first step: nothing to keep
             lock.release()
@@ -317,13 +287,11 @@ def train(args: TrainArgs) -> pathlib.Path:
         lock.release()
 
 
-def _new_model(hp: dict, ppo_kwargs: dict, env, seed: int, where):
-    from stable_baselines3 import PPO
-
+def _new_model(algo, hp: dict, kwargs: dict, env, seed: int, where):
     try:
-        return PPO(hp.get("policy", "MlpPolicy"), env, seed=seed, device="cpu", verbose=0, **ppo_kwargs)
+        return algo.model_class()(algo.policy, env, seed=seed, device="cpu", verbose=0, **kwargs)
     except (TypeError, ValueError, AssertionError, KeyError) as e:  # e.g. policy_kwargs SB3 refuses
-        raise UserError(f"{where}: PPO refuses these hyperparameters ({type(e).__name__}: {e})") from None
+        raise UserError(f"{where}: {algo.cls} refuses these hyperparameters ({type(e).__name__}: {e})") from None
 
 
 def _learn(args: TrainArgs, run: pathlib.Path, model, env, eval_env, normalize: bool, timesteps: int, done: int):
@@ -342,7 +310,7 @@ def _learn(args: TrainArgs, run: pathlib.Path, model, env, eval_env, normalize: 
     stop, cb = _SignalStop(), _callbacks()
     callbacks = CallbackList(
         [
-            cb.Checkpoint(max(args.checkpoint_freq // model.n_envs, 1), run, normalize, record),
+            cb.Checkpoint(max(args.checkpoint_freq // model.n_envs, 1), run, normalize, args.algo, record),
             cb.Eval(
                 eval_env,
                 run,
@@ -362,18 +330,18 @@ def _learn(args: TrainArgs, run: pathlib.Path, model, env, eval_env, normalize: 
                 callback=callbacks,
                 progress_bar=args.progress,
                 reset_num_timesteps=not args.resume,
-                tb_log_name="ppo",
+                tb_log_name=args.algo,
             )
         except KeyboardInterrupt:  # a second signal, or Ctrl-C where no handler could be installed
             stop.signum = stop.signum or signal.SIGINT
     if stop.signum:
         if model.num_timesteps > done:
-            _save_checkpoint(model, run, normalize)
+            _save_checkpoint(model, run, normalize, args.algo)
             record()
         print(f"interrupted at {model.num_timesteps} steps; checkpoint saved, continue with --resume {run}")
         raise Interrupted(stop.signum)
     _save_final(model, run, normalize)
-    _save_checkpoint(model, run, normalize)
+    _save_checkpoint(model, run, normalize, args.algo)
     record()
     plot_learning_curve(run)
     return run
@@ -411,18 +379,18 @@ def _save_final(model, run: pathlib.Path, normalize: bool) -> None:
         save_stats(model.get_vec_normalize_env(), run / "vecnormalize.npz")
 
 
-def _save_checkpoint(model, run: pathlib.Path, normalize: bool) -> None:
-    """checkpoints/ppo_N_steps.zip and ppo_vecnormalize_N_steps.npz (SB3's names, npz statistics), each written
+def _save_checkpoint(model, run: pathlib.Path, normalize: bool, algo: str) -> None:
+    """checkpoints/ALGO_N_steps.zip and ALGO_vecnormalize_N_steps.npz (SB3's names, npz statistics), each written
     atomically, statistics first, so the newest zip always has its statistics."""
     ckpt = run / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
     if normalize:
-        save_stats(model.get_vec_normalize_env(), ckpt / f"ppo_vecnormalize_{model.num_timesteps}_steps.npz")
-    atomic_write(ckpt / f"ppo_{model.num_timesteps}_steps.zip", lambda tmp: model.save(tmp))
+        save_stats(model.get_vec_normalize_env(), ckpt / f"{algo}_vecnormalize_{model.num_timesteps}_steps.npz")
+    atomic_write(ckpt / f"{algo}_{model.num_timesteps}_steps.zip", lambda tmp: model.save(tmp))
 
 
 def _steps(checkpoint: pathlib.Path) -> int:
-    return int(checkpoint.stem.split("_")[1])
+    return int(checkpoint.stem.split("_")[-2])
 
 
 def _callbacks():
@@ -433,13 +401,13 @@ def _callbacks():
         """Every ``every`` calls, :func:`_save_checkpoint` and ``record()`` (SB3's CheckpointCallback writes in
         place)."""
 
-        def __init__(self, every: int, run: pathlib.Path, normalize: bool, record):
+        def __init__(self, every: int, run: pathlib.Path, normalize: bool, algo: str, record):
             super().__init__()
-            self.every, self.run, self.normalize, self.record = every, run, normalize, record
+            self.every, self.run, self.normalize, self.algo, self.record = every, run, normalize, algo, record
 
         def _on_step(self) -> bool:
             if self.n_calls % self.every == 0:
-                _save_checkpoint(self.model, self.run, self.normalize)
+                _save_checkpoint(self.model, self.run, self.normalize, self.algo)
                 self.record()
             return True
 
@@ -501,8 +469,8 @@ def _callbacks():
     return types.SimpleNamespace(Checkpoint=Checkpoint, Eval=Eval, Stop=Stop)
 
 
-def _latest_checkpoint(run: pathlib.Path) -> pathlib.Path:
-    ckpts = sorted((run / "checkpoints").glob("ppo_*_steps.zip"), key=_steps)
+def _latest_checkpoint(run: pathlib.Path, algo: str) -> pathlib.Path:
+    ckpts = sorted((run / "checkpoints").glob(f"{algo}_*_steps.zip"), key=_steps)
     if not ckpts:
         raise UserError(f"--resume {run}: no checkpoint in {run / 'checkpoints'}")
     return ckpts[-1]
@@ -561,19 +529,21 @@ def _count(name: str, lo: int = 1):
     return parse
 
 
-RUN_OWN = ("mode", "seed", "config", "out")
+RUN_OWN = ("algo", "mode", "env", "seed", "config", "out")
 """Options that --resume cannot take: the run's own (args.yml, config.yml) and its folder."""
 
 
 def add_command(sub) -> None:
-    p = sub.add_parser("train", help="train PPO on Pour-v0 (w3 or pid_gains mode)")
-    p.add_argument("--mode", choices=sorted(MODE_ENV_IDS), help="w3 (default) or pid_gains")
+    p = sub.add_parser("train", help="train an agent (PPO, SAC, TD3, RecurrentPPO) on Pour-v0 (w3 or pid_gains mode)")
+    p.add_argument("--algo", choices=list(ALGOS), help="default ppo; its config: agents/hyperparams/<zoo name>.yml")
+    p.add_argument("--mode", choices=sorted(MODE_ENV_IDS), help="w3 (default) or pid_gains: the config's entry for it")
+    p.add_argument("--env", choices=list(VARIANTS), help="the config's entry (a registered id) to train on")
     p.add_argument(
         "--timesteps", type=_count("--timesteps"), help="total timesteps (default: the config's n_timesteps)"
     )
     p.add_argument("--seed", type=_count("--seed", 0), help="default 0")
     p.add_argument("--n-envs", type=_count("--n-envs"), help="parallel envs (default: the config's n_envs)")
-    p.add_argument("--config", help=f"rl-zoo3 hyperparameter YAML (default: {HYPERPARAMS})")
+    p.add_argument("--config", help="rl-zoo3 hyperparameter YAML (default: the algorithm's in agents/hyperparams)")
     p.add_argument("--out", help="parent folder of the run folder (default: runs)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint, with its own "
                    "mode, seed and config")  # fmt: skip
@@ -593,11 +563,13 @@ def main(args) -> int:
         raise UserError(f"--resume continues the run with its own mode, seed and config in its folder: drop {given}")
     defaults = TrainArgs()
     targs = TrainArgs(
-        mode=args.mode or defaults.mode,
+        mode=args.mode,
+        algo=args.algo or defaults.algo,
+        env=args.env,
         timesteps=args.timesteps,
         seed=defaults.seed if args.seed is None else args.seed,
         n_envs=args.n_envs,
-        config=args.config or defaults.config,
+        config=args.config,
         out=args.out or defaults.out,
         resume=args.resume,
         eval_freq=args.eval_freq,

@@ -79,7 +79,7 @@ def load_spec(path: pathlib.Path) -> dict:
     """SWEEP.yml checked field by field (a UserError naming the field), with the base hyperparameters read in
     (so that trials need no file of the driver's) and every default filled in."""
     from agents.runs import read_yaml
-    from agents.train import HYPERPARAMS, MODE_ENV_IDS, load_hyperparams
+    from agents.train import HYPERPARAMS, MODE_ENV_IDS, config_entry
     from pour_env import evaluation
 
     data = read_yaml(path, "a mapping of sweep fields")
@@ -110,7 +110,7 @@ def load_spec(path: pathlib.Path) -> dict:
     if "config" in data and not isinstance(data["config"], str):
         raise _error(f"{where}: config {data['config']!r} must be the path of an rl-zoo3 hyperparameter file")
     config = pathlib.Path(path).parent / data["config"] if "config" in data else pathlib.Path(str(HYPERPARAMS))
-    base = load_hyperparams(config, MODE_ENV_IDS[mode])
+    base = config_entry(config, mode)[1]  # its env_kwargs complete: the trials' configs key it by MODE_ENV_IDS
     space = data.get("space") or {}
     if not isinstance(space, dict):
         raise _error(f"{where}: space must be a mapping of hyperparameters to values or distributions")

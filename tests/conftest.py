@@ -225,8 +225,9 @@ def run_dir(tmp_path_factory, tiny_ppo) -> pathlib.Path:
     import yaml
     from stable_baselines3 import PPO
 
+    from agents.algos import PPO_KEYS
     from agents.runs import save_stats
-    from agents.train import PPO_KEYS, make_envs
+    from agents.train import make_envs
 
     hp = tiny_ppo()
     d = tmp_path_factory.mktemp("run")

@@ -9,10 +9,13 @@ import yaml
 pytest.importorskip("torch")
 
 from agents.evaluate import evaluate_run  # noqa: E402
-from agents.train import HYPERPARAMS, TrainArgs, load_hyperparams, train  # noqa: E402
+from agents.train import HYPERPARAMS, TrainArgs, config_entry, load_hyperparams, train  # noqa: E402
+from pour_env import VARIANTS  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained"
+W3 = "PourRandomFull-v0"
+"""ppo.yml's w3 entry."""
 
 
 def _args(tmp_path, **kw):
@@ -79,13 +82,13 @@ def test_pid_gains_mode_trains(tmp_path):
 
 
 def test_hyperparameter_file_is_checked(tmp_path):
-    hp = load_hyperparams(HYPERPARAMS, "Pour-v0")
-    assert hp["policy"] == "MlpPolicy" and hp["env_kwargs"]["action_mode"] == "w3"
+    env_id, hp = config_entry(HYPERPARAMS, "w3")
+    assert env_id == W3 and hp["policy"] == "MlpPolicy" and hp["env_kwargs"]["observation"] == "full"
     bad = tmp_path / "bad.yml"
     bad.write_text("Pour-v0:\n  n_steps: 64\n  learning_rte: 0.1\n")
     with pytest.raises(TypeError, match="learning_rte"):
         load_hyperparams(bad, "Pour-v0")
-    bad.write_text("Pour-v0:\n  policy_kwargs: 'dict(net_arch=[8])'\n")
+    bad.write_text("Pour-v0:\n  policy_kwargs: 'dict(net_arch=[8], optimizer_class=th.optim.SGD)'\n")
     with pytest.raises(TypeError, match="never evaluated"):
         load_hyperparams(bad, "Pour-v0")
 
@@ -93,7 +96,7 @@ def test_hyperparameter_file_is_checked(tmp_path):
 def test_config_reaches_the_model(tmp_path):
     cfg = tmp_path / "ppo.yml"
     data = yaml.safe_load(HYPERPARAMS.read_text())
-    data["Pour-v0"]["policy_kwargs"]["net_arch"] = {"pi": [7], "vf": [5]}
+    data[W3]["policy_kwargs"]["net_arch"] = {"pi": [7], "vf": [5]}
     cfg.write_text(yaml.safe_dump(data))
     run = train(_args(tmp_path, config=str(cfg), timesteps=512))
     from stable_baselines3 import PPO
@@ -111,15 +114,16 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
 
     cfg = tmp_path / "ppo.yml"
     data = yaml.safe_load(HYPERPARAMS.read_text())
-    data["Pour-v0"]["frame_stack"] = 3
-    data["Pour-v0"]["env_kwargs"]["max_episode_steps"] = 7
+    data[W3]["frame_stack"] = 3
+    data[W3]["env_kwargs"]["max_episode_steps"] = 7
     cfg.write_text(yaml.safe_dump(data))
     run = train(_args(tmp_path, config=str(cfg), timesteps=512))
     policy = NormalizedPolicy(run)
     assert policy.frame_stack == 3
-    width = len(LAYOUTS[data["Pour-v0"]["env_kwargs"].get("observation", "measured")])
+    env_kwargs = {**VARIANTS[W3], **data[W3]["env_kwargs"]}
+    width = len(LAYOUTS[env_kwargs["observation"]])
     stats = read_stats(run / "vecnormalize.npz", width)
-    venv = make_envs("w3", 3, 5, data["Pour-v0"]["env_kwargs"], True, training=False, frame_stack=3, stats=stats)
+    venv = make_envs("w3", 3, 5, env_kwargs, True, training=False, frame_stack=3, stats=stats)
     assert venv.observation_space.shape == policy.model.observation_space.shape == (3 * width,)
     stacked = venv.reset()
     state, start, ends = None, np.ones(3, dtype=bool), 0
@@ -137,7 +141,7 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
     np.testing.assert_array_equal(one_state[0], batched_state[0])
     np.testing.assert_allclose(one, batched[0], rtol=1e-5)  # torch rounds a batch of 1 and of 3 differently
     bad = tmp_path / "bad.yml"
-    data["Pour-v0"]["frame_stack"] = 0
+    data[W3]["frame_stack"] = 0
     bad.write_text(yaml.safe_dump(data))
     from pour_env.cli import UserError
 
@@ -208,3 +212,71 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
 
     direct = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(3), {"randomize": "default"})
     assert res["paper"]["q_l_abs_max"]["mean"] == pytest.approx(direct.metrics["q_l_abs_max"].mean(), rel=1e-12)
+
+
+def test_every_algorithm_has_a_zoo_config_and_zoo_forms_are_read(tmp_path):
+    """Each --algo's shipped config (named as rl-zoo3 names the algorithm) loads; zoo's string forms of normalize
+    and policy_kwargs are parsed, never evaluated; a refused form is a one-line error naming the key."""
+    from agents.algos import ALGOS, check_hyperparams, literal, normalize_kwargs, policy_kwargs
+    from agents.train import variant_mode
+
+    for name, algo in ALGOS.items():
+        assert algo.config.name == f"{algo.zoo}.yml"
+        env_id, hp = config_entry(algo.config, "w3", name)
+        assert variant_mode(env_id) == "w3" and hp["policy"] == algo.policy
+    assert ALGOS["recurrent_ppo"].zoo == "ppo_lstm"
+    hp = {"gamma": 0.9, "normalize": "dict(norm_obs=True, norm_reward=False)"}
+    assert normalize_kwargs(hp, "c") == {"norm_obs": True, "norm_reward": False, "gamma": 0.9}
+    assert normalize_kwargs({"normalize": {"clip_obs": 5.0}}, "c") == {"clip_obs": 5.0, "gamma": 0.99}
+    assert normalize_kwargs({"normalize": False}, "c") is None
+    import torch
+
+    pk = policy_kwargs({"policy_kwargs": "dict(net_arch=dict(pi=[8], vf=[8]), activation_fn=nn.Tanh)"}, "c")
+    assert pk == {"net_arch": {"pi": [8], "vf": [8]}, "activation_fn": torch.nn.Tanh}
+    assert literal("[-1, 2.5, 'x', None]", "c") == [-1, 2.5, "x", None]
+    for bad in ("__import__('os').system('true')", "dict(a=open('f'))", "lambda: 0", "[1,"):
+        with pytest.raises(TypeError, match="policy_kwargs"):
+            check_hyperparams({"policy_kwargs": bad}, "c")
+    with pytest.raises(TypeError, match="normalize"):
+        check_hyperparams({"normalize": "dict(norm_obs=True, clip=3)"}, "c")
+    with pytest.raises(TypeError, match="ent_coef"):
+        check_hyperparams({"ent_coef": "auto_x"}, "c", "sac")
+    with pytest.raises(TypeError, match="MlpLstmPolicy"):
+        check_hyperparams({"policy": "MlpPolicy"}, "c", "recurrent_ppo")
+
+
+TINY = {  # each algorithm's shipped entry, shrunk so that a few hundred steps train it
+    "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 2},
+    "sac": {"learning_starts": 128, "batch_size": 64, "buffer_size": 4096, "policy_kwargs": "dict(net_arch=[16])"},
+    "td3": {"learning_starts": 128, "batch_size": 64, "buffer_size": 4096, "policy_kwargs": "dict(net_arch=[16])"},
+    "recurrent_ppo": {"n_steps": 32, "batch_size": 64, "n_epochs": 2},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", list(TINY))
+def test_each_algorithm_trains_loads_and_evaluates(tmp_path, algo):
+    """pour train --algo trains a few hundred steps from the algorithm's zoo config; the run folder loads (nothing
+    unpickled) and evaluates; only on-policy runs resume."""
+    from agents.algos import ALGOS
+    from agents.runs import NormalizedPolicy
+    from pour_env.cli import UserError
+
+    a = ALGOS[algo]
+    data = yaml.safe_load(a.config.read_text())
+    env_id = next(iter(data))
+    data[env_id].update(TINY[algo])
+    cfg = tmp_path / f"{a.zoo}.yml"
+    cfg.write_text(yaml.safe_dump(data))
+    run = train(_args(tmp_path, algo=algo, config=str(cfg), timesteps=512, eval_freq=256, checkpoint_freq=256))
+    assert run.name.startswith(f"{algo}_w3_seed0_") and list((run / "checkpoints").glob(f"{algo}_*_steps.zip"))
+    policy = NormalizedPolicy(run)
+    assert type(policy.model).__name__ == a.cls and policy.model.num_timesteps >= 512
+    r = evaluate_run(run, episodes=2)
+    assert r["episodes"] == 2 and 0.0 <= r["success_final"]["mean"] <= 1.0
+    if a.on_policy:
+        assert train(_args(tmp_path, resume=str(run), timesteps=1024)) == run
+        assert NormalizedPolicy(run).model.num_timesteps >= 1024
+    else:
+        with pytest.raises(UserError, match="replay buffer"):
+            train(_args(tmp_path, resume=str(run), timesteps=1024))

@@ -296,7 +296,7 @@ def test_crash_while_writing_a_checkpoint_leaves_a_loadable_latest_checkpoint(tm
         )
     run = next((tmp_path / "runs").iterdir())
     assert temp_files(run) == []
-    latest = train_mod._latest_checkpoint(run)
+    latest = train_mod._latest_checkpoint(run, "ppo")
     assert zipfile.is_zipfile(latest), f"the latest checkpoint {latest.name} is corrupt"
 
 
@@ -469,7 +469,7 @@ def test_a_crash_while_writing_the_best_model_keeps_the_previous_best(tmp_path, 
     import numpy as np
     from stable_baselines3.common.base_class import BaseAlgorithm
 
-    from agents.runs import load_ppo
+    from agents.runs import load_model
 
     run = _tiny_run(pour, tiny_ppo, tmp_path)
     h = _history(run)
@@ -494,7 +494,7 @@ def test_a_crash_while_writing_the_best_model_keeps_the_previous_best(tmp_path, 
         )
     monkeypatch.setattr(BaseAlgorithm, "save", real)
     assert (run / "best" / "best_model.zip").read_bytes() == best and (run / "evaluations.npz").read_bytes() == history
-    model = load_ppo(run / "best" / "best_model.zip", *_spaces(run))
+    model = load_model(run / "best" / "best_model.zip", *_spaces(run))
     assert model.num_timesteps > 0
     assert temp_files(run) == [] and not list(run.glob(".evaluations.*"))
     r = pour(

@@ -103,7 +103,7 @@ for mod in (pour_env, baselines, agents.train, compare):
     assert site in pathlib.Path(mod.__file__).parents, f"{mod.__name__} imported from {mod.__file__}, not the wheel"
 for d in (compare.TUNED, compare.PRETRAINED, agents.train.HYPERPARAMS):
     assert site in pathlib.Path(str(d)).parents, f"{d} is not in the wheel"
-agents.train.load_hyperparams(agents.train.HYPERPARAMS, "Pour-v0")
+agents.train.config_entry(agents.train.HYPERPARAMS, "w3")
 names = [n for n in compare.REGISTRY if sys.argv[2] == "1" or not n.startswith("ppo_")]
 controllers = compare.resolve(names)  # reads every tuned JSON and loads every pretrained run
 print(" ".join(c.name for c in controllers))

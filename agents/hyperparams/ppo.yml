@@ -1,9 +1,12 @@
-# PPO hyperparameters for Pour-v0, in rl-baselines3-zoo's format (keyed by env id).
-# PourGains-v0 is Pour-v0 with action_mode="pid_gains" (one decision per episode).
+# PPO hyperparameters in rl-baselines3-zoo's format, keyed by registered env id: each id carries its own
+# env arguments (pour_env.VARIANTS), so zoo's evaluation env (built without the config's env_kwargs)
+# observes what the training env does; env_kwargs hold the training-only settings (reward weights, the
+# settled window). PourRandomFull-v0: w3 at 50 ms agent steps on the default distribution, liquid observed;
+# PourGains-v0: action_mode="pid_gains" (one decision per episode).
 # The w3 agent observes the liquid ("full": poured mass, surface tilt, its rate, level) and
 # trains with a heavier sloshing weight than the env's default: with the measured joints alone
 # PPO cannot damp the liquid's initial free sloshing (README, Agents; ppo_measured.yml is that agent).
-Pour-v0:
+PourRandomFull-v0:
   n_envs: 32
   n_timesteps: !!float 4e6
   policy: MlpPolicy
@@ -26,14 +29,9 @@ Pour-v0:
     net_arch: {pi: [64, 64], vf: [64, 64]}
     log_std_init: -4.0
   env_kwargs:
-    action_mode: w3
-    randomize: default
-    frame_skip: 5
     settle_time: 2.0  # trained to hold the settled window twice as long as a success needs (1 s), so that
                       # its successes last: trained on the 1 s window, 35 % of a pilot's successes went on pouring
-    observation: full
     w_slosh: 20.0
-    max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)
 
 PourGains-v0:
   n_envs: 16
@@ -52,5 +50,4 @@ PourGains-v0:
     net_arch: {pi: [64, 64], vf: [64, 64]}
     log_std_init: -0.5
   env_kwargs:
-    action_mode: pid_gains
     randomize: default

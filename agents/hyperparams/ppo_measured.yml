@@ -1,6 +1,6 @@
 # PPO for Pour-v0 in w3 mode with the measured observation (arm and tank joints only, as the paper's
 # controller sees the plant): agents/pretrained/ppo_w3_measured. Same format as ppo.yml.
-Pour-v0:
+PourRandom-v0:
   n_envs: 32
   n_timesteps: !!float 4e6
   policy: MlpPolicy
@@ -23,9 +23,5 @@ Pour-v0:
     net_arch: {pi: [64, 64], vf: [64, 64]}
     log_std_init: -4.0
   env_kwargs:
-    action_mode: w3
-    randomize: default
-    frame_skip: 5
     settle_time: 2.0  # trained to hold the settled window twice as long as a success needs (1 s), so that
                       # its successes last: trained on the 1 s window, 35 % of a pilot's successes went on pouring
-    max_episode_steps: 300  # 15 s at 5 x 10 ms: the env's own limit too (a larger value would not lengthen episodes)
