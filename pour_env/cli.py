@@ -49,6 +49,7 @@ COMMANDS = [
     "agents.train",
     "agents.evaluate",
     "agents.runs",
+    "agents.zoo",
     "benchmarks.compare",
     "benchmarks.bench",
     "benchmarks.soak",

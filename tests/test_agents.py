@@ -150,31 +150,39 @@ def test_frame_stacked_run_acts_as_vecframestack(tmp_path):
 
 
 @pytest.mark.slow
-def test_rl_zoo3_trains_pour_v0_with_our_hyperparameters(tmp_path, run_python):
+def test_rl_zoo3_trains_with_our_hyperparameters_through_an_evaluation(tmp_path, run_python):
+    """The README's rl-zoo3 command on the config's own env id: zoo's evaluation env, built without the config's
+    env_kwargs, observes what the training env does because the id carries the observation."""
     pytest.importorskip("rl_zoo3")
     out = run_python(
-        "-m",
-        "rl_zoo3.train",
-        "--algo",
-        "ppo",
-        "--env",
-        "Pour-v0",
-        "--gym-packages",
-        "pour_env",
-        "-conf",
-        str(HYPERPARAMS),
-        "-n",
-        "1024",
-        "--eval-freq",
-        "-1",
-        "-f",
-        str(tmp_path),
-        "--n-eval-envs",
-        "1",
+        "-m", "rl_zoo3.train", "--algo", "ppo", "--env", W3, "--gym-packages", "pour_env", "-conf", str(HYPERPARAMS),
+        "-n", "1024", "--eval-freq", "512", "--eval-episodes", "1", "--n-eval-envs", "1", "-f", str(tmp_path),
+        "-params", "n_envs:2", "n_steps:512", "batch_size:256",
         timeout=300,
-    )
+    )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
-    assert list(tmp_path.glob("ppo/Pour-v0_*/Pour-v0.zip"))
+    (run,) = tmp_path.glob(f"ppo/{W3}_*")
+    assert (run / f"{W3}.zip").exists() and (run / "best_model.zip").exists()
+    with np.load(run / "evaluations.npz") as e:
+        assert len(e["timesteps"]) >= 1
+
+
+@pytest.mark.slow
+def test_rl_zoo3_enjoys_a_shipped_agent(tmp_path, run_python):
+    """pour export-zoo writes a shipped agent in zoo's layout; rl_zoo3.enjoy runs it (its statistics applied: the
+    shipped w3 agent succeeds)."""
+    pytest.importorskip("rl_zoo3")
+    from agents.zoo import export_run
+
+    exp = export_run(PRETRAINED / "ppo_w3", tmp_path)
+    assert exp == tmp_path / "ppo" / "Pour-v0_1" and export_run(PRETRAINED / "ppo_w3", tmp_path).name == "Pour-v0_2"
+    out = run_python(
+        "-m", "rl_zoo3.enjoy", "--algo", "ppo", "--env", "Pour-v0", "--gym-packages", "pour_env", "-f", str(tmp_path),
+        "--exp-id", "1", "-n", "400", "--no-render", timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    rate = float(out.stdout.split("Success rate:")[1].split("%")[0])
+    assert rate > 50.0, out.stdout[-500:]
 
 
 @pytest.mark.parametrize("name, mode", [("ppo_w3", "w3"), ("ppo_w3_measured", "w3"), ("ppo_pid_gains", "pid_gains")])

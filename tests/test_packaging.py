@@ -25,7 +25,18 @@ PACKAGES = ("pour_env", "baselines", "agents", "benchmarks")
 DATA_DIRS = ("baselines/tuned", "agents/hyperparams", "agents/pretrained")
 """Folders of shipped data: every file in them belongs in the wheel."""
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "dist", "*.egg-info")
-OPTIONAL = ("torch", "stable_baselines3", "tensorboard", "tqdm", "cma", "pygame", "PIL", "rl_zoo3", "sympy")
+OPTIONAL = (
+    "torch",
+    "stable_baselines3",
+    "sb3_contrib",
+    "tensorboard",
+    "tqdm",
+    "cma",
+    "pygame",
+    "PIL",
+    "rl_zoo3",
+    "sympy",
+)
 """Modules that only the extras install."""
 
 
