@@ -30,7 +30,8 @@ class HyperparameterError(UserError, TypeError):
     is, that the CLI prints as one line (a UserError)."""
 
 
-def _integer(lo, hi=None):
+def integer(lo, hi=None):
+    """A check: an integer (not a bool) in [lo, hi] (no upper bound if hi is None)."""
     return lambda v: not isinstance(v, bool) and isinstance(v, int) and lo <= v and (hi is None or v <= hi)
 
 
@@ -62,8 +63,8 @@ def _prefixed(prefix: str, also=()):
 def _train_freq(v) -> bool:
     """SB3's train_freq: an integer >= 1 (steps) or [n, "step" | "episode"]."""
     if isinstance(v, list) and len(v) == 2:
-        return _integer(1)(v[0]) and v[1] in ("step", "episode")
-    return _integer(1)(v)
+        return integer(1)(v[0]) and v[1] in ("step", "episode")
+    return integer(1)(v)
 
 
 _flag = lambda v: isinstance(v, bool)
@@ -74,14 +75,14 @@ COMMON_KEYS = {
     "learning_rate": SCHEDULE,
     "gamma": ("a number in [0, 1]", _number(0.0, 1.0)),
     "use_sde": ("true or false", _flag),
-    "sde_sample_freq": ("an integer >= -1", _integer(-1)),
+    "sde_sample_freq": ("an integer >= -1", integer(-1)),
     "policy_kwargs": _mapping_or_text,
 }
 PPO_KEYS = {  # SB3 PPO's arguments that a config may set: what each must be
     **COMMON_KEYS,
-    "n_steps": ("an integer >= 1", _integer(1)),
-    "batch_size": ("an integer >= 2", _integer(2)),
-    "n_epochs": ("an integer >= 1", _integer(1)),
+    "n_steps": ("an integer >= 1", integer(1)),
+    "batch_size": ("an integer >= 2", integer(2)),
+    "n_epochs": ("an integer >= 1", integer(1)),
     "gae_lambda": ("a number in [0, 1]", _number(0.0, 1.0)),
     "clip_range": SCHEDULE,
     "clip_range_vf": ("null or a number > 0", _optional_positive),
@@ -93,34 +94,34 @@ PPO_KEYS = {  # SB3 PPO's arguments that a config may set: what each must be
 }
 OFF_POLICY_KEYS = {  # SB3's off-policy arguments shared by SAC and TD3, and zoo's action-noise keys
     **COMMON_KEYS,
-    "buffer_size": ("an integer >= 1", _integer(1)),
-    "learning_starts": ("an integer >= 0", _integer(0)),
-    "batch_size": ("an integer >= 1", _integer(1)),
+    "buffer_size": ("an integer >= 1", integer(1)),
+    "learning_starts": ("an integer >= 0", integer(0)),
+    "batch_size": ("an integer >= 1", integer(1)),
     "tau": ("a number in [0, 1]", _number(0.0, 1.0)),
     "train_freq": ("an integer >= 1 or [n, 'step' | 'episode']", _train_freq),
-    "gradient_steps": ("an integer >= -1, not 0", lambda v: _integer(-1)(v) and v != 0),
+    "gradient_steps": ("an integer >= -1, not 0", lambda v: integer(-1)(v) and v != 0),
     "noise_type": ("'normal' or 'ornstein-uhlenbeck'", lambda v: v in ("normal", "ornstein-uhlenbeck")),
     "noise_std": ("a number >= 0", _number(0.0)),
 }
 SAC_KEYS = {
     **OFF_POLICY_KEYS,
     "ent_coef": ("a number > 0, 'auto' or 'auto_<number > 0>'", _prefixed("auto_", also=("auto",))),
-    "target_update_interval": ("an integer >= 1", _integer(1)),
+    "target_update_interval": ("an integer >= 1", integer(1)),
     "target_entropy": ("'auto' or a number", lambda v: v == "auto" or _number(-math.inf)(v)),
     "use_sde_at_warmup": ("true or false", _flag),
 }
 TD3_KEYS = {
     **OFF_POLICY_KEYS,
-    "policy_delay": ("an integer >= 1", _integer(1)),
+    "policy_delay": ("an integer >= 1", integer(1)),
     "target_policy_noise": ("a number >= 0", _number(0.0)),
     "target_noise_clip": ("a number >= 0", _number(0.0)),
 }
 ZOO_KEYS = {  # rl-zoo3's keys (frame_stack: agents.runs.config_frame_stack)
-    "n_envs": ("an integer in [1, 4096]", _integer(1, 4096)),
+    "n_envs": ("an integer in [1, 4096]", integer(1, 4096)),
     "n_timesteps": ("a number >= 1", _number(1.0)),
     "policy": None,  # the algorithm's own (Algo.policy)
     "normalize": ("true, false, a mapping or zoo's string form", lambda v: isinstance(v, (bool, dict, str))),
-    "frame_stack": ("an integer in [1, 64]", _integer(1, 64)),
+    "frame_stack": ("an integer in [1, 64]", integer(1, 64)),
     "env_kwargs": ("a mapping of env arguments", lambda v: isinstance(v, dict)),
 }
 
@@ -180,7 +181,7 @@ def check_hyperparams(hp: dict, where, algo: str = "ppo") -> dict:
     rules = {**a.keys, **ZOO_KEYS, "policy": (repr(a.policy), lambda v: v == a.policy)}
     unknown = sorted(set(hp) - set(rules))
     if unknown:
-        raise HyperparameterError(f"{where}: unknown hyperparameter(s) for {algo} {unknown}; allowed: {sorted(rules)}")
+        raise HyperparameterError(f"{where}: unknown hyperparameter(s) {unknown} for {algo}; allowed: {sorted(rules)}")
     bad = [f"{k} = {v!r} must be {rules[k][0]}" for k, v in hp.items() if not rules[k][1](v)]
     if bad:
         raise HyperparameterError(f"{where}: " + "; ".join(bad))

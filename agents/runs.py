@@ -298,7 +298,12 @@ class NormalizedPolicy:
         )  # fmt: skip
         self.stats = None
         if normalize:
-            path = stats_file(run)
+            path = stats_file(model_path.parent)  # the best model's own statistics, in best/
+            if path is None and best:
+                raise UserError(
+                    f"{run}: no best/{STATS}, the statistics of its best model (older runs saved none): use the "
+                    "final model"
+                )
             if path is None:
                 raise UserError(
                     f"{run}: config.yml says normalize: true but there is no {STATS}: the policy would act on "

@@ -33,17 +33,16 @@ from dataclasses import dataclass
 import numpy as np
 import yaml
 
-from agents.algos import (  # noqa: F401 (HyperparameterError, PPO_KEYS: the config's rules, re-exported)
+from agents.algos import (
     ALGOS,
-    PPO_KEYS,
-    HyperparameterError,
-    _integer,
     check_hyperparams,
     get_algo,
+    integer,
     model_kwargs,
     normalize_kwargs,
 )
 from agents.runs import (
+    STATS,
     config_frame_stack,
     load_model,
     normalized,
@@ -208,7 +207,7 @@ def train(args: TrainArgs) -> pathlib.Path:
         hp = check_hyperparams(read_yaml(run / "config.yml"), run / "config.yml", algo.name)
         mode = hp.get("env_kwargs", {}).get("action_mode", saved.get("mode", args.mode))
         seed = saved.get("seed", args.seed)
-        if mode not in MODE_ENV_IDS or not _integer(0)(seed):
+        if mode not in MODE_ENV_IDS or not integer(0)(seed):
             raise UserError(f"--resume {run}: args.yml's mode {mode!r} / seed {seed!r} are not a pour train run's")
         args = dataclasses.replace(args, mode=mode, seed=seed, algo=algo.name)
         where = run / "config.yml"
@@ -321,6 +320,8 @@ def _learn(args: TrainArgs, run: pathlib.Path, model, env, eval_env, normalize: 
                 verbose=0,
             ),
             cb.Stop(stop),
+            cb.Domain(),
+            *([cb.Progress(done, timesteps)] if args.progress else []),
         ]
     )
     with stop:
@@ -328,7 +329,7 @@ def _learn(args: TrainArgs, run: pathlib.Path, model, env, eval_env, normalize: 
             model.learn(
                 total_timesteps=timesteps - done,
                 callback=callbacks,
-                progress_bar=args.progress,
+                progress_bar=False,  # cb.Progress
                 reset_num_timesteps=not args.resume,
                 tb_log_name=args.algo,
             )
@@ -413,7 +414,8 @@ def _callbacks():
 
     class Eval(EvalCallback):
         """SB3's EvalCallback writing evaluations.npz and best/best_model.zip by rename (it writes them in place:
-        a kill mid-write left a broken best model), continuing a resumed run's history: the evaluations up to
+        a kill mid-write left a broken best model), with best/vecnormalize.npz, the statistics the best model was
+        evaluated with (the training env's at that moment, which SB3 copies to the eval env), continuing a resumed run's history: the evaluations up to
         the checkpoint resumed from (``done`` steps), and the best score of all of them, so the best model is
         replaced only by a better one."""
 
@@ -449,7 +451,14 @@ def _callbacks():
             self.log_path, self.best_model_save_path = str(tmp / "evaluations"), str(tmp)
             try:
                 go_on = super()._on_step()
-                for name, target in (("evaluations.npz", self.run), ("best_model.zip", self.run / "best")):
+                stats = self.model.get_vec_normalize_env()
+                if (tmp / "best_model.zip").exists() and stats is not None:  # what the best model was scored with
+                    save_stats(stats, tmp / STATS)
+                for name, target in (
+                    ("evaluations.npz", self.run),
+                    (STATS, self.run / "best"),  # before its model, as checkpoints are written
+                    ("best_model.zip", self.run / "best"),
+                ):
                     if (tmp / name).exists():
                         os.replace(tmp / name, target / name)
             finally:
@@ -466,7 +475,54 @@ def _callbacks():
         def _on_step(self) -> bool:
             return not self.stop.signum
 
-    return types.SimpleNamespace(Checkpoint=Checkpoint, Eval=Eval, Stop=Stop)
+    class Domain(BaseCallback):
+        """The task's own figures in TensorBoard, each episode's, averaged over the episodes that ended since the
+        last log: ``pour/success`` (the fraction that ended in success), ``pour/mass_error_g`` (|poured - target|
+        at the end, g), ``pour/max_abs_q_l_rad`` (the largest surface tilt |q_l| seen at the agent's steps, rad)
+        and ``reward/<term>`` (each reward term summed over the episode, task.TERM_NAMES)."""
+
+        def _on_training_start(self) -> None:
+            from pour_env.task import TERM_NAMES
+
+            self.terms = TERM_NAMES
+            self.sums = np.zeros((self.training_env.num_envs, len(TERM_NAMES)))
+            self.slosh = np.zeros(self.training_env.num_envs)
+
+        def _on_step(self) -> bool:
+            infos, dones = self.locals["infos"], self.locals["dones"]
+            self.sums += [[info["reward_terms"][k] for k in self.terms] for info in infos]
+            self.slosh = np.maximum(self.slosh, [abs(info["q_l"]) for info in infos])
+            for i in np.flatnonzero(dones):
+                info, log = infos[i], self.logger.record_mean
+                log("pour/success", float(info["is_success"]))
+                log("pour/mass_error_g", 1e3 * abs(info["poured_mass"] - info["target_mass"]))
+                log("pour/max_abs_q_l_rad", float(self.slosh[i]))
+                for k, v in zip(self.terms, self.sums[i], strict=True):
+                    log(f"reward/{k}", float(v))
+                self.sums[i], self.slosh[i] = 0.0, 0.0
+            return True
+
+    class Progress(BaseCallback):
+        """A progress bar from ``done`` to the requested ``total`` steps that ends there (SB3's counts the last
+        rollout's steps past it)."""
+
+        def __init__(self, done: int, total: int):
+            super().__init__()
+            self.done, self.total = done, total
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, initial=self.done, unit="step", dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(min(self.training_env.num_envs, self.total - self.bar.n))
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return types.SimpleNamespace(Checkpoint=Checkpoint, Eval=Eval, Stop=Stop, Domain=Domain, Progress=Progress)
 
 
 def _latest_checkpoint(run: pathlib.Path, algo: str) -> pathlib.Path:

@@ -132,8 +132,8 @@ def load_spec(path: pathlib.Path) -> dict:
 
 def _check_dimension(where: str, base: dict, mode: str, key, dist) -> None:
     """One entry of ``space``: a known hyperparameter whose values (a grid's, a choice's, a range's ends) are each
-    allowed in the config (agents.train.check_hyperparams) and, for env_kwargs, by the env."""
-    from agents.train import HyperparameterError, check_hyperparams
+    allowed in the config (agents.algos.check_hyperparams) and, for env_kwargs, by the env."""
+    from agents.algos import HyperparameterError, check_hyperparams
 
     name = f"{where}: space.{key}"
     if (

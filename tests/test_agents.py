@@ -288,3 +288,29 @@ def test_each_algorithm_trains_loads_and_evaluates(tmp_path, algo):
     else:
         with pytest.raises(UserError, match="replay buffer"):
             train(_args(tmp_path, resume=str(run), timesteps=1024))
+
+
+def test_training_logs_the_task_and_best_loads_its_own_statistics(tmp_path, capfd):
+    """TensorBoard gets the domain figures and reward terms; best/ holds the statistics the best model was scored
+    with, which --best loads; the progress bar ends at the requested count (not the last rollout's end)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from agents.runs import NormalizedPolicy, read_stats
+
+    cfg = tmp_path / "ppo.yml"
+    data = yaml.safe_load(HYPERPARAMS.read_text())
+    data[W3].update(n_steps=64, batch_size=64, n_epochs=1)
+    data[W3]["env_kwargs"]["episode_time"] = 1.0  # 20 agent steps: episodes end within a rollout
+    cfg.write_text(yaml.safe_dump(data))
+    run = train(_args(tmp_path, config=str(cfg), timesteps=300, eval_freq=260, n_envs=4, progress=True))
+    assert "300/300" in capfd.readouterr().err
+    (events,) = (run / "tb").glob("ppo_*/events.out.tfevents.*")
+    tags = EventAccumulator(str(events)).Reload().Tags()["scalars"]
+    for tag in ("pour/success", "pour/mass_error_g", "pour/max_abs_q_l_rad", "reward/mass", "reward/slosh"):
+        assert tag in tags, tags
+    best, final = NormalizedPolicy(run, best=True), NormalizedPolicy(run)
+    width = final.stats["obs_mean"].shape[0]
+    np.testing.assert_array_equal(
+        best.stats["obs_mean"], read_stats(run / "best" / "vecnormalize.npz", width)["obs_mean"]
+    )
+    assert not np.array_equal(best.stats["obs_mean"], final.stats["obs_mean"])  # the final ones moved on after
