@@ -91,6 +91,18 @@ def test_train_config_without_the_env_entry(pour, tmp_path, tiny_ppo):
     assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "c.yml", "Pour-v0")
 
 
+def test_train_names_the_entry_it_cannot_choose_and_the_algorithm_a_config_is_not_for(pour, tmp_path, tiny_ppo):
+    from agents.algos import HYPERPARAMS_DIR
+
+    robust = HYPERPARAMS_DIR / "ppo_robust.yml"
+    assert_user_error(pour("train", "--config", robust), "train", "PourHard-v0", "PourRandomFull-v0", "--env")
+    assert_user_error(pour("train", "--algo", "sac", "--mode", "pid_gains"), "train", "no entry for mode pid_gains")
+    write_config(tmp_path / "c.yml", tiny_ppo())
+    assert_user_error(pour("train", "--algo", "td3", "--config", "c.yml"), "train", "n_steps", "for td3")
+    assert_user_error(pour("train", "--env", "PourGains-v0", "--mode", "w3"), "train", "PourGains-v0 is pid_gains")
+    assert_usage_error(pour("train", "--algo", "a2c"), "train", "--algo", "a2c")
+
+
 def test_train_config_with_unknown_hyperparameter(pour, tmp_path, tiny_ppo):
     write_config(tmp_path / "c.yml", {**tiny_ppo(), "learning_rat": 0.1})
     assert_user_error(pour("train", "--config", "c.yml", cwd=tmp_path), "train", "learning_rat")
