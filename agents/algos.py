@@ -116,10 +116,9 @@ TD3_KEYS = {
     "target_policy_noise": ("a number >= 0", _number(0.0)),
     "target_noise_clip": ("a number >= 0", _number(0.0)),
 }
-ZOO_KEYS = {  # rl-zoo3's keys (frame_stack: agents.runs.config_frame_stack)
+ZOO_KEYS = {  # rl-zoo3's keys (frame_stack: agents.runs.config_frame_stack; policy: the algorithm's, Algo.policy)
     "n_envs": ("an integer in [1, 4096]", integer(1, 4096)),
     "n_timesteps": ("a number >= 1", _number(1.0)),
-    "policy": None,  # the algorithm's own (Algo.policy)
     "normalize": ("true, false, a mapping or zoo's string form", lambda v: isinstance(v, (bool, dict, str))),
     "frame_stack": ("an integer in [1, 64]", integer(1, 64)),
     "env_kwargs": ("a mapping of env arguments", lambda v: isinstance(v, dict)),

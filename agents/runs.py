@@ -44,7 +44,8 @@ STATS_KEYS = ("obs_mean", "obs_var", "obs_count", "ret_mean", "ret_var", "ret_co
 returns), and its settings."""
 SAFE_ENTRIES = ("policy_class", "observation_space", "action_space", "learning_rate", "lr_schedule", "clip_range",
                 "clip_range_vf", "_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
-                "ep_success_buffer", "rollout_buffer_class", "replay_buffer_class", "train_freq", "action_noise", "policy_kwargs")  # fmt: skip
+                "ep_success_buffer", "rollout_buffer_class", "replay_buffer_class", "train_freq", "action_noise",
+                "policy_kwargs")  # fmt: skip
 """The pickled entries of a model.zip that :func:`load_model` replaces (none of them is unpickled)."""
 
 

@@ -415,9 +415,9 @@ def _callbacks():
     class Eval(EvalCallback):
         """SB3's EvalCallback writing evaluations.npz and best/best_model.zip by rename (it writes them in place:
         a kill mid-write left a broken best model), with best/vecnormalize.npz, the statistics the best model was
-        evaluated with (the training env's at that moment, which SB3 copies to the eval env), continuing a resumed run's history: the evaluations up to
-        the checkpoint resumed from (``done`` steps), and the best score of all of them, so the best model is
-        replaced only by a better one."""
+        evaluated with (the training env's at that moment, which SB3 copies to the eval env), continuing a resumed
+        run's history: the evaluations up to the checkpoint resumed from (``done`` steps), and the best score of
+        all of them, so the best model is replaced only by a better one."""
 
         def __init__(self, eval_env, run: pathlib.Path, done: int, **kwargs):
             super().__init__(eval_env, log_path=str(run), best_model_save_path=str(run / "best"), **kwargs)
