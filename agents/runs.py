@@ -250,7 +250,7 @@ def load_model(path: pathlib.Path, observation_space, action_space, env=None, sc
         "learning_rate": 0.0, "lr_schedule": None, "clip_range": 0.2, "clip_range_vf": None, "_last_obs": None,
         "_last_episode_starts": None, "_last_original_obs": None, "ep_info_buffer": None, "ep_success_buffer": None,
         "rollout_buffer_class": None, "replay_buffer_class": None, "train_freq": 1, "action_noise": None,
-        **({} if policy_kwargs is None else {"policy_kwargs": policy_kwargs}),
+        **({} if policy_kwargs is None else {"policy_kwargs": _saved_policy_kwargs(a, policy_kwargs, data)}),
     }  # fmt: skip
     pickled = {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
     unknown = sorted(pickled - set(safe))
@@ -265,6 +265,12 @@ def load_model(path: pathlib.Path, observation_space, action_space, env=None, sc
     if not all(bool(p.isfinite().all()) for p in model.policy.parameters()):
         raise UserError(f"{path}: the policy's weights are not all finite (NaN or inf): cannot act")
     return model
+
+
+def _saved_policy_kwargs(algo, policy_kwargs: dict, data: dict) -> dict:
+    """The policy_kwargs a model of ``algo`` saved, from its config's: SAC adds its use_sde flag to them (SB3's
+    off-policy algorithms with gSDE support do), read from the file's JSON."""
+    return {**policy_kwargs, "use_sde": bool(data.get("use_sde"))} if algo.name == "sac" else policy_kwargs
 
 
 # The controller ----------------------------------------------------------------------------------------

@@ -247,6 +247,10 @@ def test_every_algorithm_has_a_zoo_config_and_zoo_forms_are_read(tmp_path):
             check_hyperparams({"policy_kwargs": bad}, "c")
     with pytest.raises(TypeError, match="normalize"):
         check_hyperparams({"normalize": "dict(norm_obs=True, clip=3)"}, "c")
+    from agents.train import make_envs
+
+    venv = make_envs("w3", 2, 0, {}, normalize_kwargs({"normalize": "dict(norm_reward=False, clip_obs=3.0)"}, "c"))
+    assert venv.norm_obs and not venv.norm_reward and venv.clip_obs == 3.0 and venv.gamma == 0.99
     with pytest.raises(TypeError, match="ent_coef"):
         check_hyperparams({"ent_coef": "auto_x"}, "c", "sac")
     with pytest.raises(TypeError, match="MlpLstmPolicy"):
@@ -255,7 +259,12 @@ def test_every_algorithm_has_a_zoo_config_and_zoo_forms_are_read(tmp_path):
 
 TINY = {  # each algorithm's shipped entry, shrunk so that a few hundred steps train it
     "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 2},
-    "sac": {"learning_starts": 128, "batch_size": 64, "buffer_size": 4096, "policy_kwargs": "dict(net_arch=[16])"},
+    "sac": {
+        "learning_starts": 128,
+        "batch_size": 64,
+        "buffer_size": 4096,
+        "policy_kwargs": "dict(net_arch=[16], activation_fn=nn.Tanh)",  # a class: pickled in model.zip, not loaded
+    },
     "td3": {"learning_starts": 128, "batch_size": 64, "buffer_size": 4096, "policy_kwargs": "dict(net_arch=[16])"},
     "recurrent_ppo": {"n_steps": 32, "batch_size": 64, "n_epochs": 2},
 }
@@ -280,6 +289,11 @@ def test_each_algorithm_trains_loads_and_evaluates(tmp_path, algo):
     assert run.name.startswith(f"{algo}_w3_seed0_") and list((run / "checkpoints").glob(f"{algo}_*_steps.zip"))
     policy = NormalizedPolicy(run)
     assert type(policy.model).__name__ == a.cls and policy.model.num_timesteps >= 512
+    if algo == "sac":
+        import torch
+
+        assert policy.model.policy.actor.latent_pi[0].out_features == 16
+        assert isinstance(policy.model.policy.actor.latent_pi[1], torch.nn.Tanh)
     r = evaluate_run(run, episodes=2)
     assert r["episodes"] == 2 and 0.0 <= r["success_final"]["mean"] <= 1.0
     if a.on_policy:
