@@ -4,7 +4,8 @@ Controllers are scored through one code path, :func:`pour_env.evaluation.run_epi
 each is a PolicyPredictor acting in Pour-v0's w3 mode, with its own env arguments
 (e.g. the frame_skip a PPO agent was trained with). Register your own with
 :func:`register` or pass ``--controllers module:factory`` where ``factory()``
-returns a :class:`pour_env.evaluation.Controller`.
+returns a :class:`pour_env.evaluation.Controller`, or a ``pour train`` run folder (named by
+its folder's name), so a run is compared before it is shipped.
 
 Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
 compare.json, compare_metrics.png (bars per metric, scenario and controller),
@@ -119,6 +120,8 @@ def resolve(names) -> list[Controller]:
     for name in names:
         if name in REGISTRY:
             out.append(REGISTRY[name]())
+        elif pathlib.Path(name).is_dir():
+            out.append(ppo_controller(name, pathlib.Path(name).resolve().name))
         elif ":" in name:
             mod, _, attr = name.partition(":")
             try:
@@ -135,7 +138,7 @@ def resolve(names) -> list[Controller]:
                 raise UserError(f"--controllers {name!r}: the factory returned {type(ctrl).__name__}, not a Controller")
             out.append(ctrl)
         else:
-            raise UserError(f"unknown controller {name!r}; known: {sorted(REGISTRY)} (or module:factory)")
+            raise UserError(f"unknown controller {name!r}; known: {sorted(REGISTRY)} (or module:factory, or RUN_DIR)")
     return out
 
 
@@ -355,7 +358,7 @@ def add_command(sub) -> None:
         "--controllers",
         nargs="+",
         default=None,
-        help=f"default: {DEFAULT}; also {sorted(set(REGISTRY) - set(DEFAULT))}",
+        help=f"default: {DEFAULT}; also {sorted(set(REGISTRY) - set(DEFAULT))}, module:factory or a run folder",
     )
     p.add_argument("--scenarios", nargs="+", default=None, help=f"default: {list(scenarios.SUITE)}")
     p.add_argument("--seeds", type=int, default=None, help="episodes per randomised scenario (default 32; quick 4)")

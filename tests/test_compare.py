@@ -88,3 +88,11 @@ def test_outflow_interruptions_mean_the_same_in_pour_compare_and_pour_paper(tmp_
         IDPIDPolicy(), [evaluation.EVAL_SEED0], scenarios.SUITE["paper"].env_kwargs, record=True
     )
     assert batch.metrics["outflow_interruptions"][0] == evaluation.outflow_interruptions(-batch.traj["poured_mass"])[0]
+
+
+def test_a_run_folder_is_a_controller(run_dir):
+    """pour compare --controllers RUN_DIR: a run compared before it is shipped, named by its folder."""
+    from benchmarks.compare import resolve
+
+    (ctrl,) = resolve([str(run_dir)])
+    assert ctrl.name == run_dir.name and ctrl.env_kwargs["frame_skip"] == 5
