@@ -25,7 +25,18 @@ PACKAGES = ("pour_env", "baselines", "agents", "benchmarks")
 DATA_DIRS = ("baselines/tuned", "agents/hyperparams", "agents/pretrained")
 """Folders of shipped data: every file in them belongs in the wheel."""
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "dist", "*.egg-info")
-OPTIONAL = ("torch", "stable_baselines3", "tensorboard", "tqdm", "cma", "pygame", "PIL", "rl_zoo3", "sympy")
+OPTIONAL = (
+    "torch",
+    "stable_baselines3",
+    "sb3_contrib",
+    "tensorboard",
+    "tqdm",
+    "cma",
+    "pygame",
+    "PIL",
+    "rl_zoo3",
+    "sympy",
+)
 """Modules that only the extras install."""
 
 
@@ -103,7 +114,7 @@ for mod in (pour_env, baselines, agents.train, compare):
     assert site in pathlib.Path(mod.__file__).parents, f"{mod.__name__} imported from {mod.__file__}, not the wheel"
 for d in (compare.TUNED, compare.PRETRAINED, agents.train.HYPERPARAMS):
     assert site in pathlib.Path(str(d)).parents, f"{d} is not in the wheel"
-agents.train.load_hyperparams(agents.train.HYPERPARAMS, "Pour-v0")
+agents.train.config_entry(agents.train.HYPERPARAMS, "w3")
 names = [n for n in compare.REGISTRY if sys.argv[2] == "1" or not n.startswith("ppo_")]
 controllers = compare.resolve(names)  # reads every tuned JSON and loads every pretrained run
 print(" ".join(c.name for c in controllers))
