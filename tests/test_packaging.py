@@ -22,7 +22,7 @@ from pour_env import cli
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = ("pour_env", "baselines", "agents", "benchmarks")
 """The top-level packages (pyproject's [tool.setuptools.packages.find])."""
-DATA_DIRS = ("baselines/tuned", "agents/hyperparams", "agents/pretrained")
+DATA_DIRS = ("baselines/tuned", "agents/hyperparams", "agents/pretrained", "benchmarks/sweeps")
 """Folders of shipped data: every file in them belongs in the wheel."""
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "build", "dist", "*.egg-info")
 OPTIONAL = (
@@ -36,6 +36,9 @@ OPTIONAL = (
     "PIL",
     "rl_zoo3",
     "sympy",
+    "casadi",
+    "control",
+    "ray",
 )
 """Modules that only the extras install."""
 
