@@ -3,9 +3,11 @@
 At each level of the schedule (``baselines.schedule``: the nominal plant under law (8), linearised with
 exact Jacobians and sampled at the control period) python-control designs
 
-- the LQR (``dlqr``) of the 8 states and the integral z of q_t - q_dt, input w3, with Bryson's weights
+- the LQR (``dlqr``) of the tank and the liquid (q_t, q_l and their rates; the arm is law (8)'s) and the
+  integral z of q_t - m, input w3, with Bryson's weights
   (``WEIGHTS``: the deviation of each state that costs as much as the others' at their scale), and
-- the steady-state Kalman filter (``dlqe``) of the 8 states from the joint encoders (q1, q2, q_t and their
+- the steady-state Kalman filter (``dlqe``) of the 8 states and a constant disturbance on w3 (offset-free:
+  ``LinearPoint.Ad9``) from the joint encoders (q1, q2, q_t and their
   rates; with ``observation="full"`` also q_l and dq_l), its sensor covariance the env's ``sensor_noise``
   (a floor where none is set) and its process noise the model error on the accelerations (``PROCESS_STD``:
   the tank mass, viscosity and the liquid's mass differ from the nominal model).

@@ -3,7 +3,8 @@
 :class:`LinearMPC` (in the default comparison): every decision it solves, over N steps of the decision
 period, the QP
 
-    min  sum_k (q_t,k - m_k)^2 / s_qt^2 + q_l,k^2 / s_ql^2 + (w3_k - w3_k-1)^2 / s_dw^2 + rho (e1 + e2 + e1^2 + e2^2)
+    min  1/2 sum_k [(q_t,k - m_k)^2 / s_qt^2 + q_l,k^2 / s_ql^2 + (w3_k - w3_k-1)^2 / s_dw^2] + rho (e1 + e2)
+         + rho/2 (e1^2 + e2^2)
     s.t. w3_k in W3_RANGE,
          eta_k = q_l,k - q_t,k <= eta* - b + e1   (no mass beyond the target: eta* its tilt at rest, b a back-off)
          |q_l,k| <= q_l_bound + e2,   e1, e2 >= 0   (soft: an estimate off by a little keeps the QP feasible)
@@ -14,7 +15,7 @@ planned tank angle of ``baselines.shaping`` (a 1 s ramp to q_dt through a time-v
 nominal response to it) over the horizon: regulating straight to q_dt, the QP tilted fast and, on a joints-only
 estimate, over-poured (0.28 success at the end on the design seeds against 0.88). Its state is the offset-free
 Kalman estimate of ``baselines.lqg`` (the 8 states and a disturbance on w3). It decides every ``frame_skip``
-control periods (50 ms: 1 s of horizon in 20 steps).
+control periods (``pour compare`` runs it at frame_skip 5: 50 ms, 1 s of horizon in 20 steps).
 
 The |q_l| bound is on with the liquid measured (Q_L_MAX - Q_L_MARGIN) and off on the joints alone, where it acts
 on an estimate that carries the encoders' noise (design seeds: 0.81 success with a bound of 0.03 rad, 0.88
@@ -32,7 +33,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from baselines.lqg import LIQUID, JointsObserver, kalman_gain, sensor_std
+from baselines.lqg import LIQUID, OBSERVATIONS, JointsObserver, kalman_gain, sensor_std
 from baselines.schedule import JOINTS, starts_all
 from baselines.shaping import RAMP_TIME, ShapedReference
 from pour_env import sim
@@ -92,6 +93,8 @@ class LinearMPC(JointsObserver):
         shaper: str = "zvd",
         ramp_time: float = RAMP_TIME,
     ):
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATIONS)}")
         self.observation, self.horizon, self.scales = observation, int(horizon), scales
         self.back_off = float(back_off)
         if q_l_bound == "auto":
@@ -101,6 +104,8 @@ class LinearMPC(JointsObserver):
 
     def begin(self, venv) -> None:
         cfg = venv.config
+        if cfg.observation != self.observation:
+            raise ValueError(f"LinearMPC(observation={self.observation!r}) on an env observing {cfg.observation!r}")
         self.period = cfg.step_time
         self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
         std = sensor_std(cfg, len(self.measured))
@@ -141,7 +146,7 @@ class LinearMPC(JointsObserver):
         Hf[:n, :n] = H
         Hf[n, n] = Hf[n + 1, n + 1] = SLACK_WEIGHT  # and a quadratic price: DAQP wants a strictly convex QP
         gf = np.concatenate([g, [SLACK_WEIGHT, SLACK_WEIGHT]])
-        # constraints: eta_k - e1 <= eta_max; q_l,k - e2 <= Q_L_MAX; -q_l,k - e2 <= Q_L_MAX
+        # constraints: eta_k - e1 <= eta_max; q_l,k - e2 <= q_l_bound; -q_l,k - e2 <= q_l_bound (with one)
         eta_free = ql_free - qt_free + (Gl - Gt) @ np.full(n, off)
         ql_fixed = ql_free + Gl @ np.full(n, off)
         A = np.zeros((3 * n, n + 2))

@@ -15,7 +15,7 @@ frequency with the pendulum's own viscous damping c / (2 m_p omega) (``mode="eq2
 tank's motion: at the paper's target level eq. (2) gives 14.8 rad/s and damping 0.025 where the closed
 loop has 15.7 rad/s and 0.076.
 
-The PID acts around the shaped reference: w3 = r + f1 e - f2 de/dt + f3 z with e = m - q_t, z = int e dt,
+The PID acts around the shaped reference: w3 = r + f1 e + f2 de/dt + f3 z with e = m - q_t, z = int e dt,
 where m(t) is the tank angle law (8) makes of w3 = r on the nominal model (its reference model: m'' = -k1 m'
 + k2 (r - m), from the tank's angle and rate at the start). Its operating point follows the reference (w3 = r
 holds the tank at r at rest under law (8)): the paper's fixed w3_op = -eta_c0 leaves the integrator to carry
@@ -161,8 +161,7 @@ class ShapedReference:
         omega, zeta = self._mode()
         future = np.empty((len(self.m), n))
         for k in range(n):
-            self._advance(omega, zeta)
-            future[:, k] = self.m
+            future[:, k] = self._advance(omega, zeta)[1]  # m at the start of period k + 1 from now
         self._shaper, self.m, self.dm = saved
         return future
 
