@@ -185,6 +185,6 @@ class PourVectorEnv(VectorEnv):
         return {**self.__dict__, "_renderers": None}
 
     def close_extras(self, **kwargs):
-        for r in self._renderers or []:
+        for r in getattr(self, "_renderers", None) or []:  # None too when __init__ refused its arguments
             r.close()
         self._renderers = None
