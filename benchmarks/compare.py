@@ -103,6 +103,13 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
         {"frame_skip": 5, "observation": "full"},
         "linear MPC, the liquid measured",
     ),
+    "nmpc": _model_based(
+        "nmpc",
+        "mpc:NonlinearMPC",
+        (),
+        {"frame_skip": 5, "observation": "full"},
+        "nonlinear MPC (IPOPT) on the symbolic model, the liquid measured",
+    ),
 }
 """Controller factories by name (``pour compare --controllers``)."""
 DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "nmpc")]

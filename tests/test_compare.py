@@ -96,3 +96,10 @@ def test_a_run_folder_is_a_controller(run_dir):
 
     (ctrl,) = resolve([str(run_dir)])
     assert ctrl.name == run_dir.name and ctrl.env_kwargs["frame_skip"] == 5
+
+
+def test_every_registered_controller_resolves_and_the_opt_in_ones_stay_out_of_the_default():
+    assert set(compare.DEFAULT) < set(compare.REGISTRY)
+    assert {"shaped_pid_zv", "nmpc"} == set(compare.REGISTRY) - set(compare.DEFAULT)
+    for c in compare.resolve(sorted(compare.REGISTRY)):
+        assert c.name in compare.REGISTRY and c.make_policy() is not None
