@@ -114,7 +114,7 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
 """Controller factories by name (``pour compare --controllers``)."""
 DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "nmpc")]
 """The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling; nmpc:
-about 0.5 s per decision and env (median on the paper's scenario), days for the whole suite on one machine)."""
+about 0.5 s per decision and env on the paper's scenario, days for the whole suite on one machine)."""
 
 
 def register(name: str, factory: Callable[[], Controller]) -> None:
