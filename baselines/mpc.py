@@ -56,8 +56,6 @@ SLACK_WEIGHT = 1e6
 """rho, the price of a unit of constraint violation [1/rad]."""
 QP_OPTIONS = {"error_on_fail": False}
 """DAQP through CasADi's ``conic``: a failed solve returns its last iterate (clipped to W3_RANGE)."""
-FRAME_SKIP = 5
-"""Control periods per decision (the agents' 50 ms)."""
 
 
 class _Prediction:
