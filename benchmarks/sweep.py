@@ -322,7 +322,8 @@ def run_sweep(
             ray.shutdown()
     trials = []
     for r in sorted(grid, key=lambda r: r.path):
-        entry = {"config": r.config["hp"], "seed": r.config["seed"], "path": r.path}
+        config = r.config or {}  # None for a trial stopped before its first report
+        entry = {"config": config.get("hp"), "seed": config.get("seed"), "path": r.path}
         if r.error is not None:
             entry["error"] = " ".join(str(r.error).split())[-400:]
         elif "episodes_metrics" not in (r.metrics or {}):

@@ -105,6 +105,7 @@ def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(star
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err[-2000:]
+    assert (out / "sweep.json").is_file(), err[-3000:]
     first = json.loads((out / "sweep.json").read_text())["trials"]
     assert "error" not in first[0] and first[1]["error"].startswith("not finished")
     r = pour("sweep", "--out", out, "--resume")
