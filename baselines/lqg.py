@@ -124,9 +124,23 @@ def sensor_std(config, n_measured: int) -> np.ndarray:
 
 
 class JointsObserver:
-    """What the LQG and the MPC share: a batch's observations decoded into measurements, and at the episodes' start
-    the Kalman estimate initialised and the shaped reference started (``self._qd``, ``self.reference`` and
-    ``self.observation`` set by the subclass's ``begin``)."""
+    """What the LQG and the MPC share: ``begin``'s checks and the shaped reference (``_begin``), a batch's
+    observations decoded into measurements, and at the episodes' start the Kalman estimate initialised and the
+    reference started (``_observe``). The subclass sets ``observation``, ``shaper`` and ``ramp_time``."""
+
+    def _begin(self, venv) -> np.ndarray:
+        """The shared part of ``begin``: check the env's observation, take its period, scenarios and the arm's
+        commands, start the shaped reference; returns the sensor standard deviations the filter assumes."""
+        cfg = venv.config
+        if cfg.observation != self.observation:
+            name = type(self).__name__
+            raise ValueError(f"{name}(observation={self.observation!r}) on an env observing {cfg.observation!r}")
+        self.period = cfg.step_time
+        self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
+        self.scenarios, self._started = venv.scenarios, False
+        self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
+        self._qd = np.array([sched.points[0].x_eq[:2] for sched in self.reference.schedules])
+        return sensor_std(cfg, len(self.measured))
 
     def _observe(self, observation, episode_start):
         """(decoded observation, measurements, whether the episodes start now)."""
@@ -152,19 +166,11 @@ class LQGPolicy(JointsObserver):
         self.observation, self.weights, self.shaper, self.ramp_time = observation, weights, shaper, ramp_time
 
     def begin(self, venv) -> None:
-        cfg = venv.config
-        if cfg.observation != self.observation:
-            raise ValueError(f"LQGPolicy(observation={self.observation!r}) on an env observing {cfg.observation!r}")
-        self.period = cfg.step_time
-        self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
-        std = sensor_std(cfg, len(self.measured))
-        self.scenarios, self._started = venv.scenarios, False
-        self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
+        std = self._begin(venv)
         self.schedules = [
             (sched, [design(p, self.period, self.measured, std, self.weights) for p in sched.points])
             for sched in self.reference.schedules
         ]
-        self._qd = np.array([sched.points[0].x_eq[:2] for sched in self.reference.schedules])
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         d, y, start = self._observe(observation, episode_start)

@@ -33,9 +33,9 @@ import time
 import casadi as ca
 import numpy as np
 
-from baselines.lqg import LIQUID, OBSERVATIONS, JointsObserver, kalman_gain, sensor_std
-from baselines.schedule import JOINTS, starts_all
-from baselines.shaping import RAMP_TIME, ShapedReference
+from baselines.lqg import OBSERVATIONS, JointsObserver, kalman_gain
+from baselines.schedule import starts_all
+from baselines.shaping import RAMP_TIME
 from pour_env import sim
 from pour_env.control import W3_RANGE
 from pour_env.env import PourEnv
@@ -101,21 +101,13 @@ class LinearMPC(JointsObserver):
         self.shaper, self.ramp_time = shaper, ramp_time
 
     def begin(self, venv) -> None:
-        cfg = venv.config
-        if cfg.observation != self.observation:
-            raise ValueError(f"LinearMPC(observation={self.observation!r}) on an env observing {cfg.observation!r}")
-        self.period = cfg.step_time
-        self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
-        std = sensor_std(cfg, len(self.measured))
+        std = self._begin(venv)
         n = self.horizon
-        self.scenarios, self._started = venv.scenarios, False
-        self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
         self.plans = []
         for s, sched in zip(self.scenarios, self.reference.schedules):
             preds = [_Prediction(p, n) for p in sched.points]
             gains = [kalman_gain(p.Ad9, self.period, self.measured, std) for p in sched.points]
             self.plans.append((sched, preds, gains, -s.q_dt - self.back_off))
-        self._qd = np.array([plan[0].points[0].x_eq[:2] for plan in self.plans])
         nv, nc = n + 2, (3 if self.q_l_bound is not None else 1) * n
         self._qp = ca.conic("mpc", "daqp", {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nc, nv)}, QP_OPTIONS)
         D = np.eye(n) - np.eye(n, k=-1)  # w3_k - w3_k-1
