@@ -28,6 +28,7 @@ target, the law's model holding the full tank's liquid).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 
 import numpy as np
@@ -90,13 +91,15 @@ class TimeVaryingShaper:
         self.amplitude = np.zeros((n, n_imp))
         self.count = np.zeros(n, dtype=np.int64)
 
-    def step(self, dt: float, omega: np.ndarray, zeta: np.ndarray) -> np.ndarray:
+    def step(self, dt: float, omega: np.ndarray, zeta: np.ndarray, active=None) -> np.ndarray:
         """The shaped reference [rad] held over the next dt [s]; then the phase advanced by dt. Impulse i fires at
         the sample nearest to the phase reaching i pi (its ramp starts at that instant exactly); its amplitude is the
-        current damping's, and the last one takes what is left (so r ends at r1 exactly)."""
+        current damping's, and the last one takes what is left (so r ends at r1 exactly). Only the envs where
+        ``active`` (default: all) have started the move: its first impulse fires at their first active sample."""
         n_imp = self.amplitude.shape[1]
-        omega_d = omega * np.sqrt(1.0 - zeta * zeta)
-        for i in range(len(self.r0)):
+        active = np.ones(len(self.r0), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        omega_d = omega * np.sqrt(1.0 - zeta * zeta) * active
+        for i in np.flatnonzero(active):
             amps, times = impulses(self.kind, float(zeta[i]))
             while self.count[i] < n_imp and self.phase[i] + 0.5 * dt * omega_d[i] >= times[self.count[i]] * math.pi:
                 j = self.count[i]
@@ -112,11 +115,24 @@ class TimeVaryingShaper:
         self.t += dt
         return r
 
+    def end_time(self) -> np.ndarray:
+        """When each env's move is over [s]: its last impulse's ramp done (inf until that impulse fired)."""
+        return self.fire_time[:, -1] + self.ramp_time
+
+
+@functools.lru_cache(maxsize=512)
+def level_schedule(nominal, q_dt: float, period: float, target_mass: float) -> LevelSchedule:
+    """The schedule of a scenario's nominal model under law (8) towards q_dt [rad], sampled every period [s],
+    from its initial level down to 5 mm below the target's (shared by the envs that run one scenario)."""
+    h_target = nominal.h_s0 * (1.0 - target_mass / nominal.m_p0)
+    return LevelSchedule(nominal, sim.controller_row(nominal, q_dt), period, h_target - 0.005)
+
 
 class ShapedReference:
     """Per env: the tank reference r(t), a ``shaper`` step from the tank's angle at the start to q_dt timed on the
     slosh mode at the estimated level, and m(t), m'(t), law (8)'s nominal tank response to w3 = r (the reference
-    model). ``gains`` are those of the PID (9) closing the loop the mode is taken from ((0, 0, 0): w3 held)."""
+    model). ``gains`` are those of the PID (9) closing the loop the mode is taken from ((0, 0, 0): w3 held; one
+    row per env: each env's own)."""
 
     def __init__(
         self, venv, shaper: str = "zvd", gains=(0.0, 0.0, 0.0), mode: str = "linearized", ramp_time: float = 0.0
@@ -128,11 +144,11 @@ class ShapedReference:
         self.period = venv.config.step_time
         self.scenarios = venv.scenarios
         self.schedules, self.modes = [], []  # per env: the schedule, (levels ascending, omega_n, zeta)
-        for s in self.scenarios:
-            h_target = s.nominal.h_s0 * (1.0 - s.target_mass / s.nominal.m_p0)
-            sched = LevelSchedule(s.nominal, sim.controller_row(s.nominal, s.q_dt), self.period, h_target - 0.005)
+        gains = np.broadcast_to(np.asarray(gains, dtype=np.float64), (len(self.scenarios), 3))
+        for s, g in zip(self.scenarios, gains):
+            sched = level_schedule(s.nominal, s.q_dt, self.period, s.target_mass)
             if mode == "linearized":
-                pairs = [closed_loop_mode(p.A, p.B, gains) for p in sched.points]
+                pairs = [closed_loop_mode(p.A, p.B, g) for p in sched.points]
             else:
                 pairs = []
                 for h in sched.levels:
@@ -145,11 +161,17 @@ class ShapedReference:
     def start(self, q_t: np.ndarray, dq_t: np.ndarray, q_dt: np.ndarray) -> None:
         """A new episode from the tank's angle q_t [rad] and rate dq_t [rad/s] towards q_dt [rad]."""
         self._shaper = TimeVaryingShaper(self.shaper, q_t, q_dt, self.ramp_time)
+        self._start_model(q_t, dq_t)
+
+    def _start_model(self, q_t: np.ndarray, dq_t: np.ndarray) -> None:
+        """The level estimate and the reference model at an episode's start."""
         self.h = np.array([s.nominal.h_s0 for s in self.scenarios])
         self.m, self.dm = np.array(q_t, dtype=np.float64), np.array(dq_t, dtype=np.float64)
 
-    def step(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet); then one period on."""
+    def step(self, eta: np.ndarray, tank=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet) and the measured tank
+        (q_t [rad], dq_t [rad/s]: read by a reference whose moves wait for the tank; unused here); then one period
+        on."""
         for i, sched in enumerate(self.schedules):
             self.h[i] = sched.update_level(self.h[i], eta[i])
         return self._advance(*self._mode())
@@ -185,7 +207,7 @@ class ShapedReference:
 class ShapedPID:
     """The ID+PID with a time-varying ``shaper`` ("zv", "zvd") on its tank reference, as a PolicyPredictor of the
     measured observation (module docstring); ``begin(venv)`` reads each env's nominal model, target angle and
-    control period."""
+    control period. ``gains``: (f1, f2, f3), or one row per env of the venv (a population scored side by side)."""
 
     def __init__(self, shaper: str = "zvd", gains=SHAPED_GAINS, mode: str = "linearized", ramp_time: float = RAMP_TIME):
         impulses(shaper, 0.0)
@@ -193,14 +215,20 @@ class ShapedPID:
             raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
         if not (math.isfinite(ramp_time) and ramp_time >= 0):
             raise ValueError(f"ramp_time = {ramp_time!r}: must be a finite number >= 0 [s]")
-        self.shaper, self.gains, self.mode = shaper, tuple(float(g) for g in gains), mode
+        gains = np.asarray(gains, dtype=np.float64)
+        if gains.shape[-1:] != (3,) or gains.ndim > 2 or not np.all(np.isfinite(gains)):
+            raise ValueError(f"gains = {gains.tolist()!r}: must be (f1, f2, f3), finite, or one such row per env")
+        self.shaper, self.gains, self.mode = shaper, gains, mode
         self.ramp_time = float(ramp_time)
 
     def begin(self, venv) -> None:
         self.period = venv.config.step_time
         self.observation = venv.config.observation
-        self.reference = ShapedReference(venv, self.shaper, self.gains, self.mode, self.ramp_time)
+        self.reference = self._reference(venv)
         self.scenarios, self._started = venv.scenarios, False
+
+    def _reference(self, venv) -> ShapedReference:
+        return ShapedReference(venv, self.shaper, self.gains, self.mode, self.ramp_time)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float64)
@@ -210,8 +238,8 @@ class ShapedPID:
         if start:
             self.reference.start(q_t, dq_t, d["e_t"] + q_t)
             self._z = np.zeros(len(obs))
-        r, m, dm = self.reference.step(-q_t)
-        f1, f2, f3 = self.gains
+        r, m, dm = self.reference.step(-q_t, (q_t, dq_t))
+        f1, f2, f3 = self.gains.T
         e, de = m - q_t, dm - dq_t
         w3 = np.clip(r + f1 * e + f2 * de + f3 * self._z, *W3_RANGE)
         self._z += self.period * e

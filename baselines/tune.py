@@ -17,12 +17,18 @@ the JSON), and the paper's gains are scored by the same objective in the same ru
 (``paper_gains_cost``). ``rollouts`` counts every simulated rollout (the gradient tuner's torch
 rollouts too), ``--time-limit`` stops any tuner at a wall time.
 ``IDPIDPolicy.from_file(PATH)`` reads either file.
+
+``--task cycle`` tunes the gains of the whole pour's controller (``baselines.cycle.CyclePID``) on
+``baselines.cycle.CycleObjective`` instead (the design scenarios of the cycle's randomisation, run on the
+env): the same tuners, the paper's gains and the shaped PID's defaults scored beside the result.
 """
 
 from __future__ import annotations
 
 import math
 import time
+
+import numpy as np
 
 from baselines.objective import LINEAR_STARTS, MODELS, PourObjective, paper_scores
 from baselines.policy import describe_gains
@@ -88,6 +94,49 @@ def run(
     }
 
 
+CYCLE_BUDGET = 320
+"""Candidates ``--task cycle`` scores by default (about 3 minutes on 2 cores: each is 8 episodes of 20 s)."""
+
+
+def run_cycle(
+    method: str, budget: int | None = None, seed: int = 0, progress: bool = False, time_limit: float | None = None
+) -> dict:
+    """Tune the cycle controller's gains on the cycle objective; returns the JSON report."""
+    from baselines.cycle import CycleObjective
+    from baselines.shaping import SHAPED_GAINS
+    from pour_env.control import PAPER_GAINS
+
+    if method == "gradient":
+        raise ValueError("--method gradient differentiates the outpouring task's rollouts; --task cycle takes "
+                         "metaheuristic, cmaes or de")  # fmt: skip
+    budget = CYCLE_BUDGET if budget is None else budget
+    obj = CycleObjective()
+    res = tune(method, obj, budget=budget, seed=seed, progress=progress, time_limit=time_limit)
+    references = {"gains": res.gains, "paper_gains": PAPER_GAINS, "shaped_gains": SHAPED_GAINS}
+    metrics = obj.metrics(np.array([references[k] for k in references]))
+    scores = {
+        k: {"cost": float(c), "success": float(metrics["success"][j].mean()),
+            "mean_time_to_success_s": float(np.nanmean(np.where(metrics["success"][j] > 0,
+                                                                metrics["pouring_time_s"][j], np.nan)))}
+        for j, (k, c) in enumerate(zip(references, obj(np.array([references[k] for k in references]))))
+    }  # fmt: skip
+    return {
+        "task": "cycle",
+        "method": method,
+        "seed": seed,
+        "budget": budget,
+        "gains": [float(g) for g in res.gains],
+        "cost": float(res.cost),
+        "evaluations": int(res.evaluations),
+        "iterations": int(res.iterations),
+        "wall_time_s": float(res.wall_time_s),
+        "time_limit_s": time_limit,
+        "scores": scores,
+        "objective": obj.describe(),
+        "history": [float(c) for c in res.history],
+    }
+
+
 def add_command(sub) -> None:
     """``pour tune``."""
     from pour_env.cli import positive
@@ -99,6 +148,13 @@ def add_command(sub) -> None:
     )
     p.add_argument(
         "--method", choices=METHODS, default="metaheuristic", help="tuner (default: metaheuristic, the paper's)"
+    )
+    p.add_argument(
+        "--task",
+        choices=("pour", "cycle"),
+        default="pour",
+        help="pour: the PID (9) on the outpouring phase (default); cycle: the whole pour's PID on its three-phase "
+        "reference (baselines/cycle.py), scored on the cycle env",
     )
     p.add_argument(
         "--model",
@@ -168,6 +224,8 @@ def main(args) -> int:
 
     if args.scenarios is not None and args.method != "gradient":
         raise UserError("--scenarios is an option of --method gradient")
+    if args.task == "cycle":
+        return _main_cycle(args)
     t0 = time.perf_counter()
     try:
         report = run(
@@ -206,6 +264,37 @@ def main(args) -> int:
     if args.gains_out:
         write_text(args.gains_out, " ".join(repr(float(v)) for v in report["gains"]) + "\n")
         print(f"wrote {args.gains_out}  (pour paper --gains $(cat {args.gains_out}))")
+    return 0
+
+
+def _main_cycle(args) -> int:
+    from pour_env.cli import UserError
+    from pour_env.files import write_json, write_text
+
+    given = [o for o, v in (("--model", args.model), ("--target-mass", args.target_mass)) if v is not None]
+    if given or args.linear_start != "rest":
+        raise UserError(
+            f"{', '.join(given) or '--linear-start'}: options of --task pour (the cycle is scored on the env)"
+        )
+    t0 = time.perf_counter()
+    try:
+        report = run_cycle(args.method, args.budget, args.seed, not args.no_progress, args.time_limit)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    report["total_wall_time_s"] = time.perf_counter() - t0
+    print(f"method {report['method']} on the whole pour (cycle objective), seed {report['seed']}")
+    for name, row in report["scores"].items():
+        gains = report["gains"] if name == "gains" else None
+        label = "tuned" if name == "gains" else name.replace("_", " ")
+        print(f"{label:14s}cost {row['cost']:.4f}  success {row['success']:.3f}  "
+              f"mean time to success {row['mean_time_to_success_s']:.2f} s" + (f"  ({describe_gains(gains)})" if gains else ""))  # fmt: skip
+    print(f"evaluations {report['evaluations']} in {report['wall_time_s']:.1f} s")
+    if args.json:
+        write_json(args.json, report)
+        print(f"wrote {args.json}")
+    if args.gains_out:
+        write_text(args.gains_out, " ".join(repr(float(v)) for v in report["gains"]) + "\n")
+        print(f"wrote {args.gains_out}")
     return 0
 
 

@@ -11,6 +11,9 @@ Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
 compare.json, compare_metrics.png (bars per metric, scenario and controller),
 compare_paper_trajectories.png (q_t, q_l, poured mass and w3 of every controller
 on the paper's scenario).
+
+``--task cycle`` compares the controllers of the whole pour (:data:`CYCLE_DEFAULT`) on its own suite
+(``pour_env.scenarios.CYCLE_SUITE``), with its own table and figures (compare_cycle_trajectories.png).
 """
 
 from __future__ import annotations
@@ -110,11 +113,36 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
         {"frame_skip": 5, "observation": "full"},
         "nonlinear MPC (IPOPT) on the symbolic model, the liquid measured",
     ),
+    "cycle_pid": lambda: _cycle_pid("metaheuristic"),
+    "cycle_pid_paper_gains": lambda: _model_based(
+        "cycle_pid_paper_gains",
+        "cycle:CyclePID",
+        (PAPER_GAINS,),
+        {},
+        f"the whole pour's three-phase shaped reference, the paper's gains {describe_gains(PAPER_GAINS)}",
+    )(),
+    "ppo_cycle": _ppo("ppo_cycle"),
 }
 """Controller factories by name (``pour compare --controllers``)."""
-DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "nmpc")]
+CYCLE_DEFAULT = ["cycle_pid", "cycle_pid_paper_gains", "ppo_cycle", "paper_pid"]
+"""The controllers ``pour compare --task cycle`` runs (paper_pid: the outpouring controller, which never returns)."""
+DEFAULT = [
+    name
+    for name in REGISTRY
+    if name not in ("shaped_pid_zv", "nmpc", "cycle_pid", "cycle_pid_paper_gains", "ppo_cycle")
+]
 """The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling; nmpc:
 about 0.5 s per decision and env on the paper's scenario, days for the whole suite on one machine)."""
+
+
+def _cycle_pid(method: str) -> Controller:
+    """The whole pour's controller with the gains ``pour tune --task cycle --method METHOD`` shipped."""
+    path = TUNED / f"cycle_{method}.json"
+    if not path.is_file():
+        raise UserError(f"{path} is missing (pour tune --task cycle --method {method} --json {path} writes it)")
+    gains = json.loads(path.read_text())["gains"]
+    description = f"the whole pour's three-phase shaped reference, {method}-tuned gains {describe_gains(gains)}"
+    return _model_based("cycle_pid", "cycle:CyclePID", (tuple(gains),), {}, description)()
 
 
 def register(name: str, factory: Callable[[], Controller]) -> None:
@@ -174,6 +202,7 @@ LABELS = {
     "overpour_kg": "over-pour [kg]",
     "success_not_final": "success not final",
     "poured_after_success_kg": "poured after success [kg]",
+    "poured_after_max_tilt_kg": "poured after the largest tilt [kg]",
     "q_l_abs_max": "max |q_l| [rad]",
     "residual_slosh": "residual slosh [rad]",
     "pouring_time_s": "pouring time [s]",
@@ -192,7 +221,7 @@ def family(controllers: list[Controller], suite: scenarios.Suite, seeds: int, do
     out = {}
     for c in controllers:
         kwargs = {**suite.env_kwargs, **c.env_kwargs}
-        out[c.name] = evaluation.run_episodes(c.make_policy(), seeds_, kwargs, record=suite.name == "paper")
+        out[c.name] = evaluation.run_episodes(c.make_policy(), seeds_, kwargs, record=suite.trajectories)
         done(c.name)
     return out
 
@@ -222,8 +251,9 @@ def run(
         pooled = {k: [] for k in evaluation.METRICS}
         for s, by_controller in zip(suites, batches):
             batch = by_controller[c.name]
-            if s.name == "paper":
+            if s.trajectories:
                 paper_traj[c.name] = {"t": batch.t, **{k: v[:, 0] for k, v in batch.traj.items() if k != "target_mass"}}
+                results["_trajectory_family"] = s.name
             per[s.name] = {"episodes": len(batch.metrics["success"]), **evaluation.summarize(batch.metrics)}
             for k, v in batch.metrics.items():
                 pooled[k].append(v)
@@ -345,8 +375,9 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
         axes[1, 0].legend(fontsize=8)
         for ax in axes[1]:
             ax.set_xlabel("t [s]")
-        fig.suptitle("The paper's scenario: every controller")
-        paths.append(save_figure(fig, out / "compare_paper_trajectories.png", dpi=90))
+        family_name = results.get("_trajectory_family", "paper")
+        fig.suptitle(f"{results['scenarios'][family_name]}: every controller")
+        paths.append(save_figure(fig, out / f"compare_{family_name}_trajectories.png", dpi=90))
         plt.close(fig)
     return paths
 
@@ -371,14 +402,26 @@ def add_command(sub) -> None:
     p = sub.add_parser("compare", help="every controller on the same scenarios: table, CSV, JSON and plots")
     p.add_argument("--quick", action="store_true", help="2 scenarios x 4 seeds (a smoke run)")
     p.add_argument(
+        "--task",
+        choices=("pour", "cycle"),
+        default="pour",
+        help=f"pour: the outpouring phase (default); cycle: the whole pour, controllers {CYCLE_DEFAULT} on "
+        f"{list(scenarios.CYCLE_SUITE)} (default --out out/compare-cycle)",
+    )
+    p.add_argument(
         "--controllers",
         nargs="+",
         default=None,
         help=f"default: {DEFAULT}; also {sorted(set(REGISTRY) - set(DEFAULT))}, module:factory or a run folder",
     )
-    p.add_argument("--scenarios", nargs="+", default=None, help=f"default: {list(scenarios.SUITE)}")
+    p.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=None,
+        help=f"default: {list(scenarios.SUITE)} (--task cycle: {list(scenarios.CYCLE_SUITE)})",
+    )
     p.add_argument("--seeds", type=int, default=None, help="episodes per randomised scenario (default 32; quick 4)")
-    p.add_argument("--out", default="out/compare", help="output folder (default out/compare)")
+    p.add_argument("--out", default=None, help="output folder (default out/compare, --task cycle: out/compare-cycle)")
     p.add_argument("--json", help="path of the JSON results (default OUT/compare.json)")
     p.add_argument("--address", help="spread the scenario families over Ray: a cluster (HOST:PORT, auto) or local")
     p.set_defaults(func=main)
@@ -391,21 +434,26 @@ def main(args) -> int:
         write_text,
     )
 
-    names = args.controllers or DEFAULT
-    suite_names = args.scenarios or (["paper", "default"] if args.quick else list(scenarios.SUITE))
-    unknown = [s for s in suite_names if s not in scenarios.SUITE]
+    cycle = args.task == "cycle"
+    suite = scenarios.CYCLE_SUITE if cycle else scenarios.SUITE
+    names = args.controllers or (CYCLE_DEFAULT if cycle else DEFAULT)
+    quick = ["cycle", "cycle_default"] if cycle else ["paper", "default"]
+    suite_names = args.scenarios or (quick if args.quick else list(suite))
+    unknown = [s for s in suite_names if s not in suite]
     if unknown:
-        raise UserError(f"unknown scenario(s) {unknown}; known: {list(scenarios.SUITE)}")
+        raise UserError(f"unknown scenario(s) {unknown} for --task {args.task}; known: {list(suite)}")
     seeds = (4 if args.quick else 32) if args.seeds is None else args.seeds
     if seeds < 1:
         raise UserError(f"--seeds {seeds}: must be >= 1")
     controllers = resolve(names)
     t0 = time.perf_counter()
-    results = run(controllers, [scenarios.SUITE[s] for s in suite_names], seeds, address=args.address)
+    results = run(controllers, [suite[s] for s in suite_names], seeds, address=args.address)
+    results["task"] = args.task
     results["wall_time_s"] = time.perf_counter() - t0
-    out = pathlib.Path(args.out)
+    out = pathlib.Path(args.out or ("out/compare-cycle" if cycle else "out/compare"))
     figures(results, out)
     results.pop("_paper_trajectories", None)
+    results.pop("_trajectory_family", None)
     write_text(out / "compare.md", markdown(results) + "\n")
     write_text(out / "compare.csv", csv_text(results))
     write_json(pathlib.Path(args.json) if args.json else out / "compare.json", results)

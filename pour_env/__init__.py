@@ -11,11 +11,16 @@ from gymnasium.envs.registration import register, registry
 
 from pour_env.params import PAPER, PourParams
 
-__version__ = "0.4.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
+__version__ = "0.5.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
 ENV_ID = "Pour-v0"
 """Registered, as every id here, without a TimeLimit: the env truncates itself at its ``episode_time`` whatever
 the frame_skip, which a registered step count would contradict as soon as ``gym.make`` changes the timing
 (``gym.make(id, max_episode_steps=N)`` still adds one, for wrappers that read the spec; it can only shorten)."""
+
+CYCLE_EPISODE_TIME = 20.0
+"""The whole pour's time limit [s] (its registered ids, its comparison): the classical cycle controller
+(baselines/cycle.py) is over after about 6 s on its design scenarios, the paper's PID gains driving the same
+reference after up to 17.5 s (``pour tune --task cycle`` prints both; README)."""
 
 GAINS_ENV_ID = "PourGains-v0"
 """Pour-v0 with action_mode="pid_gains" (one decision per episode), for configs keyed by env id."""
@@ -32,12 +37,22 @@ VARIANTS = {
         "sensor_noise": "robot",
         "sensor_delay": "robot",
     },
+    "PourCycle-v0": {"task": "cycle", "observation": "load_cell", "episode_time": CYCLE_EPISODE_TIME},
+    "PourCycleRandom-v0": {
+        "task": "cycle",
+        "observation": "load_cell",
+        "episode_time": CYCLE_EPISODE_TIME,
+        "randomize": "cycle",
+        "frame_skip": 5,
+    },
 }
 """The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the paper's task, the
 pid_gains task, the default distribution at the shipped w3 agents' 50 ms agent steps with the joints measured
 (their recipes in agents/hyperparams add reward weights and a longer training window), the same with the liquid
 observed, and the hard level (the tank width +-10 % too, seen through a
-load cell, every sensor a real robot's: docs/BENCHMARK.md). Keyword arguments of ``gym.make`` override them."""
+load cell, every sensor a real robot's: docs/BENCHMARK.md); and the whole pour (``task="cycle"``: tilt from upright,
+pour, return upright), its nominal scenario at 10 ms steps and its randomisation at 50 ms, both with the load cell
+(the poured mass tells when to turn back). Keyword arguments of ``gym.make`` override them."""
 
 for _id, _kwargs in VARIANTS.items():
     if _id not in registry:
@@ -49,6 +64,7 @@ for _id, _kwargs in VARIANTS.items():
         )
 
 __all__ = [
+    "CYCLE_EPISODE_TIME",
     "ENV_ID",
     "GAINS_ENV_ID",
     "VARIANTS",

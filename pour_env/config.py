@@ -22,6 +22,9 @@ from pour_env import observations, scenarios, task
 from pour_env.params import PAPER, PourParams
 
 ACTION_MODES = ("w3", "pid_gains")
+TASKS = ("pour", "cycle")
+"""``task``: "pour", the paper's outpouring phase (the surface starts at the rim, the tank stays tilted);
+"cycle", the whole pour (from upright at rest: tilt, pour, return upright; PourCycle-v0)."""
 _BOUNDED = {
     "control_period": (1e-4, 0.1),
     "episode_time": (0.01, 1e4),
@@ -33,8 +36,9 @@ _BOUNDED = {
     "q_l_ref": (1e-4, 1.0),
     "settle_time": (0.0, 100.0),
     "q_l_limit": (1e-4, 1.0),
+    "upright_tolerance": (1e-4, 1.0),
 }
-_WEIGHTS = ("w_mass", "w_excess", "w_slosh", "w_time", "w_band", "w_success", "w_failure")
+_WEIGHTS = ("w_mass", "w_excess", "w_slosh", "w_time", "w_band", "w_success", "w_failure", "w_return")
 _INTEGERS = {"n_substeps": 1000, "frame_skip": 10000}
 MAX_DELAY = 1000
 """Largest sensor delay [control periods]."""
@@ -74,10 +78,20 @@ class PourConfig:
     w_failure: float = 40.0
     q_l_ref: float = 0.02
     q_l_limit: float = 0.02
+    task: str = "pour"
+    upright_tolerance: float = 0.02
+    w_return: float = 1.0
 
     def __post_init__(self) -> None:
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode = {self.action_mode!r}: must be 'w3' or 'pid_gains'")
+        if self.task not in TASKS:
+            raise ValueError(f"task = {self.task!r}: must be one of {list(TASKS)}")
+        if self.task == "cycle" and self.action_mode != "w3":
+            raise ValueError(
+                "action_mode = 'pid_gains': task='cycle' needs action_mode='w3' (the compiled PID tracks one constant "
+                "angle; the cycle's PID on its three-phase reference is baselines.cycle.CyclePID)"
+            )
         allowed = observations.W3_LAYOUTS if self.action_mode == "w3" else observations.GAINS_LAYOUTS
         if self.observation is None:
             object.__setattr__(self, "observation", allowed[0])
@@ -99,7 +113,7 @@ class PourConfig:
         object.__setattr__(self, "randomize", _as_ranges(self.randomize))
         if self.target_mass is not None:
             scenarios.check_values({"target_mass": self.target_mass}, "target_mass")
-            scenarios.build({"target_mass": self.target_mass}, self.params)  # feasible in this tank?
+            scenarios.build({"target_mass": self.target_mass}, self.params, self.task)  # feasible in this tank?
             object.__setattr__(self, "target_mass", float(self.target_mass))
         scenarios.check_feasible(self.randomize, self.fixed_values, self.params)
         for name, (lo, hi) in _BOUNDED.items():
@@ -150,6 +164,11 @@ class PourConfig:
     def episode_steps(self) -> int:
         """Agent steps in ``episode_time``: the pid_gains horizon and the time limit of the adapters."""
         return max(1, int(round(self.episode_time / self.step_time)))
+
+    @property
+    def cycle(self) -> bool:
+        """Whether the task is the whole pour (``task="cycle"``): start upright, success back upright."""
+        return self.task == "cycle"
 
     @property
     def layout(self) -> str:
@@ -205,6 +224,8 @@ class PourConfig:
                 task.T_TERMINATE_SUCCESS,
                 task.T_W_BAND,
                 task.T_QL_LIMIT,
+                task.T_UPRIGHT_TOL,
+                task.T_W_RETURN,
             ]
         ] = [
             self.mass_tolerance,
@@ -227,6 +248,8 @@ class PourConfig:
             float(self.terminate_on_success),
             self.w_band,
             self.q_l_limit,
+            self.upright_tolerance if self.cycle else math.inf,
+            self.w_return if self.cycle else 0.0,
         ]
         return row
 
@@ -240,7 +263,7 @@ class PourConfig:
     def fixed_scenario(self) -> scenarios.Scenario | None:
         """The one scenario of every episode when nothing is randomised (built once), else None."""
         ranges = {k: r for k, r in self.randomize.items() if k not in self.fixed_values}
-        return None if ranges else scenarios.build(self.fixed_values, self.params)
+        return None if ranges else scenarios.build(self.fixed_values, self.params, self.task)
 
     def draw_scenario(self, rng: np.random.Generator, options: dict | None = None) -> scenarios.Scenario:
         """The next episode's scenario: ``options`` fixes values, ``randomize`` draws the rest from rng."""
@@ -252,7 +275,7 @@ class PourConfig:
         scenarios.check_values(explicit, "reset(options)")
         fixed = {**self.fixed_values, **explicit}
         ranges = {k: r for k, r in self.randomize.items() if k not in fixed}
-        return scenarios.sample(rng, ranges, fixed, self.params)
+        return scenarios.sample(rng, ranges, fixed, self.params, self.task)
 
 
 def _check_number(name, value, lo, hi):

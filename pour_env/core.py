@@ -33,7 +33,7 @@ INFO = {
     "h_s": (float, "m", "equivalent liquid level"),
     "eta": (float, "rad", "surface angle to the tank bottom, q_l - q_t"),
     "q_l": (float, "rad", "surface tilt (sloshing angle)"),
-    "outflowing": (bool, "-", "liquid poured during the last step (at reset: eta rising at the rim)"),
+    "outflowing": (bool, "-", "liquid poured during the last step (at reset: eta rising with the surface at the rim)"),
     "time": (float, "s", "elapsed episode time"),
     "status": (str, "-", "running, success, overpour or out_of_domain"),
     "is_success": (bool, "-", "the pour is over: settled for settle_time, within the mass tolerance"),
@@ -41,7 +41,11 @@ INFO = {
     "overpour": (bool, "-", "the episode ended by pouring beyond the tolerance"),
     "out_of_domain": (bool, "-", "the state left the model's domain (restored to the last valid one)"),
     "cost": (float, "-", "constrained RL's step cost: [abs(q_l) > q_l_limit] + [over-pour or out of domain]"),
-    "reward_terms": (dict, "-", "the step's reward terms (mass, excess, slosh, time, success, failure; floats)"),
+    "reward_terms": (
+        dict,
+        "-",
+        "the step's reward terms (mass, excess, slosh, time, success, failure, return; floats)",
+    ),
 }
 """Every adapter's ``info`` entries: key -> (Python type per env, unit, meaning). Vector envs hold one array
 per key (``reward_terms``: a dict of arrays)."""
@@ -302,6 +306,7 @@ def info_dict(step: tuple) -> dict[str, Any]:
             "time": step[15],
             "success": step[16],
             "failure": step[17],
+            "return": step[18],
         },  # task.TERM_NAMES, spelled out: this dict is built at every scalar step
     }
 

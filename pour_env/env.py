@@ -29,6 +29,8 @@ class PourEnv(gym.Env):
     and drives the tank towards the auxiliary input w3. The agent replaces the
     paper's PID (9) (``action_mode="w3"``), or picks the PID's gains for a whole
     episode (``action_mode="pid_gains"``). By default the liquid's motion is not measured.
+    ``task="pour"`` (default) is the paper's outpouring phase; ``task="cycle"`` the whole pour
+    (``PourCycle-v0``): tilt the tank from upright, pour the target, return upright without spilling.
 
     ## Action Space
     ``action_mode="w3"``: ``Box(-1, 1, (1,), float32)`` mapped affinely onto
@@ -113,7 +115,9 @@ class PourEnv(gym.Env):
     ## Rewards
     Per step of length T = control_period * frame_skip [s], from the post-step state:
     ``r = -w_mass |m - m*| / m* T - w_excess max(m - m*, 0) / mass_tolerance T
-    - w_slosh (q_l / q_l_ref)^2 T - w_time T + (Phi' - Phi) - w_failure [over-pour or out of domain]``,
+    - w_slosh (q_l / q_l_ref)^2 T - w_time T + (Phi' - Phi) - w_failure [over-pour or out of domain]
+    - w_return |q_t| T [m >= m* - mass_tolerance]``, the last term only in the whole pour (``task="cycle"``:
+    once the target is poured, bring the tank back upright),
     Phi = [abs(m - m*) <= mass_tolerance] (w_band + w_success min(settled_time / settle_time, 1)): the
     success term credits reaching the mass band and the settled window's progress as they come and takes
     them back when they go (potential-based shaping), so an episode's success terms sum to
@@ -128,7 +132,10 @@ class PourEnv(gym.Env):
     ## Starting State
     The paper's Section 4 (``randomize=None``): surface at the rim, q_t = -eta_c0,
     dq_t = -pi/12, dq_l = -pi/16 rad/s (liquid already outpouring), target
-    0.3655 kg. With ``randomize`` the scenario is drawn (pour_env/scenarios.py).
+    0.3655 kg. With ``randomize`` the scenario is drawn (pour_env/scenarios.py). The whole pour
+    (``task="cycle"``) starts upright at rest, q_t = q_l = 0 (the surface 30 mm below the rim), the same
+    target; ``randomize="cycle"`` draws the default ranges with the tank at rest and an initial slosh (dq_l up
+    to pi/16 rad/s).
 
     ## Info
     The same keys, with the same types, from ``PourEnv``, ``PourVectorEnv`` (one array per key, with
@@ -141,7 +148,7 @@ class PourEnv(gym.Env):
     | h_s | float | m | equivalent liquid level |
     | eta | float | rad | surface angle to the tank bottom, q_l - q_t |
     | q_l | float | rad | surface tilt (sloshing angle) |
-    | outflowing | bool | - | liquid poured during the last step (at reset: eta rising at the rim) |
+    | outflowing | bool | - | liquid poured during the last step (at reset: eta rising with the surface at the rim) |
     | time | float | s | elapsed episode time |
     | status | str | - | running, success, overpour or out_of_domain |
     | is_success | bool | - | the pour is over: settled for settle_time, within the mass tolerance |
@@ -149,7 +156,7 @@ class PourEnv(gym.Env):
     | overpour | bool | - | the episode ended by pouring beyond the tolerance |
     | out_of_domain | bool | - | the state left the model's domain (restored to the last valid one) |
     | cost | float | - | constrained RL's step cost: [abs(q_l) > q_l_limit] + [over-pour] |
-    | reward_terms | dict | - | the step's reward terms (mass, excess, slosh, time, success, failure; floats) |
+    | reward_terms | dict | - | the step's reward terms (mass, excess, slosh, time, success, failure, return; floats) |
 
     A pid_gains step (one whole episode) adds its summary:
 
@@ -172,7 +179,8 @@ class PourEnv(gym.Env):
     step, abs(dq_t) <= rate_tolerance, abs(q_l) <= q_l_tolerance, abs(dq_l) <= dq_l_tolerance) have held at
     every agent step of the last ``settle_time`` seconds (1 s: more than two periods of the slowest slosh mode
     over the benchmark's scenarios, 0.46 s at the lowest level and widest tank) and the poured mass is then
-    within mass_tolerance of the target. ``info["is_success"]`` is True at every step where that holds;
+    within mass_tolerance of the target; in the whole pour (``task="cycle"``) the settled conditions also ask
+    the tank back upright, abs(q_t) <= upright_tolerance. ``info["is_success"]`` is True at every step where that holds;
     the episode terminates there (``terminate_on_success=True``, default) or runs on to its time limit
     (``terminate_on_success=False``), so what the controller does after its success can be scored.
     Terminated on over-pour (m - m* > mass_tolerance: liquid cannot come back), or when the state leaves the
@@ -214,6 +222,9 @@ class PourEnv(gym.Env):
     | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
     | q_l_ref | float | 0.02 | sloshing angle that costs w_slosh per second [rad] |
     | q_l_limit | float | 0.02 | the sloshing limit of ``info["cost"]`` [rad] |
+    | task | str | "pour" | "pour": the outpouring phase (start at the rim); "cycle": the whole pour (start upright, success back upright; w3 mode only) |
+    | upright_tolerance | float | 0.02 | the cycle's success: abs(q_t) at most this [rad] |
+    | w_return | float | 1.0 | the cycle's weight of abs(q_t) once the target is poured [1/(rad s)] |
     | render_mode | str | None | "human" or "rgb_array" |
     | config | PourConfig | None | the task as one object (pour_env/config.py); keyword arguments override its fields |
 
@@ -242,6 +253,9 @@ class PourEnv(gym.Env):
       Since 0.4: the env, its observations, rewards and dynamics are unchanged (every bit-exactness test
       passes as before); the evaluation adds the metric ``compute_ms``, and the comparison the classical
       competitors (input shaping, LQG, MPC; docs/BENCHMARK.md section 6).
+      Since 0.5: the whole pour (``task``, ``PourCycle-v0``, ``PourCycleRandom-v0``); ``info["reward_terms"]``
+      adds ``return`` (0 in the outpouring task, so Pour-v0's rewards, observations and dynamics are unchanged);
+      the evaluation adds the metric ``poured_after_max_tilt_kg``.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

@@ -25,6 +25,7 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | overpour_kg | max(0, poured mass - target) at the end of the horizon |
 | success_not_final | 1 where the task succeeded but the mass at the end of the horizon is outside mass_tolerance (successes only; the mass alone, so not 1 - success_final) |
 | poured_after_success_kg | mass poured from the task's success to the end of the horizon (successes only) |
+| poured_after_max_tilt_kg | mass poured after the tank's largest tilt (its most negative q_t over the horizon) to the end: in the whole pour, what the return and the slosh it excites add |
 | q_l_abs_max | largest abs(q_l) over the horizon [rad] |
 | residual_slosh | largest abs(q_l) from the task's success to the end of the horizon [rad] (successes only) |
 | pouring_time_s | when the pour was over: the start of the settled window that made the success (successes only) |
@@ -62,6 +63,7 @@ METRICS = (
     "overpour_kg",
     "success_not_final",
     "poured_after_success_kg",
+    "poured_after_max_tilt_kg",
     "q_l_abs_max",
     "residual_slosh",
     "pouring_time_s",
@@ -153,7 +155,7 @@ def run_episodes(
         if not alive.any():
             break
     reached_end = ~(b.status == task.OVERPOUR) & ~(b.status == task.OUT_OF_DOMAIN)
-    poured, settled, q_l, h = np.array(poured), np.array(settled), np.array(q_l), np.array(h)
+    poured, settled, q_l, h, q_t = np.array(poured), np.array(settled), np.array(q_l), np.array(h), np.array(qts)
     t = config.step_time * np.arange(len(poured))
     target = b.targets.copy()
     err = poured - target[None, :]
@@ -176,6 +178,7 @@ def run_episodes(
         "overpour_kg": np.maximum(final, 0.0),
         "success_not_final": np.where(success, np.abs(final) > config.mass_tolerance, np.nan),
         "poured_after_success_kg": np.where(success, poured[-1] - poured[k, cols], np.nan),
+        "poured_after_max_tilt_kg": poured[-1] - poured[np.nanargmin(q_t, axis=0), cols],
         "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
         "residual_slosh": np.where(success, np.max(np.where(after, np.nan_to_num(np.abs(q_l)), 0.0), axis=0), np.nan),
         "pouring_time_s": np.where(success, t[k] - settled[k, cols], np.nan),
@@ -188,7 +191,7 @@ def run_episodes(
         traj = {
             "poured_mass": poured,
             "q_l": q_l,
-            "q_t": np.array(qts),
+            "q_t": q_t,
             "w3": np.array(w3s + [w3s[-1]]),
             "target_mass": target,
         }

@@ -16,9 +16,12 @@ and ``"default"`` means :data:`DEFAULT_RANGES`.
 | dq_l0 | initial surface rate | rad/s | -pi/8 - pi/8 |
 
 The liquid's mass per metre of level scales with the tank width, so
-m_p0 = m_p0,nominal * (h_s0 / h_s0,nominal) * R_scale. Every scenario starts
-with the surface at the rim, q_t(0) = -eta_c0 of the plant, the arm at
-(pi/2, -pi/2) and at rest, q_l(0) = 0. The controller's model is the nominal
+m_p0 = m_p0,nominal * (h_s0 / h_s0,nominal) * R_scale. In the outpouring task
+(``task="pour"``) every scenario starts with the surface at the rim,
+q_t(0) = -eta_c0 of the plant, the arm at (pi/2, -pi/2) and at rest, q_l(0) = 0;
+in the whole pour (``task="cycle"``) the tank starts upright, q_t(0) = 0, and
+the initial rates default to 0 (at rest; dq_l0 drawn: an initial slosh,
+:data:`CYCLE_RANGES`). The controller's model is the nominal
 plant with the scenario's (known) initial level; the viscosity, tank mass and
 width are the plant's and unknown to it.
 """
@@ -31,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pour_env import sim, task
+from pour_env import CYCLE_EPISODE_TIME, sim, task
 from pour_env.control import tank_angle_for_mass
 from pour_env.params import PAPER, PourParams
 
@@ -139,16 +142,23 @@ def check_feasible(ranges: dict, fixed: dict, base: PourParams = PAPER, where: s
             ) from None
 
 
-def base_values(base: PourParams) -> dict:
+START_TILT = {"pour": None, "cycle": 0.0}
+"""Each task's initial tank angle q_t(0) [rad]: at the rim (-eta_c0 of the plant: None) or upright."""
+
+
+def base_values(base: PourParams, task_name: str = "pour") -> dict:
     """The paper's scenario on the plant ``base``: its own initial level, the paper's share of the
-    liquid as the target (0.3655 kg of 2.744 kg for Table 1), the paper's initial rates."""
-    return {**PAPER_VALUES, "h_s0": base.h_s0, "target_mass": PAPER_TARGET_MASS / PAPER.m_p0 * base.m_p0}
+    liquid as the target (0.3655 kg of 2.744 kg for Table 1), the paper's initial rates (the outpouring
+    task) or at rest (the whole pour)."""
+    rates = {} if task_name == "pour" else {"dq_t0": 0.0, "dq_l0": 0.0}
+    return {**PAPER_VALUES, "h_s0": base.h_s0, "target_mass": PAPER_TARGET_MASS / PAPER.m_p0 * base.m_p0, **rates}
 
 
-def build(values: dict, base: PourParams = PAPER) -> Scenario:
-    """The scenario for the given values (missing keys take :func:`base_values`)."""
+def build(values: dict, base: PourParams = PAPER, task_name: str = "pour") -> Scenario:
+    """The scenario of ``task_name`` ("pour", "cycle") for the given values (missing keys take
+    :func:`base_values`)."""
     check_values(values, "scenario")
-    v = {**base_values(base), **values}
+    v = {**base_values(base, task_name), **values}
     m_p0 = base.m_p0 if v["h_s0"] == base.h_s0 else base.m_p0 * v["h_s0"] / base.h_s0  # same liquid, its level
     try:
         nominal = base.replace(h_s0=v["h_s0"], m_p0=m_p0)
@@ -163,14 +173,17 @@ def build(values: dict, base: PourParams = PAPER) -> Scenario:
             f"tank ({0.95 * min(nominal.m_p0, plant.m_p0):.4g} kg)"
         )
     q_dt = tank_angle_for_mass(v["target_mass"], nominal)
-    x0 = sim.initial_state(plant, dq=(0.0, 0.0, v["dq_t0"], v["dq_l0"]))
+    q = (math.pi / 2, -math.pi / 2, START_TILT[task_name], 0.0)
+    x0 = sim.initial_state(plant, q=q, dq=(0.0, 0.0, v["dq_t0"], v["dq_l0"]))
     row = task.scenario_row(
         x0, plant.as_array(), nominal.as_array(), sim.controller_row(nominal, q_dt, (0.0, 0.0, 0.0)), v["target_mass"]
     )
     return Scenario(v, plant, nominal, float(v["target_mass"]), q_dt, x0, row)
 
 
-def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams = PAPER) -> Scenario:
+def sample(
+    rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams = PAPER, task_name: str = "pour"
+) -> Scenario:
     """Draw the keys of ``ranges`` uniformly; ``fixed`` sets others. Every key of KEYS consumes one uniform
     draw, in KEYS order, whether it is drawn, fixed or neither, so for one seed fixing or randomising a key
     leaves every other key's value unchanged (paired ablations)."""
@@ -180,13 +193,16 @@ def sample(rng: np.random.Generator, ranges: dict, fixed: dict, base: PourParams
         if k in ranges and k not in fixed:
             lo, hi = ranges[k]
             values[k] = float(lo + (hi - lo) * u_k)
-    return build(values, base)
+    return build(values, base, task_name)
 
 
 HARD_RANGES = {**DEFAULT_RANGES, "R_scale": (0.9, 1.1)}
 """The hard level's randomisation: the default one and the tank width +-10 %."""
-PRESETS = {"default": DEFAULT_RANGES, "hard": HARD_RANGES}
-"""The randomisations a name gives (``randomize="default"``, ``"hard"``)."""
+CYCLE_RANGES = {k: r for k, r in DEFAULT_RANGES.items() if k != "dq_t0"} | {"dq_l0": (-math.pi / 16, math.pi / 16)}
+"""The whole pour's randomisation: the default one with the tank at rest upright and an initial slosh of up to
+pi/16 rad/s (0.0125 rad of amplitude at the full tank's 15.7 rad/s)."""
+PRESETS = {"default": DEFAULT_RANGES, "hard": HARD_RANGES, "cycle": CYCLE_RANGES}
+"""The randomisations a name gives (``randomize="default"``, ``"hard"``, ``"cycle"``)."""
 NOISE_0005 = dict.fromkeys(("joint_angle", "joint_rate", "liquid_angle", "liquid_rate"), 0.005)
 """The sensor-noise family's noise: 0.005 rad (rad/s) on every angle and rate sensor."""
 
@@ -199,12 +215,14 @@ class Suite:
     name: str
     description: str
     env_kwargs: dict
+    trajectories: bool = False
+    """Whether the comparison records and plots its (deterministic) episode's trajectories."""
 
 
 SUITE = {
     s.name: s
     for s in [
-        Suite("paper", "the paper's Section 4 scenario (deterministic)", {"randomize": None}),
+        Suite("paper", "the paper's Section 4 scenario (deterministic)", {"randomize": None}, trajectories=True),
         Suite(
             "targets",
             "poured-mass targets 0.15-0.8 kg, otherwise the paper's plant",
@@ -243,3 +261,23 @@ SUITE = {
     ]
 }
 """The comparison's scenario suite (``pour compare --scenarios``)."""
+
+_CYCLE = {"task": "cycle", "episode_time": CYCLE_EPISODE_TIME}
+CYCLE_SUITE = {
+    s.name: s
+    for s in [
+        Suite(
+            "cycle",
+            "the nominal whole pour: upright at rest, the paper's target (deterministic)",
+            {**_CYCLE, "randomize": None},
+            trajectories=True,
+        ),
+        Suite("cycle_default", "the whole pour's randomisation (CYCLE_RANGES)", {**_CYCLE, "randomize": "cycle"}),
+        Suite(
+            "cycle_robot_sensors",
+            "the whole pour's randomisation through a real robot's sensors (noise and load-cell lag)",
+            {**_CYCLE, "randomize": "cycle", "sensor_noise": "robot", "sensor_delay": "robot"},
+        ),
+    ]
+}
+"""The whole pour's scenario suite (``pour compare --task cycle``)."""

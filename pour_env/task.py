@@ -15,10 +15,13 @@ Reward per control step of length T [s] (weights are env keyword arguments):
               breaks, or an over-pour); potential-based shaping, so an episode's success terms sum to
               w_band + w_success exactly when it ends in success
     failure = -w_failure   once, when it ends by over-pouring or leaving the model's domain
+    return  = -w_return * |q_t| * T  while the poured mass is within the tolerance or beyond: bring the tank back
+              upright (the whole pour, ``task="cycle"``; w_return is 0 in the outpouring task)
 
 Success is final: the pour is over when the settled conditions (outflow <= T_FLOW_TOL over each
 step, |dq_t| <= T_RATE_TOL, |q_l| <= T_QL_TOL, |dq_l| <= T_DQL_TOL) have held at every agent step of
-the last T_SETTLE_TIME seconds and the mass is then within T_TOL of the target. The env's status is
+the last T_SETTLE_TIME seconds and the mass is then within T_TOL of the target (in the whole pour, the
+settled conditions also ask |q_t| <= T_UPRIGHT_TOL, the tank back upright; inf in the outpouring task). The env's status is
 SUCCESS at every step where that holds; it ends the episode when T_TERMINATE_SUCCESS is 1.
 
 Task row layout (columns of TASK): see the T_* indices below.
@@ -72,7 +75,7 @@ from pour_env.observations import (
     OS_R,
     OS_TARGET,
 )
-from pour_env.params import INLINED, KERNEL, critical_angle, poured_mass
+from pour_env.params import INLINED, KERNEL, critical_angle, poured_mass, rim_level
 from pour_env.sim import (
     DQ1,
     DQ2,
@@ -97,7 +100,7 @@ from pour_env.sim import (
     pid_sample,
 )
 
-N_TASK = 21
+N_TASK = 23
 (
     T_TARGET,
     T_TOL,
@@ -120,6 +123,8 @@ N_TASK = 21
     T_TERMINATE_SUCCESS,
     T_W_BAND,
     T_QL_LIMIT,
+    T_UPRIGHT_TOL,
+    T_W_RETURN,
 ) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
@@ -131,15 +136,18 @@ E_TIME, E_PREV_ACTION, E_SETTLED, E_CREDIT = range(N_EPISODE)
 have held without a break [s], the success credit Phi paid so far (module docstring)."""
 SETTLE_EPS = 1e-9
 """Rounding allowance [s] when the settled time (a sum of step times) is compared with T_SETTLE_TIME."""
-N_TERMS = 6
-R_MASS, R_EXCESS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE = range(N_TERMS)
-TERM_NAMES = ("mass", "excess", "slosh", "time", "success", "failure")
-assert N_TERMS == 6, "update _score, _put_terms, control_step, _track_step, step_w3_single and core.info_dict"
+N_TERMS = 7
+R_MASS, R_EXCESS, R_SLOSH, R_TIME, R_SUCCESS, R_FAILURE, R_RETURN = range(N_TERMS)
+TERM_NAMES = ("mass", "excess", "slosh", "time", "success", "failure", "return")
+assert N_TERMS == 7, "update _score, _put_terms, control_step, _track_step, step_w3_single and core.info_dict"
 
 H_MIN_FRACTION = 0.02
 """The model's domain ends when less than this fraction of the initial level is left."""
 QL_MAX = 1.2
 """... or the surface tilts by more than this [rad] (the pendulum model is a small-slosh model)."""
+RIM_ROUNDING = 1e-9
+"""Relative allowance when a reset state is tested for the surface at the rim (a start at -eta_c0 reaches the rim
+level through atan and tan, to rounding)."""
 
 
 @njit(**INLINED)
@@ -205,7 +213,7 @@ def _ends(status, TASK, i):
 @njit(**INLINED)
 def _score(X, i, before, P, TASK, D, k):
     """Score env i's agent step from its state ``before`` (a tuple) and after it (X[i]): returns the status and
-    the N_TERMS reward terms (R_MASS .. R_FAILURE). D[k] is the env's episode row (E_* columns): the time its
+    the N_TERMS reward terms (R_MASS .. R_RETURN). D[k] is the env's episode row (E_* columns): the time its
     settled conditions have held (E_SETTLED) and the success credit paid (E_CREDIT) are updated here. A state
     outside the model's domain is restored to ``before``."""
     step_time = TASK[i, T_DT] * TASK[i, T_REPEAT]
@@ -214,7 +222,7 @@ def _score(X, i, before, P, TASK, D, k):
         for j in range(N_STATE):
             X[i, j] = before[j]
         D[k, E_CREDIT] = 0.0
-        return OUT_OF_DOMAIN, 0.0, 0.0, 0.0, 0.0, -credit, -TASK[i, T_W_FAILURE]
+        return OUT_OF_DOMAIN, 0.0, 0.0, 0.0, 0.0, -credit, -TASK[i, T_W_FAILURE], 0.0
     target = TASK[i, T_TARGET]
     err = poured_mass(X[i, HS], P[i, I_MP0], P[i, I_HS0]) - target
     ql = X[i, QL] / TASK[i, T_QL_REF]
@@ -222,15 +230,17 @@ def _score(X, i, before, P, TASK, D, k):
     excess = -TASK[i, T_W_EXCESS] * max(err, 0.0) / TASK[i, T_TOL] * step_time
     slosh = -TASK[i, T_W_SLOSH] * ql * ql * step_time
     time = -TASK[i, T_W_TIME] * step_time
+    back = -TASK[i, T_W_RETURN] * abs(X[i, QT]) * step_time if err >= -TASK[i, T_TOL] else 0.0
     if err > TASK[i, T_TOL]:
         D[k, E_CREDIT] = 0.0
-        return OVERPOUR, mass, excess, slosh, time, -credit, -TASK[i, T_W_FAILURE]
+        return OVERPOUR, mass, excess, slosh, time, -credit, -TASK[i, T_W_FAILURE], back
     flow = P[i, I_MP0] / P[i, I_HS0] * (before[HS] - X[i, HS]) / step_time
     if (
         flow <= TASK[i, T_FLOW_TOL]
         and abs(X[i, DQT]) <= TASK[i, T_RATE_TOL]
         and abs(X[i, QL]) <= TASK[i, T_QL_TOL]
         and abs(X[i, DQL]) <= TASK[i, T_DQL_TOL]
+        and abs(X[i, QT]) <= TASK[i, T_UPRIGHT_TOL]
     ):
         D[k, E_SETTLED] += step_time
     else:
@@ -243,14 +253,14 @@ def _score(X, i, before, P, TASK, D, k):
         phi = TASK[i, T_W_BAND] + TASK[i, T_W_SUCCESS] * progress
     D[k, E_CREDIT] = phi
     if pour_over(settled, err, settle_time, TASK[i, T_TOL]):
-        return SUCCESS, mass, excess, slosh, time, phi - credit, 0.0
-    return RUNNING, mass, excess, slosh, time, phi - credit, 0.0
+        return SUCCESS, mass, excess, slosh, time, phi - credit, 0.0, back
+    return RUNNING, mass, excess, slosh, time, phi - credit, 0.0, back
 
 
 @njit(**INLINED)
 def _put_terms(terms, t, score):
     """Write _score's N_TERMS reward terms into row t of the 2-D terms; returns the status."""
-    status, terms[t, 0], terms[t, 1], terms[t, 2], terms[t, 3], terms[t, 4], terms[t, 5] = score
+    status, terms[t, 0], terms[t, 1], terms[t, 2], terms[t, 3], terms[t, 4], terms[t, 5], terms[t, 6] = score
     return status
 
 
@@ -265,7 +275,7 @@ def control_step(X, i, w3, K, P, Pc, TASK, E, terms):
     before = _state_row(X, i)
     for _ in range(int(TASK[i, T_REPEAT])):
         advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
-    status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5] = _score(X, i, before, P, TASK, E, i)
+    status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5], terms[6] = _score(X, i, before, P, TASK, E, i)
     return status
 
 
@@ -323,14 +333,15 @@ def _track_start(X, i, tr, k):
 @njit(**INLINED)
 def _track_step(X, i, h_before, score, tr, k, out):
     """Account one agent step of env i (tracker row k, summary row out[i]); returns the status."""
-    status, t0, t1, t2, t3, t4, t5 = score
-    tr[k, TR_TOTAL] += t0 + t1 + t2 + t3 + t4 + t5
+    status, t0, t1, t2, t3, t4, t5, t6 = score
+    tr[k, TR_TOTAL] += t0 + t1 + t2 + t3 + t4 + t5 + t6
     out[i, S_TERMS] += t0
     out[i, S_TERMS + 1] += t1
     out[i, S_TERMS + 2] += t2
     out[i, S_TERMS + 3] += t3
     out[i, S_TERMS + 4] += t4
     out[i, S_TERMS + 5] += t5
+    out[i, S_TERMS + 6] += t6
     tr[k, TR_STEPS] += 1.0
     tr[k, TR_QL_MAX] = max(tr[k, TR_QL_MAX], abs(X[i, QL]))
     tr[k, TR_ETA_DOT_MIN] = min(tr[k, TR_ETA_DOT_MIN], X[i, DQL] - X[i, DQT])
@@ -629,7 +640,7 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
     return (
         status[0],
         _ends(status[0], TASK, ROW0),
-        t[0] + t[1] + t[2] + t[3] + t[4] + t[5],
+        t[0] + t[1] + t[2] + t[3] + t[4] + t[5] + t[6],
         poured_mass(X[0, HS], P[0, I_MP0], P[0, I_HS0]),
         TASK[0, T_TARGET],
         X[0, HS],
@@ -645,6 +656,7 @@ def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, s
         t[3],
         t[4],
         t[5],
+        t[6],
     )
 
 
@@ -684,7 +696,8 @@ def scenario_row(x0, plant, nominal, controller, target_mass: float) -> np.ndarr
 @njit(cache=True)
 def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high):
     """Start each env envs[j] on the scenario row R[src[j]] (layout N_SCENARIO_ROW): its state, model and
-    controller rows, target, a zero episode row and reward terms, status RUNNING, and its first observation."""
+    controller rows, target, a zero episode row and reward terms, status RUNNING, outflowing (eta rising with the
+    surface at the rim), and its first observation."""
     for j in range(envs.shape[0]):
         i, r = envs[j], src[j]
         for c in range(N_STATE):
@@ -700,5 +713,6 @@ def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, ob
         for c in range(N_TERMS):
             terms[i, c] = 0.0
         status[i] = RUNNING
-        outflowing[i] = X[i, DQL] > X[i, DQT]
+        at_rim = rim_level(X[i, QL] - X[i, QT], P[i, I_RT], P[i, I_HT])[0] <= X[i, HS] * (1.0 + RIM_ROUNDING)
+        outflowing[i] = X[i, DQL] > X[i, DQT] and at_rim
         _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)

@@ -100,6 +100,10 @@ def test_a_run_folder_is_a_controller(run_dir):
 
 def test_every_registered_controller_resolves_and_the_opt_in_ones_stay_out_of_the_default():
     assert set(compare.DEFAULT) < set(compare.REGISTRY)
-    assert {"shaped_pid_zv", "nmpc"} == set(compare.REGISTRY) - set(compare.DEFAULT)
+    cycle_only = set(compare.CYCLE_DEFAULT) - set(compare.DEFAULT)  # the whole pour's (pour compare --task cycle)
+    assert cycle_only == {"cycle_pid", "cycle_pid_paper_gains", "ppo_cycle"} and set(compare.CYCLE_DEFAULT) < set(
+        compare.REGISTRY
+    )
+    assert {"shaped_pid_zv", "nmpc"} == set(compare.REGISTRY) - set(compare.DEFAULT) - cycle_only
     for c in compare.resolve(sorted(compare.REGISTRY)):
         assert c.name in compare.REGISTRY and c.make_policy() is not None

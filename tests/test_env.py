@@ -691,7 +691,7 @@ def test_reward_is_the_sum_of_its_terms_every_step():
     for _ in range(400):
         _, r, term, trunc, info = env.step(rng.uniform(-1, 1, 1))
         terms = info["reward_terms"]
-        assert set(terms) == {"mass", "excess", "slosh", "time", "success", "failure"}
+        assert set(terms) == {"mass", "excess", "slosh", "time", "success", "failure", "return"}
         assert isinstance(r, float)
         assert r == sum(terms.values())
         assert terms["time"] == -0.5 * STEP
