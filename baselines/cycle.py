@@ -23,18 +23,23 @@ from baselines.shaping import SHAPED_GAINS, ShapedPID, ShapedReference, TimeVary
 from pour_env import CYCLE_EPISODE_TIME, evaluation
 from pour_env.config import PourConfig
 
-TILT_TIME = 1.0
-"""Ramp of the tilt from upright to the onset angle [s]."""
-POUR_TIME = 1.0
-"""Ramp of the pour from the onset angle to q_dt [s]."""
-ARRIVAL_TOLERANCE = 0.002
-"""The return waits for the tank to arrive at q_dt: within this [rad] of it ..."""
+TILT_TIME = 0.5
+"""Ramp of the tilt from upright to the onset angle [s]. The three ramps were picked together from 0.5, 1 and 2 s
+on the cycle's randomisation, seeds 20000-20031 (no evaluation uses them), gains (0.378, 0, 4): every one
+succeeded on all 32 (on clean sensors and on a robot's), the cycle over after 5.1, 6.2 and 8.8 s."""
+POUR_TIME = 0.5
+"""Ramp of the pour from the onset angle to q_dt [s] (TILT_TIME says how it was picked)."""
+ARRIVAL_TOLERANCE = 0.001
+"""The return waits for the tank to arrive at q_dt: within this [rad] of it ... (picked from 1, 2 and 4 mrad on the
+design seeds: mean mass error 0.5, 1.0 and 1.2 g, the cycle 0.1 s longer at 1 mrad; 0.8 g through a robot's
+sensors, whose joint encoders read 0.5 mrad of noise)"""
 ARRIVAL_RATE = 0.01
 """... and turning slower than this [rad/s] (the joint encoders' reading; the tank there has poured the target)."""
 HOLD_TIME = 0.2
-"""Wait after the tank has arrived at q_dt, before the return [s]."""
-RETURN_TIME = 1.0
-"""Ramp of the return upright [s]."""
+"""Wait after the tank has arrived at q_dt, before the return [s] (0, 0.2 and 0.5 s on the design seeds: mean mass
+error 3.4, 1.0 and 0.5 g at 2 mrad, the cycle over after 6.0, 6.2 and 6.5 s)."""
+RETURN_TIME = 0.5
+"""Ramp of the return upright [s] (TILT_TIME says how it was picked)."""
 UPRIGHT = 0.0
 """The return's waypoint: the tank upright [rad]."""
 

@@ -190,6 +190,8 @@ HEADLINE = (
     "compute_ms",
 )
 """The metrics of the headline table (all of evaluation.METRICS are in the per-scenario tables and files)."""
+CYCLE_HEADLINE = (*HEADLINE[:-1], "poured_after_max_tilt_kg", "compute_ms")
+"""The whole pour's headline: the same and the mass the return added."""
 LABELS = {
     "success": "task success",
     "success_final": "success at the end",
@@ -292,15 +294,23 @@ def _table(rows: dict, keys, counts: bool = True) -> list[str]:
 
 def markdown(results: dict) -> str:
     ctrls = results["controllers"]
-    lines = _table({n: (r, r["overall"]) for n, r in ctrls.items()}, HEADLINE)
+    cycle = results.get("task") == "cycle"
+    deterministic = "the nominal cycle" if cycle else "the paper's scenario"
+    lines = _table({n: (r, r["overall"]) for n, r in ctrls.items()}, CYCLE_HEADLINE if cycle else HEADLINE)
     lines += [
         "",
         f"Mean [95 % interval] over the episodes of every scenario family pooled: each randomised family "
-        f"has {results['seeds']} episodes (seeds {evaluation.EVAL_SEED0}...), the paper's scenario one deterministic "
+        f"has {results['seeds']} episodes (seeds {evaluation.EVAL_SEED0}...), {deterministic} one deterministic "
         "run. Every episode runs the whole horizon with the controller acting after its success: 'success at the "
         "end' is settled within 5 g at the end of it, 'task success' what the terminating env reports; n counts "
         "the successes a successes-only metric is over. Intervals: Wilson's for rates of one family, a bootstrap "
-        "otherwise. 'privileged': what the controller knows that a real robot's would not (docs/BENCHMARK.md).",
+        "otherwise. 'privileged': what the controller knows that a real robot's would not (docs/BENCHMARK.md)."
+        + (
+            " The whole pour: success asks the tank back upright, so 'pouring time' is when the whole cycle was "
+            "over (tilted, poured, returned, settled); 'poured after the largest tilt' is what the return added."
+            if cycle
+            else ""
+        ),
         "",
         "Success at the end, per family:",
         "",
