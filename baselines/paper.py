@@ -184,37 +184,6 @@ def write_figures(run: PaperRun, out: pathlib.Path) -> list[pathlib.Path]:
     return paths
 
 
-def write_animation(
-    run: PaperRun, path: pathlib.Path, seconds: float = 6.0, fps: int = 15, size=(400, 300)
-) -> pathlib.Path:
-    """An animated GIF of the run, drawn by Pour-v0's renderer (needs the ``render`` extra)."""
-    import os
-
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    from PIL import Image
-
-    from pour_env.files import atomic_write
-    from pour_env.render import PourRenderer
-    from pour_env.scenarios import PAPER_TARGET_MASS
-
-    p, t, X = run.params, run.traj.t, run.traj.X
-    r = PourRenderer(p, "rgb_array", fps, width=size[0], height=size[1])
-    frames = []
-    for ts in np.arange(0.0, min(seconds, t[-1]) + 1e-9, 1.0 / fps):
-        k = int(np.searchsorted(t, ts))
-        x = X[k]
-        flowing = k > 0 and x[sim.HS] < X[max(k - 10, 0), sim.HS]
-        img = r.draw(x, PAPER_TARGET_MASS, p.poured_mass(x[sim.HS]), bool(flowing), float(t[k]))
-        frames.append(Image.fromarray(img).quantize(colors=64))
-    r.close()
-    return atomic_write(
-        path,
-        lambda tmp: frames[0].save(
-            tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0, optimize=True
-        ),
-    )
-
-
 def add_command(sub) -> None:
     """``pour paper``."""
     from pour_env.cli import finite, positive
@@ -271,7 +240,10 @@ def main(args) -> int:
     json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
     write_json(json_path, s)
     if args.gif:
-        write_animation(result, pathlib.Path(args.gif))
+        from pour_env.render import write_gif
+        from pour_env.scenarios import PAPER_TARGET_MASS
+
+        write_gif(result.params, result.traj.t, result.traj.X, PAPER_TARGET_MASS, args.gif, seconds=6.0)
     for k in (
         "h_s_final",
         "m_p_final",

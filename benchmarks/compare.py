@@ -14,12 +14,16 @@ on the paper's scenario).
 
 ``--task cycle`` compares the controllers of the whole pour (:data:`CYCLE_DEFAULT`) on its own suite
 (``pour_env.scenarios.CYCLE_SUITE``), with its own table and figures (compare_cycle_trajectories.png).
+
+``--gif PATH`` also writes an animation (pour_env.render.write_gif) of the first controller's episode on the
+deterministic family whose trajectories are recorded (``paper``, or ``cycle`` with ``--task cycle``).
 """
 
 from __future__ import annotations
 
 import csv
 import importlib
+import importlib.util
 import io
 import json
 import pathlib
@@ -251,8 +255,11 @@ def run(
         pooled = {k: [] for k in evaluation.METRICS}
         for s, by_controller in zip(suites, batches):
             batch = by_controller[c.name]
-            if s.trajectories:
-                paper_traj[c.name] = {"t": batch.t, **{k: v[:, 0] for k, v in batch.traj.items() if k != "target_mass"}}
+            if s.trajectories:  # the family's one episode: its series over time, its target and plant
+                paper_traj[c.name] = {
+                    "t": batch.t,
+                    **{k: v[0] if k in evaluation.PER_EPISODE else v[:, 0] for k, v in batch.traj.items()},
+                }
                 results["_trajectory_family"] = s.name
             per[s.name] = {"episodes": len(batch.metrics["success"]), **evaluation.summarize(batch.metrics)}
             for k, v in batch.metrics.items():
@@ -424,6 +431,13 @@ def add_command(sub) -> None:
     p.add_argument("--out", default=None, help="output folder (default out/compare, --task cycle: out/compare-cycle)")
     p.add_argument("--json", help="path of the JSON results (default OUT/compare.json)")
     p.add_argument("--address", help="spread the scenario families over Ray: a cluster (HOST:PORT, auto) or local")
+    p.add_argument(
+        "--gif",
+        metavar="PATH",
+        help="also write an animated GIF of the FIRST controller's episode on the deterministic family (paper; "
+        "--task cycle: cycle), which --scenarios must include (render extra), e.g. pour compare --task cycle "
+        "--controllers cycle_pid --scenarios cycle --gif docs/cycle_pid.gif",
+    )
     p.set_defaults(func=main)
 
 
@@ -445,6 +459,18 @@ def main(args) -> int:
     seeds = (4 if args.quick else 32) if args.seeds is None else args.seeds
     if seeds < 1:
         raise UserError(f"--seeds {seeds}: must be >= 1")
+    if args.gif:
+        recorded = [s for s in suite_names if suite[s].trajectories]
+        if not recorded:
+            raise UserError(
+                f"--gif: no scenario family with a recorded episode among {suite_names}; add "
+                f"{[s for s in suite if suite[s].trajectories]} to --scenarios"
+            )
+        missing = [m for m in ("pygame", "PIL") if importlib.util.find_spec(m) is None]
+        if missing:  # before the comparison's minutes, not after
+            raise UserError(
+                f"--gif needs the render extra ({', '.join(missing)} missing): pip install 'pour-env[render]'"
+            )
     controllers = resolve(names)
     t0 = time.perf_counter()
     results = run(controllers, [suite[s] for s in suite_names], seeds, address=args.address)
@@ -452,6 +478,12 @@ def main(args) -> int:
     results["wall_time_s"] = time.perf_counter() - t0
     out = pathlib.Path(args.out or ("out/compare-cycle" if cycle else "out/compare"))
     figures(results, out)
+    if args.gif:
+        from pour_env.params import PourParams
+        from pour_env.render import write_gif
+
+        tr = results["_paper_trajectories"][controllers[0].name]
+        write_gif(PourParams(*tr["plant"]), tr["t"], tr["state"], tr["target_mass"], args.gif)
     results.pop("_paper_trajectories", None)
     results.pop("_trajectory_family", None)
     write_text(out / "compare.md", markdown(results) + "\n")
@@ -460,6 +492,6 @@ def main(args) -> int:
     print_table(results)
     print(
         f"{len(controllers)} controllers x {len(suite_names)} scenarios in {results['wall_time_s']:.1f} s; "
-        f"wrote {out}/compare.md, .csv, .json and figures"
+        f"wrote {out}/compare.md, .csv, .json and figures" + (f", the animation {args.gif}" if args.gif else "")
     )
     return 0

@@ -81,6 +81,8 @@ EVAL_OVERPOUR_LIMIT = 1.0
 CONTROLLER_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation")
 """What a controller's own env arguments may set (how it acts and what it observes); the task and the
 scenario family (randomisation, sensors, tolerances, time limit) are the same for every controller."""
+PER_EPISODE = ("target_mass", "plant")
+"""The recorded trajectories' (EpisodeBatch.traj) keys indexed by episode first; the others are steps x episodes."""
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
 
@@ -91,7 +93,21 @@ class PolicyPredictor(Protocol):
 
 @dataclass
 class EpisodeBatch:
-    """Per-episode metrics (arrays over episodes) and the recorded trajectories (steps x episodes)."""
+    """Per-episode metrics (arrays over episodes), the times ``t`` [s] of the steps and, with
+    ``run_episodes(record=True)``, the recorded trajectories ``traj`` (else empty):
+
+    | key | shape | meaning |
+    |---|---|---|
+    | q_t, q_l | steps x episodes | tank and liquid angle [rad], NaN after an episode's end |
+    | poured_mass | steps x episodes | poured mass [kg], held after an episode's end |
+    | w3 | steps x episodes | the command w3 [rad] held over the step that starts at t (the last one repeated) |
+    | state | steps x episodes x sim.N_STATE | the full state rows (sim layout), NaN after an episode's end |
+    | target_mass | episodes | the target [kg] |
+    | plant | episodes x fields | the plant, ``PourParams.as_array()`` layout: ``PourParams(*plant[i])`` |
+
+    An episode renders with ``pour_env.render.write_gif(PourParams(*traj["plant"][i]), t, traj["state"][:, i],
+    traj["target_mass"][i], path)``.
+    """
 
     metrics: dict[str, np.ndarray]
     t: np.ndarray
@@ -107,7 +123,8 @@ def run_episodes(
 ) -> EpisodeBatch:
     """Run one episode per seed (scenario drawn by the env from that seed, or set by ``options[i]``) over the
     whole ``episode_time`` on the task ``env_kwargs`` (PourEnv's keyword arguments, or a PourConfig; its
-    sensors included) in action_mode="w3", and score it (module docstring)."""
+    sensors included) in action_mode="w3", and score it (module docstring). ``record`` keeps the trajectories,
+    full state rows included (:class:`EpisodeBatch`): about 120 bytes per step and episode, so only when asked."""
     config = env_kwargs if isinstance(env_kwargs, PourConfig) else PourConfig(**(env_kwargs or {}))
     if config.action_mode != "w3":
         config = config.replace(action_mode="w3", observation=None)
@@ -130,6 +147,7 @@ def run_episodes(
     q_l = [b.X[:, sim.QL].copy()]
     h = [b.X[:, sim.HS].copy()]
     w3s, qts = [], [b.X[:, sim.QT].copy()]
+    states = [b.X.copy()] if record else None
     alive = np.ones(n, dtype=bool)
     effort = np.zeros(n)
     state = None
@@ -151,6 +169,8 @@ def run_episodes(
         q_l.append(np.where(alive, b.X[:, sim.QL], np.nan))
         h.append(np.where(alive, b.X[:, sim.HS], h[-1]))
         qts.append(np.where(alive, b.X[:, sim.QT], np.nan))
+        if record:
+            states.append(np.where(alive[:, None], b.X, np.nan))
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
@@ -193,7 +213,9 @@ def run_episodes(
             "q_l": q_l,
             "q_t": q_t,
             "w3": np.array(w3s + [w3s[-1]]),
+            "state": np.array(states),
             "target_mass": target,
+            "plant": b.P.copy(),
         }
     venv.close()
     return EpisodeBatch(metrics, t, traj)

@@ -14,21 +14,32 @@ tank below a straight surface at the absolute angle q_l from the horizontal,
 placed so that its area is R h_s. The pouring rim is the wall the surface
 rises towards (the +R/2 wall for eta = q_l - q_t > 0).
 
-pygame is imported lazily; install it with ``pip install "pour-env[render]"``.
+:func:`write_gif` draws recorded state rows (a ``pour paper`` run, or an episode
+``pour_env.evaluation.run_episodes(record=True)`` recorded) into an animated GIF.
+
+pygame (and Pillow, for :func:`write_gif`) are imported lazily; install them with
+``pip install "pour-env[render]"``.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import pathlib
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
+from pour_env.files import atomic_write
 from pour_env.model import body_points
 from pour_env.params import PourParams
 from pour_env.sim import HS, QL, QT
 
 RENDER_MODES = ("human", "rgb_array")
+OUTFLOW_WINDOW = 0.01
+"""write_gif draws the stream when the level fell over the last OUTFLOW_WINDOW [s] of the rows (one agent step)."""
+GIF_COLOURS = 64
+"""Colours of each GIF frame's palette (the frames are quantized: a 20 s episode stays well under 1 MB)."""
 
 # Colours (RGB). LIQUID is used for the liquid and the stream only (tests count its pixels).
 BACKGROUND = (250, 250, 248)
@@ -431,3 +442,59 @@ class PourRenderer:
         # pygame.quit() is not called: it would invalidate fonts of other live renderers.
         self.screen = None
         self.clock = None
+
+
+def write_gif(
+    params: PourParams,
+    t,
+    X,
+    target_mass: float,
+    path: str | os.PathLike,
+    seconds: float | None = None,
+    fps: float = 15,
+    size: tuple[int, int] = (400, 300),
+) -> pathlib.Path:
+    """Write an animated GIF of state rows ``X`` (sim layout, one per time in ``t`` [s], increasing) of the
+    plant ``params`` pouring towards ``target_mass`` [kg]; returns ``path`` (written atomically).
+
+    Frames are ``fps`` per second from t[0] to the end (or the first ``seconds``), each drawing the first row
+    at or after its time at ``size`` = (width, height) pixels, the palette quantized to GIF_COLOURS colours.
+    The poured mass is eq. (1) of the row's level; the stream is drawn when the level fell over the last
+    OUTFLOW_WINDOW. Rows from the first non-finite one on (an episode that ended early, as
+    ``run_episodes(record=True)`` records it) are not drawn. Needs the ``render`` extra (pygame, Pillow).
+    """
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    try:
+        from PIL import Image
+    except ImportError as e:
+        raise DependencyNotInstalled(
+            'Pillow is not installed; writing a GIF needs it: run `pip install "pour-env[render]"`'
+        ) from e
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[0] != t.shape[0] or X.shape[1] <= HS:
+        raise ValueError(f"X has shape {X.shape}: expected one state row (sim layout) per time, {t.shape[0]} rows")
+    if not fps > 0 or (seconds is not None and not seconds >= 0):
+        raise ValueError(f"fps = {fps!r}, seconds = {seconds!r}: fps must be > 0 and seconds None or >= 0")
+    finite = np.isfinite(X).all(axis=1)
+    n = len(t) if finite.all() else int(np.argmin(finite))
+    if n == 0:
+        raise ValueError("the first state row is not finite: nothing to draw")
+    t, X = t[:n], X[:n]
+    end = t[-1] if seconds is None else min(t[0] + seconds, t[-1])
+    r = PourRenderer(params, "rgb_array", fps, width=size[0], height=size[1])
+    frames = []
+    for ts in np.arange(t[0], end + 1e-9, 1.0 / fps):
+        k = int(np.searchsorted(t, ts))
+        x = X[k]
+        before = max(int(np.searchsorted(t, t[k] - OUTFLOW_WINDOW + 1e-9, side="right")) - 1, 0)
+        flowing = x[HS] < X[before, HS]
+        img = r.draw(x, target_mass, params.poured_mass(x[HS]), bool(flowing), float(t[k]))
+        frames.append(Image.fromarray(img).quantize(colors=GIF_COLOURS))
+    r.close()
+    return atomic_write(
+        path,
+        lambda tmp: frames[0].save(
+            tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0, optimize=True
+        ),
+    )
