@@ -313,7 +313,7 @@ class PourRenderer:
             proj = [n[0] * a + n[1] * b for a, b in local]
             top = max(proj)
             on = [v for v, s in zip(local, proj) if top - s < 1e-9]
-            if len(on) >= 2 and len(local) < 5:  # a full tank has no free surface inside
+            if len(on) >= 2:  # also where the surface meets the rim's edge (at the rim, rounding leaves a sliver)
                 on.sort(key=lambda v: v[0] * n[1] - v[1] * n[0])
                 self._thick_line(
                     surf,
@@ -425,9 +425,9 @@ class PourRenderer:
                 )
 
         eta = x[QL] - x[QT]
-        rows = (
-            ("q_t", f"{math.degrees(x[QT]):.1f} deg"),
-            ("eta", f"{math.degrees(eta):.1f} deg"),
+        rows = (  # + 0.0: upright to rounding reads 0.0, never -0.0
+            ("q_t", f"{round(math.degrees(x[QT]), 1) + 0.0:.1f} deg"),
+            ("eta", f"{round(math.degrees(eta), 1) + 0.0:.1f} deg"),
             ("h_s", f"{1000.0 * x[HS]:.1f} mm"),
         )
         for i, (name, value) in enumerate(rows):

@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("pygame")
 
 from pour_env.params import PourParams
-from pour_env.render import LIQUID, PourRenderer, liquid_polygon
+from pour_env.render import LIQUID, LIQUID_SURFACE, PourRenderer, liquid_polygon
 from pour_env.sim import HS, QL, QT, initial_state
 
 P = PourParams()
@@ -78,7 +78,7 @@ def test_stream_only_when_outflowing(renderer):
     assert on > off + 50
 
 
-@pytest.mark.parametrize("eta", [0.0, 0.3, -0.4, 0.9, 1.3, 1.55])
+@pytest.mark.parametrize("eta", [0.0, 0.3, -0.1, -0.4, -0.9, 0.9, 1.3, 1.55])
 @pytest.mark.parametrize("h_s", [0.005, 0.05, 0.1, 0.16])
 def test_liquid_polygon_area(eta, h_s):
     poly = np.array(liquid_polygon(eta, h_s, P.R, P.h_t))
@@ -171,3 +171,25 @@ def test_envs_pickle_after_render():
     venv.reset(seed=0)
     frames = venv.render()
     assert all(np.array_equal(a, b) for a, b in zip(pickle.loads(pickle.dumps(venv)).render(), frames))
+
+
+SURFACE = np.array(LIQUID_SURFACE, dtype=np.uint8)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_surface_is_drawn_at_the_rim_in_every_frame(renderer, sign):
+    """While pouring the model holds h_s = rim_level(eta) (to rounding): the free surface runs to the rim corner
+    and is drawn in every frame (it vanished where rounding left a sliver of the top edge in the polygon, a
+    5th vertex), on the +R/2 rim tilted forward and on the -R/2 rim tilted back past upright."""
+    for eta in np.linspace(0.05, 1.2, 47):
+        x = still(qt=-sign * eta, h_s=P.rim_level(eta))
+        frame = renderer.draw(x, 0.8, 0.0, False, 0.0)
+        surface = int(np.all(frame[:, : renderer.main_w] == SURFACE, axis=-1).sum())
+        assert surface > 20, (sign * eta, surface)
+
+
+def test_upright_reads_zero_not_minus_zero(renderer):
+    """Back upright, q_t and eta are +-1e-6 rad: the panel reads 0.0 deg in every frame, not -0.0 in some."""
+    assert np.array_equal(
+        renderer.draw(still(qt=-1e-7, ql=-3e-7), 0.8, 0.0, False, 0.0), renderer.draw(still(), 0.8, 0.0, False, 0.0)
+    )
