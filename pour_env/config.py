@@ -171,6 +171,12 @@ class PourConfig:
         return self.task == "cycle"
 
     @property
+    def w3_ceiling(self) -> float:
+        """The largest w3 the task applies [rad]: upright (0) in the whole pour, which never needs the tank tilted
+        back (an action above it is applied as upright); no limit below W3_RANGE's top in the outpouring task."""
+        return 0.0 if self.cycle else math.inf
+
+    @property
     def layout(self) -> str:
         """The observation layout's name (``observation``; pour_env/observations.py)."""
         return self.observation
@@ -226,6 +232,7 @@ class PourConfig:
                 task.T_QL_LIMIT,
                 task.T_UPRIGHT_TOL,
                 task.T_W_RETURN,
+                task.T_W3_CEILING,
             ]
         ] = [
             self.mass_tolerance,
@@ -250,6 +257,7 @@ class PourConfig:
             self.q_l_limit,
             self.upright_tolerance if self.cycle else math.inf,
             self.w_return if self.cycle else 0.0,
+            self.w3_ceiling,
         ]
         return row
 

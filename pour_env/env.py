@@ -35,7 +35,8 @@ class PourEnv(gym.Env):
     ## Action Space
     ``action_mode="w3"``: ``Box(-1, 1, (1,), float32)`` mapped affinely onto
     w3 in [-1.5, 0.1] rad (``action_to_w3``), held for ``frame_skip`` control
-    periods. Out-of-range actions are clipped; NaN/inf raise ValueError.
+    periods. Out-of-range actions are clipped; NaN/inf raise ValueError. In the whole pour (``task="cycle"``) w3
+    above 0 is applied as 0: the tank goes back upright, never past it (the top of the range is upright).
 
     | Num | meaning | min | max | unit |
     |-----|---------|-----|-----|------|
@@ -224,7 +225,7 @@ class PourEnv(gym.Env):
     | q_l_limit | float | 0.02 | the sloshing limit of ``info["cost"]`` [rad] |
     | task | str | "pour" | "pour": the outpouring phase (start at the rim); "cycle": the whole pour (start upright, success back upright; w3 mode only) |
     | upright_tolerance | float | 0.02 | the cycle's success: abs(q_t) at most this [rad] |
-    | w_return | float | 1.0 | the cycle's weight of abs(q_t) once the target is poured [1/(rad s)] |
+    | w_return | float | 1.0 | the cycle's weight of abs(q_t) once the target is poured [1/(rad s)]; the cycle also applies w3 above 0 as 0 (upright) |
     | render_mode | str | None | "human" or "rgb_array" |
     | config | PourConfig | None | the task as one object (pour_env/config.py); keyword arguments override its fields |
 
@@ -254,7 +255,8 @@ class PourEnv(gym.Env):
       passes as before); the evaluation adds the metric ``compute_ms``, and the comparison the classical
       competitors (input shaping, LQG, MPC; docs/BENCHMARK.md section 6).
       Since 0.5: the whole pour (``task``, ``PourCycle-v0``, ``PourCycleRandom-v0``); ``info["reward_terms"]``
-      adds ``return`` (0 in the outpouring task, so Pour-v0's rewards, observations and dynamics are unchanged);
+      adds ``return`` (0 in the outpouring task, so Pour-v0's rewards, observations and dynamics are unchanged;
+      the cycle applies w3 above 0 as 0);
       the evaluation adds the metric ``poured_after_max_tilt_kg``.
 
     ## References

@@ -160,7 +160,8 @@ def run_episodes(
         decisions += 1
         episode_start = np.zeros(n, dtype=bool)
         actions = np.asarray(actions, dtype=np.float64).reshape(n, 1)
-        w3s.append(np.where(alive, PourEnv.action_to_w3(np.clip(actions[:, 0], -1, 1)), np.nan))
+        w3 = np.minimum(PourEnv.action_to_w3(np.clip(actions[:, 0], -1, 1)), config.w3_ceiling)
+        w3s.append(np.where(alive, w3, np.nan))
         _, terminated, truncated = venv.step_raw(actions)
         obs = b.obs.copy()
         effort = np.where(alive, b.X[:, sim.EFFORT], effort)

@@ -100,7 +100,7 @@ from pour_env.sim import (
     pid_sample,
 )
 
-N_TASK = 23
+N_TASK = 24
 (
     T_TARGET,
     T_TOL,
@@ -125,6 +125,7 @@ N_TASK = 23
     T_QL_LIMIT,
     T_UPRIGHT_TOL,
     T_W_RETURN,
+    T_W3_CEILING,
 ) = range(N_TASK)
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
@@ -549,11 +550,18 @@ def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out.reshape((1, out.shape[0])), ROW0)
 
 
+@njit(**INLINED)
+def applied_w3(a, TASK, i, w3_lo, w3_hi):
+    """The w3 [rad] env i applies for the clipped normalised action a: affine onto [w3_lo, w3_hi], then at most
+    T_W3_CEILING (the whole pour's upright, 0; inf in the outpouring task)."""
+    return min(action_to_w3(a, w3_lo, w3_hi), TASK[i, T_W3_CEILING])
+
+
 @njit(cache=True)
 def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
     a = min(max(action, -1.0), 1.0)
-    status = control_step(X, i, action_to_w3(a, w3_lo, w3_hi), K, P, Pc, TASK, E, terms)
+    status = control_step(X, i, applied_w3(a, TASK, i, w3_lo, w3_hi), K, P, Pc, TASK, E, terms)
     E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
     E[i, E_PREV_ACTION] = a
     return status
@@ -577,7 +585,7 @@ def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scal
         nb = min(LANES, hi - b0)
         for j in range(nb):
             a = min(max(actions[b0 + j], -1.0), 1.0)
-            lanes_load(W, j, X, b0 + j, action_to_w3(a, w3_lo, w3_hi), K, P, Pc)
+            lanes_load(W, j, X, b0 + j, applied_w3(a, TASK, b0 + j, w3_lo, w3_hi), K, P, Pc)
         _advance_lanes(W, nb, TASK, b0)
         for j in range(nb):
             i = b0 + j
