@@ -5,6 +5,10 @@ episodes, with a 95 % bootstrap interval that resamples runs, then episodes (so 
 spread between seeds), next to the paper's ID+PID on those scenarios. Metrics: pour_env/evaluation.py.
 ``--json`` writes one run's metrics as they are, or, for several runs or with ``--paper``,
 ``{"runs": [...], "across_runs": {...}, "paper": {...}}`` (the keys that apply).
+
+A run trained on the whole pour (``task="cycle"``) is scored on the cycle's randomisation (``randomize="cycle"``,
+its 20 s limit), and ``--paper`` then scores the paper's ID+PID there too (which never turns back); runs of the
+two tasks cannot be pooled.
 """
 
 from __future__ import annotations
@@ -13,8 +17,17 @@ import pathlib
 
 import numpy as np
 
-from pour_env import evaluation
+from pour_env import CYCLE_EPISODE_TIME, evaluation
 from pour_env.cli import UserError
+
+CYCLE_FAMILY = {"task": "cycle", "episode_time": CYCLE_EPISODE_TIME, "randomize": "cycle"}
+"""The scenarios a whole-pour run is scored on."""
+
+
+def scenario_family(run_env_kwargs: dict, randomize="default") -> dict:
+    """The env arguments of the scenarios a run is scored on: its own task's (CYCLE_FAMILY for a whole-pour run),
+    else the outpouring task with ``randomize``."""
+    return dict(CYCLE_FAMILY) if run_env_kwargs.get("task") == "cycle" else {"randomize": randomize}
 
 
 def evaluate_run(
@@ -34,24 +47,27 @@ def evaluate_run(
 
     ctrl = ppo_controller(run, best=best, trust_pickle=trust_pickle)
     policy = ctrl.make_policy()
+    family = scenario_family(getattr(policy, "env_kwargs", {}), randomize)
     batch = evaluation.run_episodes(
-        policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, "randomize": randomize, **(task or {})}
+        policy, evaluation.eval_seeds(episodes), {**ctrl.env_kwargs, **family, **(task or {})}
     )
     mode = "pid_gains" if isinstance(policy, GainScheduledPID) else "w3"
     return {
         "run": str(run),
         "mode": mode,
+        "family": family,
         "episodes": episodes,
         **evaluation.summarize(batch.metrics),
         "episodes_metrics": {k: v.tolist() for k, v in batch.metrics.items()},
     }
 
 
-def evaluate_paper(episodes: int = 32, randomize="default", task: dict | None = None) -> dict:
-    """The paper's ID+PID (its gains, 10 ms control period) on the scenarios of :func:`evaluate_run`."""
+def evaluate_paper(episodes: int = 32, randomize="default", task: dict | None = None, family=None) -> dict:
+    """The paper's ID+PID (its gains, 10 ms control period) on the scenarios of :func:`evaluate_run` (``family``:
+    a run's :func:`scenario_family`; default the outpouring task with ``randomize``)."""
     from baselines.policy import IDPIDPolicy
 
-    kwargs = {"randomize": randomize, **(task or {})}
+    kwargs = {**(family or {"randomize": randomize}), **(task or {})}
     batch = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(episodes), kwargs)
     return {"run": "paper ID+PID", "mode": "w3", "episodes": episodes, **evaluation.summarize(batch.metrics)}
 
@@ -118,6 +134,10 @@ def main(args) -> int:
         evaluate_run(run, args.episodes, best=args.best, task=task, trust_pickle=args.trust_pickle)
         for run in args.model
     ]
+    families = {tuple(sorted(r["family"].items())) for r in runs}
+    if len(families) > 1:
+        raise UserError("--model: the runs were trained on different tasks (the outpouring task, the whole pour); "
+                        "score each task's runs apart")  # fmt: skip
     for res in runs:
         _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean [95 % bootstrap interval])", res)
     out = {"runs": runs}
@@ -125,7 +145,7 @@ def main(args) -> int:
         out["across_runs"] = across_runs(runs)
         _print(f"the {len(runs)} runs pooled (interval over runs and episodes)", out["across_runs"])
     if args.paper:
-        out["paper"] = evaluate_paper(args.episodes, task=task)
+        out["paper"] = evaluate_paper(args.episodes, task=task, family=runs[0]["family"])
         _print(f"paper ID+PID ({args.episodes} episodes, same scenarios)", out["paper"])
     if len(out) == 1:
         out = runs[0]  # one run: its metrics

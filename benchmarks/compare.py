@@ -194,7 +194,7 @@ HEADLINE = (
     "compute_ms",
 )
 """The metrics of the headline table (all of evaluation.METRICS are in the per-scenario tables and files)."""
-CYCLE_HEADLINE = (*HEADLINE[:-1], "poured_after_max_tilt_kg", "compute_ms")
+CYCLE_HEADLINE = (*HEADLINE[:-1], "poured_after_max_tilt_kg", "poured_during_return_kg", "compute_ms")
 """The whole pour's headline: the same and the mass the return added."""
 LABELS = {
     "success": "task success",
@@ -209,6 +209,7 @@ LABELS = {
     "success_not_final": "success not final",
     "poured_after_success_kg": "poured after success [kg]",
     "poured_after_max_tilt_kg": "poured after the largest tilt [kg]",
+    "poured_during_return_kg": "poured during the return [kg]",
     "q_l_abs_max": "max |q_l| [rad]",
     "residual_slosh": "residual slosh [rad]",
     "pouring_time_s": "pouring time [s]",
@@ -314,7 +315,8 @@ def markdown(results: dict) -> str:
         "otherwise. 'privileged': what the controller knows that a real robot's would not (docs/BENCHMARK.md)."
         + (
             " The whole pour: success asks the tank back upright, so 'pouring time' is when the whole cycle was "
-            "over (tilted, poured, returned, settled); 'poured after the largest tilt' is what the return added."
+            "over (tilted, poured, returned, settled); 'poured after the largest tilt' is what the slosh carried over the rim once "
+            "the tank stopped tilting, 'poured during the return' what followed once the tank was 0.05 rad back."
             if cycle
             else ""
         ),

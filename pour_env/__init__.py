@@ -44,7 +44,7 @@ VARIANTS = {
         "observation": "load_cell",
         "episode_time": CYCLE_EPISODE_TIME,
         "randomize": "cycle",
-        "frame_skip": 5,
+        "frame_skip": 10,
     },
 }
 """The benchmark's levels as env ids whose defaults carry their kwargs (README's table): the paper's task, the
@@ -52,7 +52,8 @@ pid_gains task, the default distribution at the shipped w3 agents' 50 ms agent s
 (their recipes in agents/hyperparams add reward weights and a longer training window), the same with the liquid
 observed, and the hard level (the tank width +-10 % too, seen through a
 load cell, every sensor a real robot's: docs/BENCHMARK.md); and the whole pour (``task="cycle"``: tilt from upright,
-pour, return upright), its nominal scenario at 10 ms steps and its randomisation at 50 ms, both with the load cell
+pour, return upright), its nominal scenario at 10 ms steps and its randomisation at 100 ms (the cycle's agent steps: slow moves, a
+horizon of 200 steps), both with the load cell
 (the poured mass tells when to turn back). Keyword arguments of ``gym.make`` override them."""
 
 for _id, _kwargs in VARIANTS.items():

@@ -257,7 +257,7 @@ class PourEnv(gym.Env):
       Since 0.5: the whole pour (``task``, ``PourCycle-v0``, ``PourCycleRandom-v0``); ``info["reward_terms"]``
       adds ``return`` (0 in the outpouring task, so Pour-v0's rewards, observations and dynamics are unchanged;
       the cycle applies w3 above 0 as 0);
-      the evaluation adds the metric ``poured_after_max_tilt_kg``.
+      the evaluation adds the metrics ``poured_after_max_tilt_kg`` and ``poured_during_return_kg``.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

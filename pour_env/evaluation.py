@@ -25,7 +25,8 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | overpour_kg | max(0, poured mass - target) at the end of the horizon |
 | success_not_final | 1 where the task succeeded but the mass at the end of the horizon is outside mass_tolerance (successes only; the mass alone, so not 1 - success_final) |
 | poured_after_success_kg | mass poured from the task's success to the end of the horizon (successes only) |
-| poured_after_max_tilt_kg | mass poured after the tank's largest tilt (its most negative q_t over the horizon) to the end: in the whole pour, what the return and the slosh it excites add |
+| poured_after_max_tilt_kg | mass poured after the tank's largest tilt (its most negative q_t over the horizon) to the end: what the slosh carries over the rim once the tank stops tilting, then during any hold and return |
+| poured_during_return_kg | mass poured from the step the tank is back RETURN_MARGIN (0.05 rad) from its largest tilt to the end: in the whole pour, what the return costs (0 where it never turns back) |
 | q_l_abs_max | largest abs(q_l) over the horizon [rad] |
 | residual_slosh | largest abs(q_l) from the task's success to the end of the horizon [rad] (successes only) |
 | pouring_time_s | when the pour was over: the start of the settled window that made the success (successes only) |
@@ -64,6 +65,7 @@ METRICS = (
     "success_not_final",
     "poured_after_success_kg",
     "poured_after_max_tilt_kg",
+    "poured_during_return_kg",
     "q_l_abs_max",
     "residual_slosh",
     "pouring_time_s",
@@ -83,6 +85,9 @@ CONTROLLER_KWARGS = ("frame_skip", "control_period", "n_substeps", "observation"
 scenario family (randomisation, sensors, tolerances, time limit) are the same for every controller."""
 PER_EPISODE = ("target_mass", "plant")
 """The recorded trajectories' (EpisodeBatch.traj) keys indexed by episode first; the others are steps x episodes."""
+RETURN_MARGIN = 0.05
+"""How far back from its largest tilt [rad] the tank must be for ``poured_during_return_kg`` to count: past the
+slosh of the stop (a tank braking at its tilt oscillates by a few mrad), and well inside any return."""
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
 
@@ -186,6 +191,10 @@ def run_episodes(
     cols = np.arange(n)
     after = np.arange(len(t))[:, None] >= k[None, :]
     final = err[-1]
+    k_tilt = np.nanargmin(q_t, axis=0)  # the largest tilt (q_t most negative)
+    steps = np.arange(len(t))[:, None]
+    back = (steps >= k_tilt[None, :]) & (q_t > q_t[k_tilt, cols][None, :] + RETURN_MARGIN)
+    k_back = np.where(back.any(axis=0), back.argmax(axis=0), len(t) - 1)  # back RETURN_MARGIN from it
 
     def over_at_end(tol):  # the pour is over at the end of the horizon, within tol
         return (reached_end & task.pour_over(settled[-1], final, config.settle_time, tol)).astype(float)
@@ -199,7 +208,8 @@ def run_episodes(
         "overpour_kg": np.maximum(final, 0.0),
         "success_not_final": np.where(success, np.abs(final) > config.mass_tolerance, np.nan),
         "poured_after_success_kg": np.where(success, poured[-1] - poured[k, cols], np.nan),
-        "poured_after_max_tilt_kg": poured[-1] - poured[np.nanargmin(q_t, axis=0), cols],
+        "poured_after_max_tilt_kg": poured[-1] - poured[k_tilt, cols],
+        "poured_during_return_kg": poured[-1] - poured[k_back, cols],
         "q_l_abs_max": np.nanmax(np.abs(q_l), axis=0),
         "residual_slosh": np.where(success, np.max(np.where(after, np.nan_to_num(np.abs(q_l)), 0.0), axis=0), np.nan),
         "pouring_time_s": np.where(success, t[k] - settled[k, cols], np.nan),

@@ -85,7 +85,11 @@ def test_the_classical_cycle_succeeds_and_pours_what_the_ratchet_predicts():
     assert abs(poured - b.traj["target_mass"][0]) <= 0.005
     q_t = b.traj["q_t"][:, 0]
     assert abs(q_t[-1]) <= 0.02 and np.nanmin(q_t) < -0.5  # it tilted to pour and came back
-    assert m["poured_after_max_tilt_kg"][0] == pytest.approx(poured - b.traj["poured_mass"][np.nanargmin(q_t), 0])
+    k = np.nanargmin(q_t)
+    assert m["poured_after_max_tilt_kg"][0] == pytest.approx(poured - b.traj["poured_mass"][k, 0])
+    j = k + np.flatnonzero(q_t[k:] > q_t[k] + evaluation.RETURN_MARGIN)[0]  # back 0.05 rad: the return
+    assert m["poured_during_return_kg"][0] == pytest.approx(poured - b.traj["poured_mass"][j, 0])
+    assert m["poured_during_return_kg"][0] <= 1e-6  # the shaped return pours nothing
 
 
 def _infos(policy, config, steps):
