@@ -130,14 +130,21 @@ def main(args) -> int:
         if not 0.0 <= args.settle_time <= 100.0:
             raise UserError(f"--settle-time {args.settle_time}: must be in [0, 100] s")
         task["settle_time"] = args.settle_time
+    from agents.runs import read_yaml
+
+    def trained_kwargs(run):
+        config = pathlib.Path(run) / "config.yml"
+        kwargs = (read_yaml(config) if config.exists() else {}).get("env_kwargs")
+        return kwargs if isinstance(kwargs, dict) else {}  # a bad one: evaluate_run names the problem
+
+    families = {tuple(sorted(scenario_family(trained_kwargs(run)).items())) for run in args.model}
+    if len(families) > 1:
+        raise UserError("--model: the runs were trained on different tasks (the outpouring task, the whole pour); "
+                        "score each task's runs apart")  # fmt: skip
     runs = [
         evaluate_run(run, args.episodes, best=args.best, task=task, trust_pickle=args.trust_pickle)
         for run in args.model
     ]
-    families = {tuple(sorted(r["family"].items())) for r in runs}
-    if len(families) > 1:
-        raise UserError("--model: the runs were trained on different tasks (the outpouring task, the whole pour); "
-                        "score each task's runs apart")  # fmt: skip
     for res in runs:
         _print(f"{res['run']} ({res['mode']}, {args.episodes} episodes; mean [95 % bootstrap interval])", res)
     out = {"runs": runs}

@@ -185,13 +185,18 @@ def test_rl_zoo3_enjoys_a_shipped_agent(tmp_path, run_python):
     assert rate > 50.0, out.stdout[-500:]
 
 
-@pytest.mark.parametrize("name, mode", [("ppo_w3", "w3"), ("ppo_w3_measured", "w3"), ("ppo_pid_gains", "pid_gains")])
+@pytest.mark.parametrize(
+    "name, mode", [("ppo_w3", "w3"), ("ppo_w3_measured", "w3"), ("ppo_pid_gains", "pid_gains"), ("ppo_cycle", "w3")]
+)
 def test_shipped_checkpoint_loads_and_evaluates(name, mode):
     run = PRETRAINED / name
     if not run.exists():
         pytest.fail(f"{run} is not shipped")
     res = evaluate_run(run, episodes=4)
     assert res["mode"] == mode
+    assert res["family"]["task" if name == "ppo_cycle" else "randomize"] == (
+        "cycle" if name == "ppo_cycle" else "default"
+    )
     assert 0.0 <= res["success"]["mean"] <= 1.0 and np.isfinite(res["mass_error_kg"]["mean"])
 
 

@@ -3,6 +3,7 @@ controller against the ratchet, and the cycle's tuning and comparison from the c
 
 import json
 import math
+import pathlib
 
 import gymnasium as gym
 import numpy as np
@@ -14,6 +15,8 @@ from pour_env import CYCLE_EPISODE_TIME, evaluation, task
 from pour_env.config import PourConfig
 from pour_env.env import PourEnv
 from pour_env.params import PAPER
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 CYCLE_IDS = ("PourCycle-v0", "PourCycleRandom-v0")
 
@@ -194,3 +197,15 @@ def test_the_outpouring_task_is_the_paper_s_whatever_the_cycle_options():
         if ra[2] or ra[3]:
             break
     assert task.TERM_NAMES[-1] == "return"
+
+
+def test_pour_evaluate_scores_a_whole_pour_run_on_its_own_task_and_refuses_to_pool_tasks(pour, tmp_path):
+    from agents.evaluate import CYCLE_FAMILY
+
+    out = tmp_path / "e.json"
+    r = pour("evaluate", "--model", "agents/pretrained/ppo_cycle", "--episodes", "2", "--json", str(out), cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(out.read_text())["family"] == CYCLE_FAMILY
+    bad = pour("evaluate", "--model", "agents/pretrained/ppo_cycle", "agents/pretrained/ppo_w3", "--episodes", "1",
+               cwd=ROOT)  # fmt: skip
+    assert bad.returncode == 2 and "different tasks" in bad.stderr and "Traceback" not in bad.stderr
