@@ -17,11 +17,11 @@ import pathlib
 
 import numpy as np
 
-from pour_env import CYCLE_EPISODE_TIME, evaluation
+from pour_env import evaluation, scenarios
 from pour_env.cli import UserError
 
-CYCLE_FAMILY = {"task": "cycle", "episode_time": CYCLE_EPISODE_TIME, "randomize": "cycle"}
-"""The scenarios a whole-pour run is scored on."""
+CYCLE_FAMILY = scenarios.CYCLE_SUITE["cycle_default"].env_kwargs
+"""The scenarios a whole-pour run is scored on: the cycle comparison's randomised family."""
 
 
 def scenario_family(run_env_kwargs: dict, randomize="default") -> dict:
@@ -82,7 +82,7 @@ def across_runs(results: list[dict]) -> dict:
 
 
 def add_command(sub) -> None:
-    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.npz) on the default scenarios")
+    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.npz) on their task's randomisation (default, or the cycle's)")
     p.add_argument(
         "--model",
         required=True,

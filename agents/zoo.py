@@ -28,7 +28,7 @@ def export_run(run: str | pathlib.Path, folder: str | pathlib.Path) -> pathlib.P
     policy = NormalizedPolicy(run)  # refuses what a run folder must not hold
     saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}
     env_id = saved.get("env") if saved.get("env") in VARIANTS else ENV_ID
-    keep = (*RUN_KWARGS, "action_mode", "randomize")
+    keep = (*RUN_KWARGS, "action_mode", "randomize", "task", "episode_time")
     env_kwargs = {k: v for k, v in {**policy.env_kwargs, "action_mode": policy.mode}.items() if k in keep}
     base = pathlib.Path(folder) / ALGOS[policy.algo].zoo
     n = 1

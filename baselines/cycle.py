@@ -22,10 +22,12 @@ import numpy as np
 from baselines.shaping import SHAPED_GAINS, ShapedPID, ShapedReference, TimeVaryingShaper
 from pour_env import CYCLE_EPISODE_TIME, evaluation
 from pour_env.config import PourConfig
+from pour_env.scenarios import UPRIGHT
 
 TILT_TIME = 0.5
 """Ramp of the tilt from upright to the onset angle [s]. The three ramps were picked together from 0.5, 1 and 2 s
-on the cycle's randomisation, seeds 20000-20031 (no evaluation uses them), gains (0.378, 0, 4): every one
+on the cycle's randomisation, seeds 20000-20031 (no evaluation uses them), with the gains (0.378, 0, 4) the
+metaheuristic had found for 1 s ramps (re-tuned since: CyclePID's default gains are SHAPED_GAINS): every one
 succeeded on all 32 (on clean sensors and on a robot's), the cycle over after 5.1, 6.2 and 8.8 s."""
 POUR_TIME = 0.5
 """Ramp of the pour from the onset angle to q_dt [s] (TILT_TIME says how it was picked)."""
@@ -34,14 +36,14 @@ ARRIVAL_TOLERANCE = 0.001
 design seeds: mean mass error 0.5, 1.0 and 1.2 g, the cycle 0.1 s longer at 1 mrad; 0.8 g through a robot's
 sensors, whose joint encoders read 0.5 mrad of noise)"""
 ARRIVAL_RATE = 0.01
-"""... and turning slower than this [rad/s] (the joint encoders' reading; the tank there has poured the target)."""
+"""... and turning slower than this [rad/s] (the joint encoders' reading; the tank there has poured the target).
+Through a robot's encoders (0.5 mrad, 0.01 rad/s of noise) the test is partly passed by the noise: the return then
+starts a little early or late, which the design seeds through those sensors show costs no success."""
 HOLD_TIME = 0.2
 """Wait after the tank has arrived at q_dt, before the return [s] (0, 0.2 and 0.5 s on the design seeds: mean mass
 error 3.4, 1.0 and 0.5 g at 2 mrad, the cycle over after 6.0, 6.2 and 6.5 s)."""
 RETURN_TIME = 0.5
 """Ramp of the return upright [s] (TILT_TIME says how it was picked)."""
-UPRIGHT = 0.0
-"""The return's waypoint: the tank upright [rad]."""
 
 
 class ShapedMoves:
@@ -152,7 +154,10 @@ class CycleObjective:
         return {k: v.reshape(len(G), self.n_scenarios) for k, v in batch.metrics.items()}
 
     def __call__(self, gains) -> np.ndarray:
-        m = self.metrics(gains)
+        return self.cost(self.metrics(gains))
+
+    def cost(self, m: dict[str, np.ndarray]) -> np.ndarray:
+        """The cost of each candidate from its :meth:`metrics`."""
         time = np.where(m["success"] > 0, m["pouring_time_s"], self.config.episode_time) / self.config.episode_time
         return (1.0 - m["success"]).mean(axis=1) + TIME_WEIGHT * time.mean(axis=1)
 

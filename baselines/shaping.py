@@ -224,6 +224,8 @@ class ShapedPID:
     def begin(self, venv) -> None:
         self.period = venv.config.step_time
         self.observation = venv.config.observation
+        self.w3_max = min(W3_RANGE[1], venv.config.w3_ceiling)
+        """The largest w3 [rad] the env applies (the whole pour's: upright)."""
         self.reference = self._reference(venv)
         self.scenarios, self._started = venv.scenarios, False
 
@@ -241,6 +243,6 @@ class ShapedPID:
         r, m, dm = self.reference.step(-q_t, (q_t, dq_t))
         f1, f2, f3 = self.gains.T
         e, de = m - q_t, dm - dq_t
-        w3 = np.clip(r + f1 * e + f2 * de + f3 * self._z, *W3_RANGE)
+        w3 = np.clip(r + f1 * e + f2 * de + f3 * self._z, W3_RANGE[0], self.w3_max)
         self._z += self.period * e
         return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None

@@ -33,6 +33,7 @@ import numpy as np
 from baselines.objective import LINEAR_STARTS, MODELS, PourObjective, paper_scores
 from baselines.policy import describe_gains
 from baselines.tuners import DEFAULT_BUDGET, DEFAULT_GRADIENT_BUDGET, METHODS, default_budget, tune
+from pour_env.config import TASKS
 
 DEFAULT_MODEL = {"metaheuristic": "linear", "cmaes": "nonlinear", "de": "nonlinear", "gradient": "nonlinear"}
 RESCORE = [
@@ -95,7 +96,7 @@ def run(
 
 
 CYCLE_BUDGET = 320
-"""Candidates ``--task cycle`` scores by default (about 3 minutes on 2 cores: each is 8 episodes of 20 s)."""
+"""Candidates ``--task cycle`` scores by default (66-100 s on 2 cores: each is 8 episodes of 20 s)."""
 
 
 def run_cycle(
@@ -114,12 +115,14 @@ def run_cycle(
     res = tune(method, obj, budget=budget, seed=seed, progress=progress, time_limit=time_limit)
     references = {"gains": res.gains, "paper_gains": PAPER_GAINS, "shaped_gains": SHAPED_GAINS}
     metrics = obj.metrics(np.array([references[k] for k in references]))
-    scores = {
-        k: {"cost": float(c), "success": float(metrics["success"][j].mean()),
-            "mean_time_to_success_s": float(np.nanmean(np.where(metrics["success"][j] > 0,
-                                                                metrics["pouring_time_s"][j], np.nan)))}
-        for j, (k, c) in enumerate(zip(references, obj(np.array([references[k] for k in references]))))
-    }  # fmt: skip
+    scores = {}
+    for j, (k, c) in enumerate(zip(references, obj.cost(metrics))):
+        won = metrics["success"][j] > 0
+        scores[k] = {
+            "cost": float(c),
+            "success": float(won.mean()),
+            "mean_time_to_success_s": float(metrics["pouring_time_s"][j][won].mean()) if won.any() else None,
+        }
     return {
         "task": "cycle",
         "method": method,
@@ -151,7 +154,7 @@ def add_command(sub) -> None:
     )
     p.add_argument(
         "--task",
-        choices=("pour", "cycle"),
+        choices=TASKS,
         default="pour",
         help="pour: the PID (9) on the outpouring phase (default); cycle: the whole pour's PID on its three-phase "
         "reference (baselines/cycle.py), scored on the cycle env",
@@ -220,7 +223,6 @@ def _count(text):
 
 def main(args) -> int:
     from pour_env.cli import UserError
-    from pour_env.files import write_json, write_text
 
     if args.scenarios is not None and args.method != "gradient":
         raise UserError("--scenarios is an option of --method gradient")
@@ -258,18 +260,12 @@ def main(args) -> int:
         rows += [(f"tuned on {name}", r["gains"]), (f"paper on {name}", r["paper_gains"])]
     for name, row in rows:
         print(f"{name:34s}{_line(row)}")
-    if args.json:
-        write_json(args.json, report)
-        print(f"wrote {args.json}")
-    if args.gains_out:
-        write_text(args.gains_out, " ".join(repr(float(v)) for v in report["gains"]) + "\n")
-        print(f"wrote {args.gains_out}  (pour paper --gains $(cat {args.gains_out}))")
+    _write(args, report, f"  (pour paper --gains $(cat {args.gains_out}))")
     return 0
 
 
 def _main_cycle(args) -> int:
     from pour_env.cli import UserError
-    from pour_env.files import write_json, write_text
 
     given = [o for o, v in (("--model", args.model), ("--target-mass", args.target_mass)) if v is not None]
     if given or args.linear_start != "rest":
@@ -286,16 +282,24 @@ def _main_cycle(args) -> int:
     for name, row in report["scores"].items():
         gains = report["gains"] if name == "gains" else None
         label = "tuned" if name == "gains" else name.replace("_", " ")
-        print(f"{label:14s}cost {row['cost']:.4f}  success {row['success']:.3f}  "
-              f"mean time to success {row['mean_time_to_success_s']:.2f} s" + (f"  ({describe_gains(gains)})" if gains else ""))  # fmt: skip
+        time_s = row["mean_time_to_success_s"]
+        print(f"{label:14s}cost {row['cost']:.4f}  success {row['success']:.3f}  mean time to success "
+              + ("-" if time_s is None else f"{time_s:.2f} s") + (f"  ({describe_gains(gains)})" if gains else ""))  # fmt: skip
     print(f"evaluations {report['evaluations']} in {report['wall_time_s']:.1f} s")
+    _write(args, report)
+    return 0
+
+
+def _write(args, report: dict, hint: str = "") -> None:
+    """The report to ``--json`` and its gains to ``--gains-out``, where given."""
+    from pour_env.files import write_json, write_text
+
     if args.json:
         write_json(args.json, report)
         print(f"wrote {args.json}")
     if args.gains_out:
         write_text(args.gains_out, " ".join(repr(float(v)) for v in report["gains"]) + "\n")
-        print(f"wrote {args.gains_out}")
-    return 0
+        print(f"wrote {args.gains_out}{hint}")
 
 
 def _line(row: dict) -> str:

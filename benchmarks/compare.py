@@ -9,7 +9,7 @@ its folder's name), so a run is compared before it is shipped.
 
 Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
 compare.json, compare_metrics.png (bars per metric, scenario and controller),
-compare_paper_trajectories.png (q_t, q_l, poured mass and w3 of every controller
+compare_trajectoriesectories.png (q_t, q_l, poured mass and w3 of every controller
 on the paper's scenario).
 
 ``--task cycle`` compares the controllers of the whole pour (:data:`CYCLE_DEFAULT`) on its own suite
@@ -37,6 +37,7 @@ from agents.runs import ppo_controller
 from baselines.policy import IDPIDPolicy, describe_gains
 from pour_env import evaluation, scenarios
 from pour_env.cli import UserError
+from pour_env.config import TASKS
 from pour_env.control import PAPER_GAINS
 from pour_env.evaluation import Controller
 
@@ -128,13 +129,11 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "ppo_cycle": _ppo("ppo_cycle"),
 }
 """Controller factories by name (``pour compare --controllers``)."""
-CYCLE_DEFAULT = ["cycle_pid", "cycle_pid_paper_gains", "ppo_cycle", "paper_pid"]
+CYCLE_ONLY = ("cycle_pid", "cycle_pid_paper_gains", "ppo_cycle")
+"""The whole pour's controllers, which the outpouring comparison leaves out."""
+CYCLE_DEFAULT = [*CYCLE_ONLY, "paper_pid"]
 """The controllers ``pour compare --task cycle`` runs (paper_pid: the outpouring controller, which never returns)."""
-DEFAULT = [
-    name
-    for name in REGISTRY
-    if name not in ("shaped_pid_zv", "nmpc", "cycle_pid", "cycle_pid_paper_gains", "ppo_cycle")
-]
+DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "nmpc", *CYCLE_ONLY)]
 """The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling; nmpc:
 about 0.5 s per decision and env on the paper's scenario, days for the whole suite on one machine)."""
 
@@ -252,14 +251,14 @@ def run(
         from benchmarks import cluster
 
         batches = cluster.map_remote(family, [(controllers, s, seeds) for s in suites], address)
-    paper_traj = {}
+    trajectories = {}
     for c in controllers:
         per = {}
         pooled = {k: [] for k in evaluation.METRICS}
         for s, by_controller in zip(suites, batches):
             batch = by_controller[c.name]
             if s.trajectories:  # the family's one episode: its series over time, its target and plant
-                paper_traj[c.name] = {
+                trajectories[c.name] = {
                     "t": batch.t,
                     **{k: v[0] if k in evaluation.PER_EPISODE else v[:, 0] for k, v in batch.traj.items()},
                 }
@@ -274,7 +273,7 @@ def run(
             "overall": evaluation.summarize({k: np.concatenate(v) for k, v in pooled.items()}),
             "by_scenario": per,
         }
-    results["_paper_trajectories"] = paper_traj
+    results["_trajectories"] = trajectories
     return results
 
 
@@ -379,7 +378,7 @@ def figures(results: dict, out: pathlib.Path) -> list[pathlib.Path]:
     fig.supxlabel("scenario family (bars: mean, whiskers: 95 % bootstrap interval)")
     paths = [save_figure(fig, out / "compare_metrics.png", dpi=90)]
     plt.close(fig)
-    traj = results.get("_paper_trajectories") or {}
+    traj = results.get("_trajectories") or {}
     if traj:
         fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), layout="constrained", sharex=True)
         for ax, key, label in zip(
@@ -422,7 +421,7 @@ def add_command(sub) -> None:
     p.add_argument("--quick", action="store_true", help="2 scenarios x 4 seeds (a smoke run)")
     p.add_argument(
         "--task",
-        choices=("pour", "cycle"),
+        choices=TASKS,
         default="pour",
         help=f"pour: the outpouring phase (default); cycle: the whole pour, controllers {CYCLE_DEFAULT} on "
         f"{list(scenarios.CYCLE_SUITE)} (default --out out/compare-cycle)",
@@ -490,17 +489,17 @@ def main(args) -> int:
     results["wall_time_s"] = time.perf_counter() - t0
     out = pathlib.Path(args.out or ("out/compare-cycle" if cycle else "out/compare"))
     figures(results, out)
-    if args.gif:
-        from pour_env.params import PourParams
-        from pour_env.render import write_gif
-
-        tr = results["_paper_trajectories"][controllers[0].name]
-        write_gif(PourParams(*tr["plant"]), tr["t"], tr["state"], tr["target_mass"], args.gif)
-    results.pop("_paper_trajectories", None)
+    trajectories = results.pop("_trajectories", None)
     results.pop("_trajectory_family", None)
     write_text(out / "compare.md", markdown(results) + "\n")
     write_text(out / "compare.csv", csv_text(results))
     write_json(pathlib.Path(args.json) if args.json else out / "compare.json", results)
+    if args.gif:  # after the tables: a failed animation loses none of them
+        from pour_env.params import PourParams
+        from pour_env.render import write_gif
+
+        tr = trajectories[controllers[0].name]
+        write_gif(PourParams(*tr["plant"]), tr["t"], tr["state"], tr["target_mass"], args.gif)
     print_table(results)
     print(
         f"{len(controllers)} controllers x {len(suite_names)} scenarios in {results['wall_time_s']:.1f} s; "

@@ -19,7 +19,7 @@ the frame_skip, which a registered step count would contradict as soon as ``gym.
 
 CYCLE_EPISODE_TIME = 20.0
 """The whole pour's time limit [s] (its registered ids, its comparison): the classical cycle controller
-(baselines/cycle.py) is over after 5.3 s on average on its design scenarios, the paper's PID gains on the same
+(baselines/cycle.py) is over after 5.2 s on average on its design scenarios, the paper's PID gains on the same
 reference after 10.6 s on the nominal cycle (``pour tune --task cycle``, ``pour compare --task cycle``); on the
 randomisation the paper's gains are slower (they need up to 31 s), and the table charges them for it."""
 

@@ -174,7 +174,7 @@ class PourConfig:
     def w3_ceiling(self) -> float:
         """The largest w3 the task applies [rad]: upright (0) in the whole pour, which never needs the tank tilted
         back (an action above it is applied as upright); no limit below W3_RANGE's top in the outpouring task."""
-        return 0.0 if self.cycle else math.inf
+        return scenarios.UPRIGHT if self.cycle else math.inf
 
     @property
     def layout(self) -> str:

@@ -204,7 +204,7 @@ class PourEnv(gym.Env):
     | control_period | float | 0.01 | control period [s]; the PID is stable when sampled only below ~0.025 s |
     | n_substeps | int | 1 | RK4 steps per control period (1: 10 ms steps, within 1e-5 rad of the reference solver) |
     | frame_skip | int | 1 | control periods per agent step (action repeat) |
-    | episode_time | float | 15.0 | the time limit of every entry point, the horizon of a pid_gains episode and the time scale of obs 8 [s] |
+    | episode_time | float | 15.0 | the time limit of every entry point, the horizon of a pid_gains episode and the time scale of obs 8 [s]; the cycle's ids and comparison use 20 s (``CYCLE_EPISODE_TIME``), which a ``PourEnv(task="cycle")`` must be given to see their clock |
     | mass_tolerance | float | 0.005 | success band and over-pour limit [kg] |
     | flow_tolerance | float | 0.001 | success: outflow over the last step at most this [kg/s] |
     | rate_tolerance | float | 0.02 | success: abs(dq_t) at most this [rad/s] |
@@ -220,7 +220,7 @@ class PourEnv(gym.Env):
     | w_time | float | 0.5 | weight of elapsed time [1/s] |
     | w_band | float | 10.0 | credit while the poured mass is within mass_tolerance (paid on entering the band, taken back at an over-pour) |
     | w_success | float | 10.0 | credit for the settled window, paid as it grows to settle_time, taken back when it breaks |
-    | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay) |
+    | w_failure | float | 40.0 | penalty on over-pour or leaving the domain (above the (w_mass + w_excess + w_time) * 15 s = 37.5 that the other terms can still cost, so ending early does not pay; not so in the cycle's 20 s with its return term, where the bound is 50 and more) |
     | q_l_ref | float | 0.02 | sloshing angle that costs w_slosh per second [rad] |
     | q_l_limit | float | 0.02 | the sloshing limit of ``info["cost"]`` [rad] |
     | task | str | "pour" | "pour": the outpouring phase (start at the rim); "cycle": the whole pour (start upright, success back upright; w3 mode only) |

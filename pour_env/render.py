@@ -37,7 +37,7 @@ from pour_env.sim import HS, QL, QT
 
 RENDER_MODES = ("human", "rgb_array")
 OUTFLOW_WINDOW = 0.01
-"""write_gif draws the stream when the level fell over the last OUTFLOW_WINDOW [s] of the rows (one agent step)."""
+"""write_gif draws the stream when the level fell over the last OUTFLOW_WINDOW [s] of the rows (one control period)."""
 GIF_COLOURS = 64
 """Colours of each GIF frame's palette (the frames are quantized: a 20 s episode stays well under 1 MB)."""
 

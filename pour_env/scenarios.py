@@ -142,7 +142,9 @@ def check_feasible(ranges: dict, fixed: dict, base: PourParams = PAPER, where: s
             ) from None
 
 
-START_TILT = {"pour": None, "cycle": 0.0}
+UPRIGHT = 0.0
+"""The tank upright, q_t [rad]: where the whole pour starts and ends."""
+START_TILT = {"pour": None, "cycle": UPRIGHT}
 """Each task's initial tank angle q_t(0) [rad]: at the rim (-eta_c0 of the plant: None) or upright."""
 
 

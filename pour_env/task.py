@@ -231,10 +231,10 @@ def _score(X, i, before, P, TASK, D, k):
     excess = -TASK[i, T_W_EXCESS] * max(err, 0.0) / TASK[i, T_TOL] * step_time
     slosh = -TASK[i, T_W_SLOSH] * ql * ql * step_time
     time = -TASK[i, T_W_TIME] * step_time
-    back = -TASK[i, T_W_RETURN] * abs(X[i, QT]) * step_time if err >= -TASK[i, T_TOL] else 0.0
+    return_term = -TASK[i, T_W_RETURN] * abs(X[i, QT]) * step_time if err >= -TASK[i, T_TOL] else 0.0
     if err > TASK[i, T_TOL]:
         D[k, E_CREDIT] = 0.0
-        return OVERPOUR, mass, excess, slosh, time, -credit, -TASK[i, T_W_FAILURE], back
+        return OVERPOUR, mass, excess, slosh, time, -credit, -TASK[i, T_W_FAILURE], return_term
     flow = P[i, I_MP0] / P[i, I_HS0] * (before[HS] - X[i, HS]) / step_time
     if (
         flow <= TASK[i, T_FLOW_TOL]
@@ -254,8 +254,8 @@ def _score(X, i, before, P, TASK, D, k):
         phi = TASK[i, T_W_BAND] + TASK[i, T_W_SUCCESS] * progress
     D[k, E_CREDIT] = phi
     if pour_over(settled, err, settle_time, TASK[i, T_TOL]):
-        return SUCCESS, mass, excess, slosh, time, phi - credit, 0.0, back
-    return RUNNING, mass, excess, slosh, time, phi - credit, 0.0, back
+        return SUCCESS, mass, excess, slosh, time, phi - credit, 0.0, return_term
+    return RUNNING, mass, excess, slosh, time, phi - credit, 0.0, return_term
 
 
 @njit(**INLINED)

@@ -42,6 +42,30 @@ def test_vector_env_equals_n_scalar_envs_through_autoresets(kw):
     assert ended >= n  # the check crossed episode ends
 
 
+@pytest.mark.parametrize("n", [3, 40])  # one env at a time, and the SIMD lanes (task.LANES_MIN envs and more)
+def test_the_whole_pour_vector_env_equals_scalar_envs_with_the_upright_ceiling(n):
+    """The cycle applies w3 above upright as upright in both kernels (one env at a time, the lanes): actions up
+    to 1.2 (w3 0.1 rad and beyond, clipped) give the scalar env's numbers."""
+    venv = gym.make_vec("PourCycleRandom-v0", num_envs=n)
+    envs = [gym.make("PourCycleRandom-v0") for _ in range(n)]
+    obs, _ = venv.reset(seed=3)
+    np.testing.assert_array_equal(obs, np.array([e.reset(seed=3 + i)[0] for i, e in enumerate(envs)]))
+    rng = np.random.default_rng(1)
+    done = [False] * n
+    for k in range(120):  # 12 s: tilted, then pushed back past upright
+        a = (rng.uniform(0.2, 0.5, (n, 1)) if k < 40 else rng.uniform(0.7, 1.2, (n, 1))).astype(np.float32)
+        obs, rew, term, trunc, _ = venv.step(a)
+        for i, e in enumerate(envs):
+            if done[i]:
+                continue
+            o, r, te, tr, _ = e.step(a[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert rew[i] == r and term[i] == te
+            done[i] = te or tr
+    assert sum(done) <= n // 2  # most ran the whole 12 s
+    assert max(e.unwrapped.core.X[0, 2] for e in envs) <= 1e-3  # the ceiling held the tanks at upright, not 0.1 rad
+
+
 def test_vector_env_truncates_itself_and_rejects_bad_actions():
     venv = PourVectorEnv(3, max_episode_steps=7)
     venv.reset(seed=0)
