@@ -82,7 +82,10 @@ def across_runs(results: list[dict]) -> dict:
 
 
 def add_command(sub) -> None:
-    p = sub.add_parser("evaluate", help="score trained runs (model.zip + vecnormalize.npz) on their task's randomisation (default, or the cycle's)")
+    p = sub.add_parser(
+        "evaluate",
+        help="score trained runs (model.zip + vecnormalize.npz) on their task's randomisation (default, or the cycle's)",
+    )
     p.add_argument(
         "--model",
         required=True,
