@@ -176,7 +176,8 @@ def add_command(sub) -> None:
         "--budget",
         type=_count,
         default=None,
-        help=f"candidates to score (default {DEFAULT_BUDGET}; gradient: {DEFAULT_GRADIENT_BUDGET})",
+        help=f"candidates to score (default {DEFAULT_BUDGET}; gradient: {DEFAULT_GRADIENT_BUDGET}; --task cycle: "
+        f"{CYCLE_BUDGET})",
     )
     p.add_argument(
         "--time-limit",
