@@ -363,7 +363,10 @@ def ppo_controller(run, name: str | None = None, best: bool = False, trust_pickl
     how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
     again = lambda: NormalizedPolicy(run, best=best, trust_pickle=trust_pickle)
     if policy.mode == "w3":
-        return Controller(name or run.name, again, kwargs, f"{ALGOS[policy.algo].cls} setting w3 ({how})")
+        trained_on = policy.env_kwargs.get("task", "pour")
+        return Controller(
+            name or run.name, again, kwargs, f"{ALGOS[policy.algo].cls} setting w3 ({how})", task=trained_on
+        )
     layout = policy.env_kwargs.get("observation") or "scenario"
     return Controller(
         name or run.name,
@@ -371,6 +374,7 @@ def ppo_controller(run, name: str | None = None, best: bool = False, trust_pickl
         {k: v for k, v in kwargs.items() if k != "observation"},
         f"PID with gains chosen per scenario by PPO (observing {layout!r})",
         observations.privileged(layout),
+        task="pour",
     )
 
 

@@ -67,7 +67,9 @@ def _ppo(name: str) -> Callable[[], Controller]:
     return lambda: ppo_controller(PRETRAINED / name, name)
 
 
-def _model_based(name: str, policy: str, args: tuple, env_kwargs: dict, description: str) -> Callable[[], Controller]:
+def _model_based(
+    name: str, policy: str, args: tuple, env_kwargs: dict, description: str, task: str | None = None
+) -> Callable[[], Controller]:
     """A controller of baselines/ whose module needs the ``control`` extra (casadi, python-control): ``policy`` is
     ``module:class`` there, built with ``args``."""
 
@@ -79,7 +81,7 @@ def _model_based(name: str, policy: str, args: tuple, env_kwargs: dict, descript
             raise UserError(
                 f"controller {name!r} needs the control extra ({e}): pip install 'pour-env[control]'"
             ) from None
-        return Controller(name, lambda: policy_class(*args), env_kwargs, description)
+        return Controller(name, lambda: policy_class(*args), env_kwargs, description, task=task)
 
     return make
 
@@ -125,6 +127,7 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
         (PAPER_GAINS,),
         {},
         f"the whole pour's three-phase shaped reference, the paper's gains {describe_gains(PAPER_GAINS)}",
+        task="cycle",
     )(),
     "ppo_cycle": _ppo("ppo_cycle"),
 }
@@ -145,7 +148,7 @@ def _cycle_pid(method: str) -> Controller:
         raise UserError(f"{path} is missing (pour tune --task cycle --method {method} --json {path} writes it)")
     gains = json.loads(path.read_text())["gains"]
     description = f"the whole pour's three-phase shaped reference, {method}-tuned gains {describe_gains(gains)}"
-    return _model_based("cycle_pid", "cycle:CyclePID", (tuple(gains),), {}, description)()
+    return _model_based("cycle_pid", "cycle:CyclePID", (tuple(gains),), {}, description, task="cycle")()
 
 
 def register(name: str, factory: Callable[[], Controller]) -> None:
@@ -483,6 +486,12 @@ def main(args) -> int:
                 f"--gif needs the render extra ({', '.join(missing)} missing): pip install 'pour-env[render]'"
             )
     controllers = resolve(names)
+    other = [f"{c.name} ({c.task})" for c in controllers if c.task not in (None, args.task)]
+    if other:
+        raise UserError(
+            f"--controllers: {', '.join(other)} belong to another task than --task {args.task}; compare them with "
+            "--task of their own"
+        )
     t0 = time.perf_counter()
     results = run(controllers, [suite[s] for s in suite_names], seeds, address=args.address)
     results["task"] = args.task

@@ -299,13 +299,16 @@ class Controller:
     """A named controller: ``make_policy()`` returns a fresh PolicyPredictor; ``env_kwargs`` are the
     Pour-v0 arguments it runs with (merged over the scenario's); ``privileged`` lists what it knows that a
     controller on a real robot would not (observations.LIQUID, PLANT; by default what its observation
-    layout reveals)."""
+    layout reveals); ``task`` the task it belongs to, if only one."""
 
     name: str
     make_policy: Callable[[], PolicyPredictor]
     env_kwargs: dict = field(default_factory=dict)
     description: str = ""
     privileged: list[str] | None = None
+    task: str | None = None
+    """The task (``PourConfig.task``) it was trained or designed for, where it acts only there (a trained run, the
+    whole pour's controllers); None: scored on either (the paper's PID in the cycle's table never turns back)."""
 
     def __post_init__(self) -> None:
         other = sorted(set(self.env_kwargs) - set(CONTROLLER_KWARGS))

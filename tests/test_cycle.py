@@ -182,6 +182,10 @@ def test_pour_compare_task_cycle_has_its_own_table_and_figures(pour, tmp_path):
     assert rows["paper_pid"]["overall"]["success"]["mean"] == 0.0  # the outpouring controller never returns
     bad = pour("compare", "--task", "cycle", "--scenarios", "paper", cwd=tmp_path)
     assert bad.returncode == 2 and "cycle_default" in bad.stderr
+    for args, named in ((["--task", "cycle", "--controllers", "ppo_w3"], "ppo_w3 (pour)"),
+                        (["--controllers", "ppo_cycle", "--scenarios", "paper"], "ppo_cycle (cycle)")):  # fmt: skip
+        bad = pour("compare", *args, "--out", str(tmp_path / "x"), cwd=tmp_path)
+        assert bad.returncode == 2 and named in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_the_outpouring_task_is_the_paper_s_whatever_the_cycle_options():
