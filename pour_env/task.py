@@ -96,6 +96,7 @@ from pour_env.sim import (
     QT,
     ROW0,
     advance_one,
+    outflow_on,
     pid_integrate,
     pid_sample,
 )
@@ -721,6 +722,6 @@ def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, ob
         for c in range(N_TERMS):
             terms[i, c] = 0.0
         status[i] = RUNNING
-        at_rim = rim_level(X[i, QL] - X[i, QT], P[i, I_RT], P[i, I_HT])[0] <= X[i, HS] * (1.0 + RIM_ROUNDING)
-        outflowing[i] = X[i, DQL] > X[i, DQT] and at_rim
+        rim = rim_level(X[i, QL] - X[i, QT], P[i, I_RT], P[i, I_HT])[0]
+        outflowing[i] = outflow_on(X[i, DQL], X[i, DQT], rim, X[i, HS] * (1.0 + RIM_ROUNDING))
         _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
