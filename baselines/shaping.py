@@ -45,6 +45,15 @@ RAMP_TIME = 1.0
 """The unshaped move's duration [s] (0: a step). Picked from 0, 0.25, 0.5, 1 and 1.5 s by the ZVD shaped PID's
 success on the default randomisation's seeds 20000-20031 (no evaluation uses them): 0.72, 0.84, 0.94, 1.0, 1.0
 (``pour compare`` on those seeds, mean pouring time 2.5, 2.6, 2.7, 3.2, 3.7 s)."""
+LEAD_TIME = 0.25
+"""How long [s] the reference takes to let go of the tank's rate at the start. The reference starts ahead of the
+tank by K1/K2 dq_t, the w3 under which law (8) keeps the tank's rate (no acceleration), and that lead is shaped
+away (a ramp of LEAD_TIME through the same shaper) while the move begins. Without it the reference starts at
+the tank's angle and law (8) brakes a tank that starts turning (the default randomisation's dq_t0 down to
+-pi/8 rad/s) by up to 4 rad/s^2 in the first period, which adds to the initial slosh's first peak. Picked from
+0 (no lead), 0.125, 0.25, 0.5 and 1 s on the default randomisation's seeds 20000-20031 (no evaluation uses them)
+by the success of the ZVD shaped PID, then of the LQG on the same reference: 1.0 / 0.94, 1.0 / 0.97, 1.0 / 0.97,
+1.0 / 0.94, 0.97 / 0.91; mean max abs(q_l) 0.0167, 0.0149, 0.0148, 0.0146, 0.0145 rad (the paper's PID 0.0157)."""
 SHAPED_GAINS = (1.0, 0.0, 4.0)
 """Default PID gains (f1 (P) [-], f2 (D) [s], f3 (I) [1/s]) on the shaped reference: the feed-forward w3 = r
 moves the tank under law (8) (poles -5, -6 1/s); the integrator removes the offset the nominal law leaves on a
@@ -130,7 +139,8 @@ def level_schedule(nominal, q_dt: float, period: float, target_mass: float) -> L
 
 class ShapedReference:
     """Per env: the tank reference r(t), a ``shaper`` step from the tank's angle at the start to q_dt timed on the
-    slosh mode at the estimated level, and m(t), m'(t), law (8)'s nominal tank response to w3 = r (the reference
+    slosh mode at the estimated level plus the shaped-away lead of the tank's rate at the start (:data:`LEAD_TIME`),
+    and m(t), m'(t), law (8)'s nominal tank response to w3 = r (the reference
     model). ``gains`` are those of the PID (9) closing the loop the mode is taken from ((0, 0, 0): w3 held; one
     row per env: each env's own)."""
 
@@ -164,9 +174,11 @@ class ShapedReference:
         self._start_model(q_t, dq_t)
 
     def _start_model(self, q_t: np.ndarray, dq_t: np.ndarray) -> None:
-        """The level estimate and the reference model at an episode's start."""
+        """The level estimate, the reference's lead (:data:`LEAD_TIME`) and the reference model at an episode's
+        start."""
         self.h = np.array([s.nominal.h_s0 for s in self.scenarios])
         self.m, self.dm = np.array(q_t, dtype=np.float64), np.array(dq_t, dtype=np.float64)
+        self._lead = TimeVaryingShaper(self.shaper, K1 / K2 * self.dm, np.zeros_like(self.dm), LEAD_TIME)
 
     def step(self, eta: np.ndarray, tank=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet) and the measured tank
@@ -179,12 +191,12 @@ class ShapedReference:
     def preview(self, n: int) -> np.ndarray:
         """m [rad] at the next n periods (n columns per env) with the mode at the level estimated now; the
         reference's own state is left as it was."""
-        saved = copy.deepcopy(self._shaper), self.m.copy(), self.dm.copy()
+        saved = copy.deepcopy((self._shaper, self._lead)), self.m.copy(), self.dm.copy()
         omega, zeta = self._mode()
         future = np.empty((len(self.m), n))
         for k in range(n):
             future[:, k] = self._advance(omega, zeta)[1]  # m at the start of period k + 1 from now
-        self._shaper, self.m, self.dm = saved
+        (self._shaper, self._lead), self.m, self.dm = saved
         return future
 
     def _mode(self) -> tuple[np.ndarray, np.ndarray]:
@@ -194,7 +206,7 @@ class ShapedReference:
         return omega, zeta
 
     def _advance(self, omega: np.ndarray, zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        r = self._shaper.step(self.period, omega, zeta)
+        r = self._shaper.step(self.period, omega, zeta) + self._lead.step(self.period, omega, zeta)
         m, dm = self.m.copy(), self.dm.copy()
         n = max(1, int(round(self.period / 1e-3)))
         h = self.period / n

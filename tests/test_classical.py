@@ -165,11 +165,6 @@ def test_best_classical_controller_on_the_joints_succeeds_more_than_the_paper_pi
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="max |q_l| is set by the drawn initial slosh (dq_l0 up to 0.39 rad/s) in the first 0.1 s, before a "
-    "joints-only controller sees it; the shaped moves add a little on top (docs/BENCHMARK.md, classical controllers)",
-)
 def test_best_classical_controller_on_the_joints_sloshes_no_more_than_the_paper_pid(default_scenarios):
     m, best = default_scenarios
     assert m[best]["q_l_abs_max"].mean() <= m["paper_pid"]["q_l_abs_max"].mean()
