@@ -5,7 +5,8 @@ every env alike) next to Acrobot-v1 and Pendulum-v1; PourVectorEnv env-steps/s a
 N = 1, 64, 1024 next to CartPoleVectorEnv; batched pid_gains episodes per second;
 the reference solver's real-time factor; the fast integrator's energy drift;
 memory per env; the cold start of a new process; the torch rollouts (pour_env.torch) next to
-the numba path on the same batch, on the CPU and on a GPU when there is one.
+the numba path on the same batch, on the CPU and on a GPU when there is one; PPO's training throughput
+with the shipped w3 recipe next to the same PPO on CartPole-v1.
 """
 
 from __future__ import annotations
@@ -150,6 +151,7 @@ def run(quick: bool = False) -> dict:
     res["cold_start_empty_cache"] = _cold_start(empty_cache=True)
     res["threads"] = int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))
     res["torch"] = _torch_rollouts(quick)
+    res["ppo_training"] = _ppo_training(quick)
     return res
 
 
@@ -202,6 +204,58 @@ def _torch_rollouts(quick: bool) -> dict | None:
     return out
 
 
+def _ppo_training(quick: bool) -> dict | None:
+    """SB3 PPO's training throughput [env steps/s, rollouts and updates together] with ppo.yml's w3 recipe on its
+    env (the batched SB3 VecEnv, as ``pour train`` builds it) next to the same PPO on CartPole-v1 (SB3's
+    DummyVecEnv of as many envs, the same VecMonitor and VecNormalize; gSDE, for continuous actions only, off),
+    one torch thread each, after one warm-up rollout. None without stable-baselines3 (the agents extra)."""
+    import gymnasium as gym
+
+    try:
+        import torch
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
+    except ImportError:
+        return None
+    from agents.algos import get_algo, model_kwargs, normalize_kwargs
+    from agents.train import config_entry, make_envs
+
+    config = get_algo("ppo").config
+    env_id, hp = config_entry(config, "w3")
+    where = f"config {config}"
+    kwargs = model_kwargs(hp, "ppo", 1, where)
+    n_envs, per_rollout = hp["n_envs"], hp["n_envs"] * hp["n_steps"]
+    timed = per_rollout * (1 if quick else 3)
+    env_kwargs = {k: v for k, v in hp["env_kwargs"].items() if k != "action_mode"}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        pour = make_envs("w3", n_envs, 0, env_kwargs, normalize_kwargs(hp, where))
+        cartpole = DummyVecEnv([lambda: gym.make("CartPole-v1")] * n_envs)
+        cartpole.seed(0)
+        cartpole = VecNormalize(VecMonitor(cartpole), gamma=kwargs["gamma"])
+        discrete = {k: v for k, v in kwargs.items() if k not in ("use_sde", "sde_sample_freq")}
+        discrete["policy_kwargs"] = {k: v for k, v in kwargs["policy_kwargs"].items() if k != "log_std_init"}
+        rates = {}
+        for name, venv, kw in [("pour", pour, kwargs), ("cartpole", cartpole, discrete)]:
+            model = PPO("MlpPolicy", venv, seed=0, device="cpu", verbose=0, **kw)
+            model.learn(per_rollout)  # warm-up: compilation, first allocations
+            t0 = time.perf_counter()
+            model.learn(timed, reset_num_timesteps=False)
+            rates[name] = (model.num_timesteps - per_rollout) / (time.perf_counter() - t0)
+            venv.close()
+    finally:
+        torch.set_num_threads(threads)
+    return {
+        "env": env_id,
+        "n_envs": n_envs,
+        "steps": timed,
+        "env_steps_per_s": rates["pour"],
+        "cartpole_env_steps_per_s": rates["cartpole"],
+        "ratio": rates["pour"] / rates["cartpole"],
+    }
+
+
 def report(res: dict) -> str:
     lines = [
         f"single env (gym.make, random actions): {res['single_steps_per_s']:>12,.0f} steps/s "
@@ -246,6 +300,15 @@ def report(res: dict) -> str:
                 f"env-steps/s, ratio {d['ratio_to_numba']:.4f}x, max |difference| {d['max_abs_difference']:.1e}; "
                 f"with autograd (smoothed ratchet, forward + backward) {d['grad_env_steps_per_s']:,.0f} env-steps/s"
             )
+    p = res.get("ppo_training")
+    if p is None:
+        lines.append("PPO training: stable-baselines3 not installed (pip install 'pour-env[agents]')")
+    else:
+        lines.append(
+            f"PPO training (ppo.yml, {p['env']}, {p['n_envs']} envs, one torch thread): {p['env_steps_per_s']:,.0f} "
+            f"env-steps/s   CartPole-v1 (the same PPO, DummyVecEnv) {p['cartpole_env_steps_per_s']:,.0f}   "
+            f"ratio {p['ratio']:.2f}x"
+        )
     return "\n".join(lines)
 
 
