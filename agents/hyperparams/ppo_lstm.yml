@@ -4,11 +4,16 @@
 # sloshing weight.
 # normalize in zoo's string form (read, never evaluated: agents/algos.py).
 PourRandom-v0:
-  n_envs: 32
+  # 64 envs x 32 steps a rollout (2048 steps, a quarter of the PPO recipes' 8192): sb3-contrib trains the LSTM on
+  # each env's sequence of a rollout, one sequential step per time step, so the sequence length sets the update's
+  # cost. 32 envs x 256 steps trained at 81 env steps/s, this at 1,549 (`pour train --algo recurrent_ppo
+  # --timesteps 16384`, train.yml's wall time, 2 cores shared with two other trainings); the LSTM still carries
+  # its state across rollouts, and 32 steps (1.6 s) cover four slosh periods.
+  n_envs: 64
   n_timesteps: !!float 4e6
   policy: MlpLstmPolicy
   normalize: "dict(norm_obs=True, norm_reward=True)"
-  n_steps: 256
+  n_steps: 32
   batch_size: 512
   gamma: 0.99
   gae_lambda: 0.95
