@@ -63,6 +63,29 @@ def test_shaped_step_leaves_ten_times_less_slosh_on_a_fixed_level_tank(kind):
     assert residual_shaped * 10 <= residual_step
 
 
+def test_shaped_pid_keeps_the_rate_of_a_tank_that_starts_turning():
+    """The paper's scenario starts with the tank turning (dq_t0 = -pi/12 rad/s): over the first 10 ms the shaped
+    PID's reference (its lead, shaping.LEAD_TIME) leaves the tank's rate nearly as it was, where a reference at the
+    tank's angle would brake it by K1 dq_t0 dt; and the reference still ends at q_dt."""
+    from pour_env.control import K1
+    from pour_env.observations import decode_observation
+
+    venv = PourVectorEnv(1)
+    obs, _ = venv.reset(seed=0)
+    pol = shaping.ShapedPID()
+    pol.begin(venv)
+    dq0 = decode_observation(obs.astype(np.float64), "measured")["dq_t"][0]
+    assert dq0 == pytest.approx(-math.pi / 12)
+    action, _ = pol.predict(obs, episode_start=np.ones(1, bool))
+    obs, *_ = venv.step(action)
+    dq1 = decode_observation(obs.astype(np.float64), "measured")["dq_t"][0]
+    braking = K1 * abs(dq0) * venv.config.step_time  # 0.029 rad/s
+    assert abs(dq1 - dq0) < 0.1 * braking
+    for _ in range(500):
+        r = pol.reference.step(np.full(1, 0.3))[0]
+    assert r[0] == pytest.approx(venv.scenarios[0].q_dt, abs=1e-6)  # q_dt as observed (float32); the lead gone
+
+
 def test_slosh_mode_of_the_linearisation_is_near_eq_2_and_the_shaper_modes_differ_as_documented():
     h = PAPER.h_s0 * (1 - 0.3655 / PAPER.m_p0)
     A, B, _ = symbolic.linearize(-PAPER.critical_angle(h), h, PAPER)
