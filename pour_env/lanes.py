@@ -18,7 +18,7 @@ from numba.core.typing import signature
 from numba.extending import intrinsic
 
 from pour_env.model import I_HS0, I_HT, I_RT, accelerations_sc_lanes, rim_level_sc, sincos
-from pour_env.params import INLINED, KERNEL, pendulum_length
+from pour_env.params import GLUE, INLINED, KERNEL, pendulum_length
 from pour_env.sim import (
     DQ1,
     DQ2,
@@ -96,7 +96,7 @@ def _lane_rows(typingctx, W, o, n):
     return tuple_type(W, o, n), codegen
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _rows_at(W, r, j, n):
     """Lane j's rows r..r+n-1 as an n-tuple (n: N_PARAMS, N_CTRL, N_STATE or N_RATES)."""
     return _lane_rows(W, r * LANES + j, n)
@@ -207,7 +207,7 @@ def _lanes_outflow(W):
         W[(R_L + L_POUR) * LANES + j] = 1.0 if pouring else 0.0
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _rhs_lanes(
     s1,
     c1,

@@ -22,6 +22,11 @@ and the SIMD lane path (pour_env/lanes.py) give the same numbers bit for bit. Se
 function: numba's flag inheritance depends on which caller compiles a function first."""
 INLINED = {**KERNEL, "forceinline": True}
 """KERNEL, and always inlined (so the RK stage is one function and the lane loops vectorise)."""
+GLUE = {**KERNEL, "inline": "always"}
+"""KERNEL, for a thin function between compiled ones: inlined into each caller's numba IR, so it never compiles
+on its own. A function compiled on its own links in and recompiles all the code it calls (the physics, for the
+layers between a kernel and an RK stage), which made the empty-cache cold start (issue 12). Inside a caller the
+caller's flags apply: used where they do not change the function's own arithmetic (no division of its own)."""
 
 
 def _f(default: float, doc: str, lo: float = 0.0, lo_open: bool = True) -> float:

@@ -29,7 +29,7 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from pour_env.control import commanded_accelerations, inverse_dynamics_sc, pid_w3
 from pour_env.model import I_HS0, I_HT, I_MP0, I_RT, accelerations_sc, rim_level_sc, sincos, stage_geometry
-from pour_env.params import INLINED, KERNEL, PourParams, pendulum_length, rim_level_tan, select
+from pour_env.params import GLUE, INLINED, KERNEL, PourParams, pendulum_length, rim_level_tan, select
 
 # OpenMP threads that spin between parallel regions (libgomp's default) fight for the CPU when the
 # machine is oversubscribed (e.g. training processes alongside): measured on 2 cores with other jobs
@@ -60,7 +60,7 @@ compiles the same specialisation as for any other row (a literal argument makes 
 # bit.
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_hold, control, K, Pc, lp0c):
     """(u1, u2, u3) [N m] of the inverse-dynamics law (8) under ``control``, and dz/dt."""
     if control == OPEN_LOOP:
@@ -76,7 +76,7 @@ def control_forces(s1, c1, s12, c12, st, ct, q1, q2, qt, dq1, dq2, dqt, z, w3_ho
     return u1, u2, u3, dz
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _rhs_sc(
     s1,
     c1,
@@ -203,7 +203,7 @@ def outflow_mode(dql, dqt, rim, h_prev, R, lp_prev):
     return pouring, h_prev, lp_prev[0], lp_prev[1], lp_prev[2]
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _stage(x, c, rate, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c):
     """One RK stage at x + c dt_sub rate (x: the state tuple, rate: the previous stage's rates of q, dq, z,
     effort; dt_sub: the RK4 step [s]); outflow mode from the stage's own state. ``lp_prev`` is
@@ -326,7 +326,7 @@ def rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, R, h_t):
     return q1, q2, qt, ql, dq1, dq2, dqt, dql, min(x[HS], rim), z, effort
 
 
-@njit(**KERNEL)
+@njit(**GLUE)
 def _rk4(x, dt_sub, w3, control, K, P, Pc, lp0c):
     """One RK4 step of dt_sub [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple."""
     h_prev = x[HS]

@@ -75,7 +75,7 @@ from pour_env.observations import (
     OS_R,
     OS_TARGET,
 )
-from pour_env.params import INLINED, KERNEL, critical_angle, poured_mass, rim_level
+from pour_env.params import GLUE, INLINED, KERNEL, critical_angle, poured_mass, rim_level
 from pour_env.sim import (
     DQ1,
     DQ2,
@@ -266,7 +266,7 @@ def _put_terms(terms, t, score):
     return status
 
 
-@njit(cache=True)
+@njit(**GLUE)
 def control_step(X, i, w3, K, P, Pc, TASK, E, terms):
     """Hold w3 [rad] on env i for one agent step (TASK[T_REPEAT] control periods), then score it.
 
@@ -294,7 +294,7 @@ def _same_timing(TASK, lo, hi):
     return True
 
 
-@njit(**KERNEL)
+@njit(**GLUE)
 def _advance_lanes(W, nb, TASK, i0):
     """One agent step of the nb loaded lanes (timing of env i0): T_REPEAT control periods of T_NSUB substeps."""
     n_sub = int(TASK[i0, T_NSUB])
@@ -558,7 +558,7 @@ def applied_w3(a, TASK, i, w3_lo, w3_hi):
     return min(action_to_w3(a, w3_lo, w3_hi), TASK[i, T_W3_CEILING])
 
 
-@njit(cache=True)
+@njit(**GLUE)
 def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
     a = min(max(action, -1.0), 1.0)
@@ -568,7 +568,7 @@ def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     return status
 
 
-@njit(**KERNEL)
+@njit(**GLUE)
 def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi)
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
