@@ -133,10 +133,12 @@ import math
 
 from numba import njit
 
+from pour_env.params import CACHED, INLINED
+
 '''
 
-HOT = '@njit(cache=True, error_model="numpy", forceinline=True)'
-"""Decorator of the simulator's hot functions (pour_env.model.INLINED: strict IEEE, inlined)."""
+HOT = "@njit(**INLINED)"
+"""Decorator of the simulator's hot functions (strict IEEE, inlined)."""
 ABSOLUTE_TRIG = ("s1", "c1", "s12", "c12", "st", "ct", "sl", "cl")
 """Arguments of the ``*_sc`` functions: sin and cos of q1, q1 + q2, q_t, q_l."""
 
@@ -173,7 +175,7 @@ def _absolute_trig(exprs, q):
     return out
 
 
-def _function(name: str, args: str, outputs: list, P: dict, doc: str, decorator: str = "@njit(cache=True)") -> str:
+def _function(name: str, args: str, outputs: list, P: dict, doc: str, decorator: str = "@njit(**CACHED)") -> str:
     used = set().union(*(sp.sympify(o).free_symbols for o in outputs))
     lines = [decorator, f"def {name}({args}, P):", f'    """{doc}"""']
     for i, pname in enumerate(PARAM_NAMES):
@@ -213,7 +215,7 @@ def generate(d: dict | None = None) -> str:
             HOT,
         ),
         (
-            "@njit(cache=True)\n"
+            "@njit(**CACHED)\n"
             f"def dynamics_terms({state}, mp, lp, dmp, dlp, P):\n"
             '    """:func:`dynamics_terms_sc` at the angles q1, q2, q_t, q_l (the same 18 values)."""\n'
             "    q12 = q1 + q2\n"

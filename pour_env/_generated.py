@@ -11,9 +11,11 @@ import math
 
 from numba import njit
 
+from pour_env.params import CACHED, INLINED
 
 
-@njit(cache=True, error_model="numpy", forceinline=True)
+
+@njit(**INLINED)
 def dynamics_terms_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
     """Upper triangle of D (M11 M12 M13 M14 M22 M23 M24 M33 M34 M44), the bias n = C dq + G with
     ddl_p = 0 (4 entries), and b = dG/d(ddl_p) (4 entries); angles as sines and cosines."""
@@ -101,7 +103,7 @@ def dynamics_terms_sc(s1, c1, s12, c12, st, ct, sl, cl, dq1, dq2, dqt, dql, mp, 
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def dynamics_terms(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
     """:func:`dynamics_terms_sc` at the angles q1, q2, q_t, q_l (the same 18 values)."""
     q12 = q1 + q2
@@ -110,7 +112,7 @@ def dynamics_terms(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, dmp, dlp, P):
                              P)
 
 
-@njit(cache=True, error_model="numpy", forceinline=True)
+@njit(**INLINED)
 def controller_terms_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, mp, lp, P):
     """The arm's and tank's block of D (M11 M12 M13 M22 M23 M33) and of n (3 entries) at q_l = dq_l = 0
     and dm_p = dl_p = 0 (the inverse-dynamics law's model, docs/MODEL.md item 9)."""
@@ -163,7 +165,7 @@ def controller_terms_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, mp, lp, P):
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def coriolis_matrix(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, P):
     """C(q, dq) row by row (16 entries), Christoffel form, m_p and l_p frozen."""
     m2 = P[1]
@@ -215,7 +217,7 @@ def coriolis_matrix(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, P):
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def gravity(q1, q2, qt, ql, mp, lp, P):
     """Gravity vector dV/dq [N m]."""
     m1 = P[0]
@@ -242,7 +244,7 @@ def gravity(q1, q2, qt, ql, mp, lp, P):
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def energy(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, P):
     """Kinetic and potential energy [J] at frozen m_p, l_p."""
     m1 = P[0]
@@ -354,7 +356,7 @@ def energy(q1, q2, qt, ql, dq1, dq2, dqt, dql, mp, lp, P):
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def points(q1, q2, qt, ql, lp, P):
     """x, y [m] of joint 2, the tank's centre of rotation, the tank's centre of mass, the pendulum
     pivot and the pendulum mass."""

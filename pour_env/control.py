@@ -15,7 +15,7 @@ from numba import njit
 
 from pour_env._generated import controller_terms_sc
 from pour_env.model import I_HS0, I_MP0, I_RT, INLINED, sincos
-from pour_env.params import PourParams, pendulum_length
+from pour_env.params import CACHED, PourParams, pendulum_length
 
 K1 = 11.0
 """Inverse-dynamics velocity gain k1 [1/s] (poles of s^2 + k1 s + k2 at -5, -6)."""
@@ -46,7 +46,7 @@ def inverse_dynamics_sc(s1, c1, s12, c12, st, ct, dq1, dq2, dqt, v1, v2, v3, mp0
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def inverse_dynamics(q1, q2, qt, dq1, dq2, dqt, v1, v2, v3, Pc):
     """Eq. (8): u = C(q, dq) dq + G(q) + D(q) v on the nominal model, v the commanded accelerations.
 

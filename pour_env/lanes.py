@@ -402,7 +402,7 @@ def lane_chunk(n, c, n_chunks):
     return min(n, (c * n_sets // n_chunks) * LANES), min(n, ((c + 1) * n_sets // n_chunks) * LANES)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(**KERNEL, parallel=True)
 def advance_parallel(X, w3, control, K, P, Pc, dt, n_sub):
     """:func:`advance` with the envs spread over threads (the same numbers)."""
     n = X.shape[0]

@@ -21,7 +21,7 @@ from numba import njit
 
 from pour_env import _generated
 from pour_env._generated import dynamics_terms, dynamics_terms_sc
-from pour_env.params import INLINED, PourParams, pendulum_length, rim_level_tan, select
+from pour_env.params import CACHED, INLINED, PourParams, pendulum_length, rim_level_tan, select
 
 # Indices into P = PourParams.as_array().
 _IDX = {name: i for i, name in enumerate(PourParams.field_names())}
@@ -341,7 +341,7 @@ def stage_geometry(q1, q2, qt, ql, h_s, pouring, P):
     return s1, c1, s12, c12, st, ct, sl, cl, lp, dlp_dh, d2lp_dh2, dh_deta, d2h_deta2
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, P):
     """Eq. (7a) solved for the accelerations [rad/s^2], and the level rate dh_s/dt [m/s].
 
@@ -383,7 +383,7 @@ def accelerations(q1, q2, qt, ql, dq1, dq2, dqt, dql, h_s, pouring, u1, u2, u3, 
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def viscous_power(ql, dqt, dql, h_s, P):
     """Power [W] the liquid's viscosity dissipates, c l_p^2 cos^2(q_l) (dq_l - dq_t)^2 >= 0."""
     lp = pendulum_length(h_s, P[I_RT])[0]

@@ -15,7 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-KERNEL = {"cache": True, "error_model": "numpy"}
+CACHED = {"cache": True, "no_cfunc_wrapper": True}
+"""Flags of every compiled function: cached on disk, and no C-callable (cfunc) wrapper, which nothing here calls
+(each compile built and compiled one: about a tenth of the empty-cache cold start, issue 12)."""
+KERNEL = {**CACHED, "error_model": "numpy"}
 """Compile flags of the simulator's hot path: a division by zero gives inf/NaN (which task.in_domain catches)
 instead of raising inside a kernel, and no fastmath (strict IEEE arithmetic), so the one-env-at-a-time path
 and the SIMD lane path (pour_env/lanes.py) give the same numbers bit for bit. Set explicitly on every hot
@@ -138,13 +141,13 @@ _FIELDS = tuple(
 # Elementary equations (1)-(5), compiled so that the kernels call the same code.
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def slosh_frequency(h_s: float, R: float, g: float) -> float:
     """Eq. (2): f_s = (1/2pi) sqrt(g pi / R tanh(pi h_s / R)) [Hz]."""
     return math.sqrt(g * math.pi / R * math.tanh(math.pi * h_s / R)) / (2.0 * math.pi)
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def pendulum_length(h_s: float, R: float) -> tuple[float, float, float]:
     """Eq. (3) l_p = g / (2 pi f_s)^2 = (R/pi) coth(pi h_s / R) [m], and dl_p/dh_s, d2l_p/dh_s2."""
     x = math.pi * h_s / R
@@ -179,7 +182,7 @@ def rim_level_tan(t: float, R: float, h_t: float) -> tuple[float, float, float]:
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def rim_level(eta: float, R: float, h_t: float) -> tuple[float, float, float]:
     """:func:`rim_level_tan` at the angle eta [rad]: the rim level h [m], dh/deta, d2h/deta2."""
     return rim_level_tan(math.tan(eta), R, h_t)
@@ -191,7 +194,7 @@ def poured_mass(h_s: float, m_p0: float, h_s0: float) -> float:
     return m_p0 * (1.0 - h_s / h_s0)
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def critical_angle(h_s: float, R: float, h_t: float) -> float:
     """Eq. (4): the eta [rad] at which the surface at level h_s [m] reaches the rim (inverse of rim_level)."""
     if 2.0 * h_s >= h_t:

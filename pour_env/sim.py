@@ -29,7 +29,7 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from pour_env.control import commanded_accelerations, inverse_dynamics_sc, pid_w3
 from pour_env.model import I_HS0, I_HT, I_MP0, I_RT, accelerations_sc, rim_level_sc, sincos, stage_geometry
-from pour_env.params import GLUE, INLINED, KERNEL, PourParams, pendulum_length, rim_level_tan, select
+from pour_env.params import CACHED, GLUE, INLINED, KERNEL, PourParams, pendulum_length, rim_level_tan, select
 
 # OpenMP threads that spin between parallel regions (libgomp's default) fight for the CPU when the
 # machine is oversubscribed (e.g. training processes alongside): measured on 2 cores with other jobs
@@ -142,7 +142,7 @@ def _rhs_sc(
     return dq1, dq2, dqt, dql, a1, a2, a3, a4, dz, u3 * u3, dh
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def closed_loop_rhs(q1, q2, qt, ql, dq1, dq2, dqt, dql, z, h_s, w3_hold, control, pouring, K, P, Pc):
     """Time derivatives of (q, dq, z, effort) under ``control``: (8) with w3 held (HOLD_W3), (8) with
     the continuous PID (9) (CONTINUOUS_PID), or no input at all (OPEN_LOOP).
@@ -370,7 +370,7 @@ def pid_integrate(X, i, e, period):
     X[i, Z] += period * e
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def advance_sampled_pid(X, K, P, Pc, dt, n_sub, w3_lo, w3_hi):
     """One control period dt [s] of the sampled PID: w3 from the state at the sample, held; then the
     forward-Euler update of the integrator, z += dt (q_dt - q_t)."""

@@ -75,7 +75,7 @@ from pour_env.observations import (
     OS_R,
     OS_TARGET,
 )
-from pour_env.params import GLUE, INLINED, KERNEL, critical_angle, poured_mass, rim_level
+from pour_env.params import CACHED, GLUE, INLINED, KERNEL, critical_angle, poured_mass, rim_level
 from pour_env.sim import (
     DQ1,
     DQ2,
@@ -173,7 +173,7 @@ def _in_domain(X, i, h_s0, R, h_t):
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def in_domain(X, i, P):
     """Whether env i's state lies where the model's formulas hold (docs/MODEL.md)."""
     return _in_domain(X, i, P[I_HS0], P[I_RT], P[I_HT])
@@ -433,7 +433,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
         _track_end(X, env[p], P, tr, env[p] - lo, out)
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     """Run env 0 under the sampled PID (9) for up to n_steps agent steps; returns its summary row."""
     out = np.zeros((1, N_SUMMARY))
@@ -441,7 +441,7 @@ def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     return out[0]
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(**KERNEL, parallel=True)
 def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     """:func:`rollout_pid` for every row of X (a population of gains in K), spread over threads: the same
     numbers, computed LANES envs at a time (SIMD) where envs share their timing."""
@@ -545,7 +545,7 @@ def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
             _observe_full(X, i, P, scale, low, high, obs, i)
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
     """Write env i's observation (layout ``mode``; tables in PourEnv's docstring) into out (float32)."""
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out.reshape((1, out.shape[0])), ROW0)
@@ -624,7 +624,7 @@ def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale
     )
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(**KERNEL, parallel=True)
 def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     """:func:`step_w3_batch` spread over threads (the same numbers)."""
     n = X.shape[0]
@@ -636,7 +636,7 @@ def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mo
         )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, action):
     """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
     returns (status, terminated, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad],
@@ -674,7 +674,7 @@ INFO_POURED, INFO_TARGET, INFO_HS, INFO_ETA, INFO_QL, INFO_TIME, INFO_SETTLED, I
 """Rows of :func:`info_columns`: the float entries of every env's info."""
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def info_columns(X, P, TASK, E, status):
     """The float info entries of every env in one call (rows INFO_*): poured mass [kg], target [kg], h_s [m],
     eta [rad], q_l [rad], time [s], settled time [s], and the constrained-RL cost (:func:`_cost`)."""
@@ -702,7 +702,7 @@ def scenario_row(x0, plant, nominal, controller, target_mass: float) -> np.ndarr
     return np.concatenate([x0, plant, nominal, controller, [target_mass]])
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high):
     """Start each env envs[j] on the scenario row R[src[j]] (layout N_SCENARIO_ROW): its state, model and
     controller rows, target, a zero episode row and reward terms, status RUNNING, outflowing (eta rising with the
