@@ -515,7 +515,7 @@ def _observe_full(X, i, P, scale, low, high, obs, t):
     _obs_value(obs, t, O_LEVEL, X[i, HS] / P[i, I_HS0], scale, low, high)
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
     """:func:`observe` into row t of the 2-D float32 obs (no array views in the batched kernels)."""
     if mode >= OBS_SCENARIO:
@@ -528,7 +528,7 @@ def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
         _observe_full(X, i, P, scale, low, high, obs, t)
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
     """:func:`_observe` of envs lo..hi-1 into their rows of obs, one branch-free loop per part."""
     if mode >= OBS_SCENARIO:
