@@ -75,7 +75,7 @@ from pour_env.observations import (
     OS_R,
     OS_TARGET,
 )
-from pour_env.params import INLINED, KERNEL, critical_angle, poured_mass, rim_level
+from pour_env.params import CACHED, GLUE, INLINED, KERNEL, critical_angle, poured_mass, rim_level
 from pour_env.sim import (
     DQ1,
     DQ2,
@@ -173,7 +173,7 @@ def _in_domain(X, i, h_s0, R, h_t):
     )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def in_domain(X, i, P):
     """Whether env i's state lies where the model's formulas hold (docs/MODEL.md)."""
     return _in_domain(X, i, P[I_HS0], P[I_RT], P[I_HT])
@@ -266,7 +266,7 @@ def _put_terms(terms, t, score):
     return status
 
 
-@njit(cache=True)
+@njit(**GLUE)
 def control_step(X, i, w3, K, P, Pc, TASK, E, terms):
     """Hold w3 [rad] on env i for one agent step (TASK[T_REPEAT] control periods), then score it.
 
@@ -294,7 +294,7 @@ def _same_timing(TASK, lo, hi):
     return True
 
 
-@njit(**KERNEL)
+@njit(**GLUE)
 def _advance_lanes(W, nb, TASK, i0):
     """One agent step of the nb loaded lanes (timing of env i0): T_REPEAT control periods of T_NSUB substeps."""
     n_sub = int(TASK[i0, T_NSUB])
@@ -433,7 +433,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
         _track_end(X, env[p], P, tr, env[p] - lo, out)
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     """Run env 0 under the sampled PID (9) for up to n_steps agent steps; returns its summary row."""
     out = np.zeros((1, N_SUMMARY))
@@ -441,7 +441,7 @@ def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     return out[0]
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(**KERNEL, parallel=True)
 def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
     """:func:`rollout_pid` for every row of X (a population of gains in K), spread over threads: the same
     numbers, computed LANES envs at a time (SIMD) where envs share their timing."""
@@ -515,7 +515,7 @@ def _observe_full(X, i, P, scale, low, high, obs, t):
     _obs_value(obs, t, O_LEVEL, X[i, HS] / P[i, I_HS0], scale, low, high)
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
     """:func:`observe` into row t of the 2-D float32 obs (no array views in the batched kernels)."""
     if mode >= OBS_SCENARIO:
@@ -528,7 +528,7 @@ def _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, t):
         _observe_full(X, i, P, scale, low, high, obs, t)
 
 
-@njit(**INLINED)
+@njit(**GLUE)
 def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
     """:func:`_observe` of envs lo..hi-1 into their rows of obs, one branch-free loop per part."""
     if mode >= OBS_SCENARIO:
@@ -545,7 +545,7 @@ def _observe_rows(X, lo, hi, K, P, Pc, TASK, E, mode, scale, low, high, obs):
             _observe_full(X, i, P, scale, low, high, obs, i)
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out):
     """Write env i's observation (layout ``mode``; tables in PourEnv's docstring) into out (float32)."""
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, out.reshape((1, out.shape[0])), ROW0)
@@ -558,7 +558,7 @@ def applied_w3(a, TASK, i, w3_lo, w3_hi):
     return min(action_to_w3(a, w3_lo, w3_hi), TASK[i, T_W3_CEILING])
 
 
-@njit(cache=True)
+@njit(**GLUE)
 def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
     a = min(max(action, -1.0), 1.0)
@@ -568,7 +568,7 @@ def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
     return status
 
 
-@njit(**KERNEL)
+@njit(**GLUE)
 def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi)
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
@@ -624,7 +624,7 @@ def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale
     )
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(**KERNEL, parallel=True)
 def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
     """:func:`step_w3_batch` spread over threads (the same numbers)."""
     n = X.shape[0]
@@ -636,7 +636,7 @@ def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mo
         )
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, action):
     """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
     returns (status, terminated, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad],
@@ -674,7 +674,7 @@ INFO_POURED, INFO_TARGET, INFO_HS, INFO_ETA, INFO_QL, INFO_TIME, INFO_SETTLED, I
 """Rows of :func:`info_columns`: the float entries of every env's info."""
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def info_columns(X, P, TASK, E, status):
     """The float info entries of every env in one call (rows INFO_*): poured mass [kg], target [kg], h_s [m],
     eta [rad], q_l [rad], time [s], settled time [s], and the constrained-RL cost (:func:`_cost`)."""
@@ -702,7 +702,7 @@ def scenario_row(x0, plant, nominal, controller, target_mass: float) -> np.ndarr
     return np.concatenate([x0, plant, nominal, controller, [target_mass]])
 
 
-@njit(cache=True)
+@njit(**CACHED)
 def reset_rows(envs, src, R, X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high):
     """Start each env envs[j] on the scenario row R[src[j]] (layout N_SCENARIO_ROW): its state, model and
     controller rows, target, a zero episode row and reward terms, status RUNNING, outflowing (eta rising with the
