@@ -34,6 +34,8 @@ from pour_env.sim import (
     QL,
     QT,
     ROW0,
+    STAGE_C,
+    STAGE_WEIGHT,
     Z,
     advance_one,
     control_forces,
@@ -49,7 +51,7 @@ from pour_env.sim import (
 #   R_S    the stage's state (9 rows), sin/cos of q1, q1 + q2, q_t, q_l, and rim_level's 3 values
 #   R_L    the stage's outflow mode: h_s, l_p and its 2 derivatives, pouring (0/1); l_p(h_prev) (3 rows)
 #   R_RATE the RK stage rates: the previous stage's (N_RATES rows; zeros for the first), the stage's own, then
-#          the 4 stages' for the RK4 update
+#          the RK4 update's weighted sum of the stages' (sim.rk4_accumulate)
 # Only the outflow mode (a tanh while pouring) and the ratchet run lane by lane. Lanes past the
 # set's envs repeat lane 0 (computed, never stored).
 LANES = 32
@@ -66,8 +68,8 @@ S_TRIG, S_RIM = 9, 17
 R_L = R_S + 20
 L_HS, L_LP, L_POUR, L_LPPREV = 0, 1, 4, 5
 R_RATE = R_L + 8
-RATE_PREV, RATE_CUR, RATE_STAGES = 0, N_RATES, 2 * N_RATES
-N_ROWS = R_RATE + 6 * N_RATES
+RATE_PREV, RATE_CUR, RATE_SUM = 0, N_RATES, 2 * N_RATES
+N_ROWS = R_RATE + 3 * N_RATES
 
 
 @intrinsic
@@ -322,13 +324,9 @@ def _lanes_finish(W, dt_sub):
     for j in range(LANES):
         o = R_X * L + j
         x = _rows_at(W, R_X, j, N_STATE)
-        rr = R_RATE + RATE_STAGES
         y = rk4_finish(
             x,
-            _rows_at(W, rr, j, N_RATES),
-            _rows_at(W, rr + N_RATES, j, N_RATES),
-            _rows_at(W, rr + 2 * N_RATES, j, N_RATES),
-            _rows_at(W, rr + 3 * N_RATES, j, N_RATES),
+            _rows_at(W, R_RATE + RATE_SUM, j, N_RATES),
             dt_sub,
             W[(R_P + I_RT) * L + j],
             W[(R_P + I_HT) * L + j],
@@ -338,11 +336,12 @@ def _lanes_finish(W, dt_sub):
 
 
 @njit(**KERNEL)
-def _lanes_keep_rates(W, m):
-    """The stage's rates become stage m's (m = 0..3) and the next stage's input."""
+def _lanes_keep_rates(W, weight):
+    """The stage's rates, with their RK4 weight, join the weighted sum (sim.rk4_accumulate) and become the next
+    stage's input."""
     for r in range(N_RATES * LANES):
         v = W[(R_RATE + RATE_CUR) * LANES + r]
-        W[(R_RATE + RATE_STAGES + N_RATES * m) * LANES + r] = v
+        W[(R_RATE + RATE_SUM) * LANES + r] = W[(R_RATE + RATE_SUM) * LANES + r] + weight * v
         W[(R_RATE + RATE_PREV) * LANES + r] = v
 
 
@@ -357,11 +356,12 @@ def lanes_run(W, dt_sub, n, control):
             W[(R_L + L_LPPREV + 2) * LANES + j] = d2lp_dh2
         for r in range(N_RATES * LANES):
             W[(R_RATE + RATE_PREV) * LANES + r] = 0.0
+            W[(R_RATE + RATE_SUM) * LANES + r] = -0.0  # sim.NO_RATE_SUM
         for m in range(4):
-            _lanes_stage_state(W, 0.0 if m == 0 else (1.0 if m == 3 else 0.5), dt_sub)
+            _lanes_stage_state(W, STAGE_C[m], dt_sub)
             _lanes_outflow(W)
             _lanes_rates(W, control)
-            _lanes_keep_rates(W, m)
+            _lanes_keep_rates(W, STAGE_WEIGHT[m])
         _lanes_finish(W, dt_sub)
 
 

@@ -43,6 +43,13 @@ Q1, Q2, QT, QL, DQ1, DQ2, DQT, DQL, HS, Z, EFFORT = range(N_STATE)
 N_RATES = N_STATE - 1
 """An RK stage's rates: of q, dq, z and the effort, not of h_s (the ratchet sets it)."""
 _NO_RATES = (0.0,) * N_RATES
+STAGE_C = (0.0, 0.5, 0.5, 1.0)
+"""RK4's stage offsets: stage m evaluates the rates at x + STAGE_C[m] dt_sub (stage m-1's rates)."""
+STAGE_WEIGHT = (1.0, 2.0, 2.0, 1.0)
+"""RK4's stage weights: the update takes dt_sub / 6 times the sum of STAGE_WEIGHT[m] (stage m's rates)."""
+NO_RATE_SUM = (-0.0,) * N_RATES
+"""The weighted sum of no stage rates: -0.0, to which adding v gives v exactly (so the sum accumulated stage by
+stage, (((-0 + 1 r1) + 2 r2) + 2 r3) + 1 r4, is bit for bit r1 + 2 r2 + 2 r3 + r4)."""
 N_CTRL = 9
 K_K1, K_K2, K_QD1, K_QD2, K_QDT, K_W3OP, K_F1, K_F2, K_F3 = range(N_CTRL)
 N_PARAMS = len(PourParams.field_names())
@@ -298,21 +305,38 @@ def _hermite_peak(y0, dy0, y1, dy1, dt_sub):
 
 
 @njit(**INLINED)
-def rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, R, h_t):
-    """The RK4 update of the state tuple x from the stage rates, then the outflow ratchet on h_s: the
-    level of the largest eta reached, at the step's end or at eta's peak inside the step (located on the
-    cubic Hermite interpolant). Returns the new state tuple."""
+def rk4_accumulate(rate_sum, weight, rate):
+    """rate_sum + weight rate, element by element: one stage's rates added to the RK4 update's weighted sum."""
+    return (
+        rate_sum[0] + weight * rate[0],
+        rate_sum[1] + weight * rate[1],
+        rate_sum[2] + weight * rate[2],
+        rate_sum[3] + weight * rate[3],
+        rate_sum[4] + weight * rate[4],
+        rate_sum[5] + weight * rate[5],
+        rate_sum[6] + weight * rate[6],
+        rate_sum[7] + weight * rate[7],
+        rate_sum[8] + weight * rate[8],
+        rate_sum[9] + weight * rate[9],
+    )
+
+
+@njit(**INLINED)
+def rk4_finish(x, rate_sum, dt_sub, R, h_t):
+    """The RK4 update of the state tuple x from the stage rates' weighted sum (:func:`rk4_accumulate`), then the
+    outflow ratchet on h_s: the level of the largest eta reached, at the step's end or at eta's peak inside the
+    step (located on the cubic Hermite interpolant). Returns the new state tuple."""
     w = dt_sub / 6.0
-    q1 = x[Q1] + w * (rate1[0] + 2.0 * rate2[0] + 2.0 * rate3[0] + rate4[0])
-    q2 = x[Q2] + w * (rate1[1] + 2.0 * rate2[1] + 2.0 * rate3[1] + rate4[1])
-    qt = x[QT] + w * (rate1[2] + 2.0 * rate2[2] + 2.0 * rate3[2] + rate4[2])
-    ql = x[QL] + w * (rate1[3] + 2.0 * rate2[3] + 2.0 * rate3[3] + rate4[3])
-    dq1 = x[DQ1] + w * (rate1[4] + 2.0 * rate2[4] + 2.0 * rate3[4] + rate4[4])
-    dq2 = x[DQ2] + w * (rate1[5] + 2.0 * rate2[5] + 2.0 * rate3[5] + rate4[5])
-    dqt = x[DQT] + w * (rate1[6] + 2.0 * rate2[6] + 2.0 * rate3[6] + rate4[6])
-    dql = x[DQL] + w * (rate1[7] + 2.0 * rate2[7] + 2.0 * rate3[7] + rate4[7])
-    z = x[Z] + w * (rate1[8] + 2.0 * rate2[8] + 2.0 * rate3[8] + rate4[8])
-    effort = x[EFFORT] + w * (rate1[9] + 2.0 * rate2[9] + 2.0 * rate3[9] + rate4[9])
+    q1 = x[Q1] + w * rate_sum[0]
+    q2 = x[Q2] + w * rate_sum[1]
+    qt = x[QT] + w * rate_sum[2]
+    ql = x[QL] + w * rate_sum[3]
+    dq1 = x[DQ1] + w * rate_sum[4]
+    dq2 = x[DQ2] + w * rate_sum[5]
+    dqt = x[DQT] + w * rate_sum[6]
+    dql = x[DQL] + w * rate_sum[7]
+    z = x[Z] + w * rate_sum[8]
+    effort = x[EFFORT] + w * rate_sum[9]
     eta1, deta0, deta1 = ql - qt, x[DQL] - x[DQT], dql - dqt
     peaked = False
     if peak_inside(deta0, deta1):  # eta peaked inside the step: pour up to the peak, not the endpoint
@@ -328,14 +352,15 @@ def rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, R, h_t):
 
 @njit(**GLUE)
 def _rk4(x, dt_sub, w3, control, K, P, Pc, lp0c):
-    """One RK4 step of dt_sub [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple."""
+    """One RK4 step of dt_sub [s] from the state tuple x (K, P, Pc: tuples); returns the new state tuple. The
+    stages run as a loop (one copy of the stage's code, not four)."""
     h_prev = x[HS]
     lp_prev = pendulum_length(h_prev, P[I_RT])
-    rate1 = _stage(x, 0.0, _NO_RATES, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    rate2 = _stage(x, 0.5, rate1, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    rate3 = _stage(x, 0.5, rate2, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    rate4 = _stage(x, 1.0, rate3, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
-    return rk4_finish(x, rate1, rate2, rate3, rate4, dt_sub, P[I_RT], P[I_HT])
+    rate, rate_sum = _NO_RATES, NO_RATE_SUM
+    for m in range(4):
+        rate = _stage(x, STAGE_C[m], rate, dt_sub, h_prev, lp_prev, w3, control, K, P, Pc, lp0c)
+        rate_sum = rk4_accumulate(rate_sum, STAGE_WEIGHT[m], rate)
+    return rk4_finish(x, rate_sum, dt_sub, P[I_RT], P[I_HT])
 
 
 @njit(**INLINED)
