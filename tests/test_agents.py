@@ -186,7 +186,14 @@ def test_rl_zoo3_enjoys_a_shipped_agent(tmp_path, run_python):
 
 
 @pytest.mark.parametrize(
-    "name, mode", [("ppo_w3", "w3"), ("ppo_w3_measured", "w3"), ("ppo_pid_gains", "pid_gains"), ("ppo_cycle", "w3")]
+    "name, mode",
+    [
+        ("ppo_w3", "w3"),
+        ("ppo_w3_measured", "w3"),
+        ("ppo_pid_gains", "pid_gains"),
+        ("ppo_cycle", "w3"),
+        ("ppo_w3_noise", "w3"),
+    ],
 )
 def test_shipped_checkpoint_loads_and_evaluates(name, mode):
     run = PRETRAINED / name
