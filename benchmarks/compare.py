@@ -92,6 +92,7 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "cmaes_pid": _tuned("cmaes"),
     "ppo_w3": _ppo("ppo_w3"),
     "ppo_w3_measured": _ppo("ppo_w3_measured"),
+    "ppo_w3_noise": _ppo("ppo_w3_noise"),
     "ppo_pid_gains": _ppo("ppo_pid_gains"),
     "shaped_pid": _model_based(
         "shaped_pid", "shaping:ShapedPID", ("zvd",), {}, "ID+PID on a time-varying ZVD-shaped reference"
