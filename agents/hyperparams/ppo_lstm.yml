@@ -6,9 +6,12 @@
 PourRandom-v0:
   # 64 envs x 32 steps a rollout (2048 steps, a quarter of the PPO recipes' 8192): sb3-contrib trains the LSTM on
   # each env's sequence of a rollout, one sequential step per time step, so the sequence length sets the update's
-  # cost. 32 envs x 256 steps trained at 81 env steps/s, this at 1,549 (`pour train --algo recurrent_ppo
-  # --timesteps 16384`, train.yml's wall time, 2 cores shared with two other trainings); the LSTM still carries
-  # its state across rollouts, and 32 steps (1.6 s) cover four slosh periods.
+  # cost. Over the first 16 k steps (`pour train --algo recurrent_ppo --timesteps 16384`, train.yml's wall time,
+  # 2 cores shared with two other trainings) 32 envs x 256 steps trained at 81 env steps/s, this at 1,549; a whole
+  # 3.39 M-step run of it averaged 730 (other jobs on the machine; 360 steps/s near its end with the machine idle,
+  # not investigated). The LSTM still carries its state across rollouts, and 32 steps (1.6 s) cover four slosh
+  # periods. That run (seed 0) was not shipped: on the default scenarios it beat the shipped memoryless agent
+  # (success at the end 0.34 against 0.19, `pour compare`), over the ten families it lost (0.09 against 0.24).
   n_envs: 64
   n_timesteps: !!float 4e6
   policy: MlpLstmPolicy
