@@ -258,6 +258,10 @@ class PourEnv(gym.Env):
       adds ``return`` (0 in the outpouring task, so Pour-v0's rewards, observations and dynamics are unchanged;
       the cycle applies w3 above 0 as 0);
       the evaluation adds the metrics ``poured_after_max_tilt_kg`` and ``poured_during_return_kg``.
+      Since 0.6: the env, its observations, rewards and dynamics are unchanged (every bit-exactness test passes
+      as before; the kernels compile faster from an empty cache); the comparison's numbers change: the shaped
+      reference of the shaped PID, the LQG and the linear MPC starts ahead of a turning tank
+      (``baselines.shaping.LEAD_TIME``), and the default controllers add ``ppo_w3_noise``.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
