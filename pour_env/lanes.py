@@ -29,6 +29,7 @@ from pour_env.sim import (
     N_PARAMS,
     N_RATES,
     N_STATE,
+    NO_RATE_SUM,
     Q1,
     Q2,
     QL,
@@ -356,7 +357,7 @@ def lanes_run(W, dt_sub, n, control):
             W[(R_L + L_LPPREV + 2) * LANES + j] = d2lp_dh2
         for r in range(N_RATES * LANES):
             W[(R_RATE + RATE_PREV) * LANES + r] = 0.0
-            W[(R_RATE + RATE_SUM) * LANES + r] = -0.0  # sim.NO_RATE_SUM
+            W[(R_RATE + RATE_SUM) * LANES + r] = NO_RATE_SUM[0]
         for m in range(4):
             _lanes_stage_state(W, STAGE_C[m], dt_sub)
             _lanes_outflow(W)
