@@ -52,7 +52,7 @@ from agents.runs import (
     stats_file,
 )
 from pour_env import ENV_ID, GAINS_ENV_ID, VARIANTS
-from pour_env.cli import UserError
+from pour_env.cli import UserError, count
 from pour_env.files import atomic_write, remove_stale, write_text
 
 HYPERPARAMS = ALGOS["ppo"].config
@@ -569,22 +569,6 @@ def plot_learning_curve(run: pathlib.Path) -> pathlib.Path | None:
 # CLI ------------------------------------------------------------------------------------
 
 
-def _count(name: str, lo: int = 1):
-    """argparse type: an integer >= lo, the error naming the option."""
-    import argparse
-
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo}, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo}, got {text!r}")
-        return v
-
-    return parse
-
-
 RUN_OWN = ("algo", "mode", "env", "seed", "config", "out")
 """Options that --resume cannot take: the run's own (args.yml, config.yml) and its folder."""
 
@@ -594,18 +578,16 @@ def add_command(sub) -> None:
     p.add_argument("--algo", choices=list(ALGOS), help="default ppo; its config: agents/hyperparams/<zoo name>.yml")
     p.add_argument("--mode", choices=sorted(MODE_ENV_IDS), help="w3 (default) or pid_gains: the config's entry for it")
     p.add_argument("--env", choices=list(VARIANTS), help="the config's entry (a registered id) to train on")
-    p.add_argument(
-        "--timesteps", type=_count("--timesteps"), help="total timesteps (default: the config's n_timesteps)"
-    )
-    p.add_argument("--seed", type=_count("--seed", 0), help="default 0")
-    p.add_argument("--n-envs", type=_count("--n-envs"), help="parallel envs (default: the config's n_envs)")
+    p.add_argument("--timesteps", type=count("--timesteps"), help="total timesteps (default: the config's n_timesteps)")
+    p.add_argument("--seed", type=count("--seed", 0), help="default 0")
+    p.add_argument("--n-envs", type=count("--n-envs"), help="parallel envs (default: the config's n_envs)")
     p.add_argument("--config", help="rl-zoo3 hyperparameter YAML (default: the algorithm's in agents/hyperparams)")
     p.add_argument("--out", help="parent folder of the run folder (default: runs)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last checkpoint, with its own "
                    "mode, seed and config")  # fmt: skip
-    p.add_argument("--eval-freq", type=_count("--eval-freq"), default=20_000, help="timesteps between evaluations")
-    p.add_argument("--eval-episodes", type=_count("--eval-episodes"), default=16, help="episodes per evaluation")
-    p.add_argument("--checkpoint-freq", type=_count("--checkpoint-freq"), default=100_000,
+    p.add_argument("--eval-freq", type=count("--eval-freq"), default=20_000, help="timesteps between evaluations")
+    p.add_argument("--eval-episodes", type=count("--eval-episodes"), default=16, help="episodes per evaluation")
+    p.add_argument("--checkpoint-freq", type=count("--checkpoint-freq"), default=100_000,
                    help="timesteps between checkpoints")  # fmt: skip
     p.add_argument("--trust-pickle", action="store_true", help="--resume an old-format run whose statistics are "
                    "vecnormalize pickles (they can run code: only runs you trust; see pour convert-run)")  # fmt: skip

@@ -142,7 +142,7 @@ def run_cycle(
 
 def add_command(sub) -> None:
     """``pour tune``."""
-    from pour_env.cli import positive
+    from pour_env.cli import count, positive
 
     p = sub.add_parser(
         "tune",
@@ -174,7 +174,7 @@ def add_command(sub) -> None:
     )
     p.add_argument(
         "--budget",
-        type=_count,
+        type=count("--budget"),
         default=None,
         help=f"candidates to score (default {DEFAULT_BUDGET}; gradient: {DEFAULT_GRADIENT_BUDGET}; --task cycle: "
         f"{CYCLE_BUDGET})",
@@ -187,7 +187,7 @@ def add_command(sub) -> None:
     )
     p.add_argument(
         "--scenarios",
-        type=_count,
+        type=count("--scenarios"),
         default=None,
         help="gradient tuner: scenarios its surrogate averages over, the objective's and N-1 plant draws (default 4)",
     )
@@ -208,18 +208,6 @@ def add_command(sub) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
-
-
-def _count(text):
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return v
 
 
 def main(args) -> int:

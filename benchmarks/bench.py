@@ -7,12 +7,17 @@ the reference solver's real-time factor; the fast integrator's energy drift;
 memory per env; the cold start of a new process; the torch rollouts (pour_env.torch) next to
 the numba path on the same batch, on the CPU and on a GPU when there is one; PPO's training throughput
 with the shipped w3 recipe next to the same PPO on CartPole-v1.
+
+``pour bench --against TREE`` compares this pour-env with another source tree (an older checkout, say) on the
+figures a change to the kernels moves: the vector env's throughput and the empty-cache cold start, each tree in
+a new process of its own, alternating, so that both see the same machine load.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import pathlib
 import subprocess
 import sys
 import time
@@ -66,14 +71,17 @@ _COLD_START = (
 """A new process: import and reset a scalar env, its first step, then a 128-env vector env's reset and first step."""
 
 
-def _cold_start(empty_cache: bool) -> dict:
+def _cold_start(empty_cache: bool, env: dict | None = None, cwd=None) -> dict:
     """:data:`_COLD_START`'s times [s], with numba's on-disk cache as it is (warm after the run's own calls) or
-    empty (a fresh install: every kernel the two envs need compiles)."""
+    empty (a fresh install: every kernel the two envs need compiles); ``env`` and ``cwd`` the process's
+    environment and folder (``python -c`` puts the folder first on the path)."""
     import tempfile
 
+    env = os.environ if env is None else env
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache} if empty_cache else os.environ
-        out = subprocess.run([sys.executable, "-c", _COLD_START], capture_output=True, text=True, check=True, env=env)
+        env = {**env, "NUMBA_CACHE_DIR": cache} if empty_cache else env
+        cmd = [sys.executable, "-c", _COLD_START]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env, cwd=cwd)
     import_s, first_step_s, vector_s = (float(v) for v in out.stdout.split())
     return {
         "import_and_reset_s": import_s,
@@ -81,6 +89,78 @@ def _cold_start(empty_cache: bool) -> dict:
         "vector_first_step_s": vector_s,
         "total_s": import_s + first_step_s + vector_s,
     }
+
+
+_VECTOR_BEST = (
+    "import sys, time, pour_env; from pour_env.vector import PourVectorEnv; "
+    "n, calls = int(sys.argv[1]), int(sys.argv[2]); venv = PourVectorEnv(n, max_episode_steps=1500); "
+    "venv.reset(seed=0); venv.action_space.seed(0); acts = [venv.action_space.sample() for _ in range(calls)]; "
+    "[venv.step(a) for a in acts[:20]]; best = 0.0\n"
+    "for _ in range(3):\n t0 = time.perf_counter(); [venv.step(a) for a in acts]; "
+    "best = max(best, calls * n / (time.perf_counter() - t0))\n"
+    "print(best, pour_env.__file__)"
+)
+"""A new process: PourVectorEnv(n)'s env-steps/s, the best of three timings of ``calls`` steps (random actions),
+and the pour_env it imported."""
+AGAINST_SIZES = {64: 4000, 1024: 500}
+"""The vector env sizes ``--against`` times, and the steps each timing takes."""
+
+
+def against(tree: pathlib.Path, pairs: int, cold: bool = True) -> dict:
+    """``tree`` (another pour-env source tree) and this one alternately, ``pairs`` times: each tree's vector
+    env-steps/s at AGAINST_SIZES (:data:`_VECTOR_BEST`) and, with ``cold``, its empty-cache cold start
+    (:data:`_COLD_START`), in new processes with that tree first on the path."""
+    from rich.progress import track
+
+    import pour_env
+
+    trees = {"against": tree.resolve(), "this": pathlib.Path(pour_env.__file__).resolve().parents[1]}
+    res = {
+        "trees": {k: str(v) for k, v in trees.items()},
+        "vector": {k: {} for k in trees},
+        "cold": {k: [] for k in trees},
+    }
+    envs = {k: {**os.environ, "PYTHONPATH": str(v)} for k, v in trees.items()}  # numba caches by source path
+    for _ in track(range(pairs), description="alternating pairs", transient=True):
+        for k, env in envs.items():
+            for n, calls in AGAINST_SIZES.items():
+                cmd = [sys.executable, "-c", _VECTOR_BEST, str(n), str(calls)]
+                out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env, cwd=trees[k])
+                rate, imported = out.stdout.split()
+                if not pathlib.Path(imported).resolve().is_relative_to(trees[k]):
+                    raise RuntimeError(f"the {k} tree's process imported {imported}, not {trees[k]}'s pour_env")
+                res["vector"][k].setdefault(str(n), []).append(float(rate))
+            if cold:
+                res["cold"][k].append(_cold_start(empty_cache=True, env=env, cwd=trees[k]))
+    return res
+
+
+def report_against(res: dict) -> str:
+    """The ``--against`` figures: per tree the range and mean over the pairs, and in how many pairs this tree was
+    the higher (throughput) or the faster (cold start)."""
+    v, c = res["vector"], res["cold"]
+    lines = [f"this tree: {res['trees']['this']}", f"against:   {res['trees']['against']}"]
+    for n in v["this"]:
+        a, b = np.array(v["against"][n]), np.array(v["this"][n])
+        lines.append(
+            f"PourVectorEnv N={n:>5} [M env-steps/s]: against {a.min() / 1e6:.2f}-{a.max() / 1e6:.2f} (mean "
+            f"{a.mean() / 1e6:.2f}), this {b.min() / 1e6:.2f}-{b.max() / 1e6:.2f} (mean {b.mean() / 1e6:.2f}); "
+            f"this higher in {int((b > a).sum())} of {len(a)} pairs"
+        )
+    if c["this"]:
+        a, b = (np.array([x["total_s"] for x in c[k]]) for k in ("against", "this"))
+        lines.append(
+            f"empty-cache cold start [s]: against {a.min():.1f}-{a.max():.1f}, this {b.min():.1f}-{b.max():.1f}; "
+            f"this faster in {int((b < a).sum())} of {len(a)} pairs"
+        )
+        for k in ("against", "this"):
+            parts = ("import_and_reset_s", "first_step_s", "vector_first_step_s")
+            mean = {p: np.mean([x[p] for x in c[k]]) for p in parts}
+            lines.append(
+                f"  {k}: import+reset {mean[parts[0]]:.2f} s, first step {mean[parts[1]]:.2f} s, a 128-env vector "
+                f"env's first step {mean[parts[2]]:.2f} s (means)"
+            )
+    return "\n".join(lines)
 
 
 def run(quick: bool = False) -> dict:
@@ -313,17 +393,34 @@ def report(res: dict) -> str:
 
 
 def add_command(sub) -> None:
+    from pour_env.cli import count
+
     p = sub.add_parser("bench", help="speed and memory of Pour-v0 next to Gymnasium's envs")
     p.add_argument("--json", help="write the figures here")
     p.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier figures)")
+    p.add_argument(
+        "--against",
+        metavar="TREE",
+        help="instead: compare with another pour-env source tree (the folder holding its pour_env/), alternating",
+    )
+    p.add_argument("--pairs", type=count("--pairs"), default=6, help="with --against: alternations (default 6)")
+    p.add_argument("--no-cold", action="store_true", help="with --against: leave out the empty-cache cold start")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
+    from pour_env.cli import UserError
     from pour_env.files import write_json
 
-    res = run(quick=args.quick)
-    print(report(res))
+    if args.against is None:
+        res = run(quick=args.quick)
+        print(report(res))
+    else:
+        tree = pathlib.Path(args.against)
+        if not (tree / "pour_env" / "__init__.py").is_file():
+            raise UserError(f"--against {args.against}: must be a folder holding a pour_env/ package")
+        res = against(tree, args.pairs, cold=not args.no_cold)
+        print(report_against(res))
     if args.json:
         write_json(args.json, res)
     return 0

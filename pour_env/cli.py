@@ -43,6 +43,21 @@ def positive(name):
     return parse
 
 
+def count(name: str, lo: int = 1):
+    """argparse type: an integer >= lo, the error naming the option."""
+
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo}, got {text!r}")
+        return v
+
+    return parse
+
+
 COMMANDS = [
     "baselines.paper",
     "baselines.tune",

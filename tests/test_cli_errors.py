@@ -447,3 +447,14 @@ def test_compare_a_factory_that_is_not_one(pour, tmp_path, spec, needle):
 
 def test_soak_negative_seed(pour, tmp_path):
     assert_user_error(pour("soak", "--seed", "-1", "--steps", "10", cwd=tmp_path), "soak", "--seed", ">= 0")
+
+
+# pour bench ------------------------------------------------------------------------------
+
+
+def test_bench_against_a_folder_without_pour_env(pour, tmp_path):
+    assert_user_error(pour("bench", "--against", str(tmp_path), cwd=tmp_path), "bench", "--against", "pour_env")
+
+
+def test_bench_against_zero_pairs(pour, tmp_path):
+    assert_usage_error(pour("bench", "--against", str(tmp_path), "--pairs", "0", cwd=tmp_path), "bench", "--pairs")
