@@ -69,20 +69,54 @@ _COLD_START = (
     "t3 = time.perf_counter(); print(t1 - t0, t2 - t1, t3 - t2)"
 )
 """A new process: import and reset a scalar env, its first step, then a 128-env vector env's reset and first step."""
+_COMPILE_EVENTS = (
+    "import json, time; from numba.core import event\n"
+    "phase, events, open_ = ['import and reset'], [], {}\n"
+    "class Timer(event.Listener):\n"
+    "    def on_start(self, e): open_[id(e.data['dispatcher']), str(e.data['args'])] = time.perf_counter(), len(open_)\n"
+    "    def on_end(self, e):\n"
+    "        key = id(e.data['dispatcher']), str(e.data['args'])\n"
+    "        t0, depth = open_.pop(key); f = e.data['dispatcher'].py_func\n"
+    "        events.append([phase[0], f.__module__ + '.' + f.__qualname__, depth, time.perf_counter() - t0])\n"
+    "event.register('numba:compile', Timer())\n"
+    "import gymnasium as gym, numpy as np, pour_env\n"
+    "env = gym.make('Pour-v0'); env.reset(seed=0); phase[0] = 'first step'; env.step(np.zeros(1, np.float32))\n"
+    "phase[0] = 'vector env'; venv = gym.make_vec('Pour-v0', num_envs=128); venv.reset(seed=0)\n"
+    "venv.step(np.zeros((128, 1), np.float32)); print(json.dumps(events))"
+)
+""":data:`_COLD_START`'s sequence with numba's compile events recorded: [phase, function, depth, seconds] each,
+a function's seconds including those of what it compiles for itself (depth + 1)."""
 
 
-def _cold_start(empty_cache: bool, env: dict | None = None, cwd=None) -> dict:
+def _child(code: str, args=(), env: dict | None = None, cwd=None, what: str = "") -> str:
+    """stdout of ``python -c code args`` in a new process (``env``: its environment; ``cwd``: its folder, which
+    ``-c`` puts first on the path; default a new empty one). A failure raises ``ChildFailed`` with the end of the
+    child's stderr."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as empty:
+        cmd = [sys.executable, "-c", code, *map(str, args)]
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd or empty)
+    if out.returncode != 0:
+        last = (out.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise ChildFailed(f"{what or 'a benchmark process'} failed (exit status {out.returncode}): {last}")
+    return out.stdout
+
+
+class ChildFailed(RuntimeError):
+    """A benchmark's child process failed."""
+
+
+def _cold_start(empty_cache: bool, env: dict | None = None, what: str = "") -> dict:
     """:data:`_COLD_START`'s times [s], with numba's on-disk cache as it is (warm after the run's own calls) or
-    empty (a fresh install: every kernel the two envs need compiles); ``env`` and ``cwd`` the process's
-    environment and folder (``python -c`` puts the folder first on the path)."""
+    empty (a fresh install: every kernel the two envs need compiles); ``env`` the process's environment."""
     import tempfile
 
     env = os.environ if env is None else env
     with tempfile.TemporaryDirectory() as cache:
         env = {**env, "NUMBA_CACHE_DIR": cache} if empty_cache else env
-        cmd = [sys.executable, "-c", _COLD_START]
-        out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env, cwd=cwd)
-    import_s, first_step_s, vector_s = (float(v) for v in out.stdout.split())
+        out = _child(_COLD_START, env=env, what=what)
+    import_s, first_step_s, vector_s = (float(v) for v in out.split())
     return {
         "import_and_reset_s": import_s,
         "first_step_s": first_step_s,
@@ -91,47 +125,95 @@ def _cold_start(empty_cache: bool, env: dict | None = None, cwd=None) -> dict:
     }
 
 
-_VECTOR_BEST = (
+def compile_events() -> list:
+    """:data:`_COMPILE_EVENTS` in a new process with an empty numba cache."""
+    import json
+    import tempfile
+
+    import pour_env
+
+    env = _tree_env(pathlib.Path(pour_env.__file__).resolve().parents[1])
+    with tempfile.TemporaryDirectory() as cache:
+        return json.loads(_child(_COMPILE_EVENTS, env={**env, "NUMBA_CACHE_DIR": cache}))
+
+
+def report_compile_events(events: list, top: int = 6) -> str:
+    """Per phase of the cold start: its compile time (the depth-0 events) and the functions that took longest,
+    their callees' compiles included."""
+    lines = []
+    for phase in dict.fromkeys(e[0] for e in events):
+        own = sorted((e for e in events if e[0] == phase), key=lambda e: -e[3])
+        total = sum(e[3] for e in own if e[2] == 0)
+        lines.append(f"{phase}: {total:.2f} s compiling")
+        lines += [f"  {'  ' * depth}{name}  {seconds:.2f} s" for _, name, depth, seconds in own[:top]]
+    return "\n".join(lines)
+
+
+_VECTOR_RATE = (
     "import sys, time, pour_env; from pour_env.vector import PourVectorEnv; "
     "n, calls = int(sys.argv[1]), int(sys.argv[2]); venv = PourVectorEnv(n, max_episode_steps=1500); "
     "venv.reset(seed=0); venv.action_space.seed(0); acts = [venv.action_space.sample() for _ in range(calls)]; "
     "[venv.step(a) for a in acts[:20]]; best = 0.0\n"
     "for _ in range(3):\n t0 = time.perf_counter(); [venv.step(a) for a in acts]; "
     "best = max(best, calls * n / (time.perf_counter() - t0))\n"
-    "print(best, pour_env.__file__)"
+    "print(best); print(pour_env.__file__)"
 )
 """A new process: PourVectorEnv(n)'s env-steps/s, the best of three timings of ``calls`` steps (random actions),
-and the pour_env it imported."""
+then the pour_env it imported."""
 AGAINST_SIZES = {64: 4000, 1024: 500}
 """The vector env sizes ``--against`` times, and the steps each timing takes."""
 
 
+def _tree_env(tree: pathlib.Path) -> dict:
+    """This process's environment with ``tree`` first on PYTHONPATH (unchanged where ``tree`` is a site-packages
+    folder, an installed pour-env, which a new process imports anyway)."""
+    import site
+
+    sites = {pathlib.Path(p).resolve() for p in [*site.getsitepackages(), site.getusersitepackages()]}
+    if tree in sites:
+        return dict(os.environ)
+    rest = os.environ.get("PYTHONPATH")
+    return {**os.environ, "PYTHONPATH": str(tree) + (os.pathsep + rest if rest else "")}
+
+
 def against(tree: pathlib.Path, pairs: int, cold: bool = True) -> dict:
-    """``tree`` (another pour-env source tree) and this one alternately, ``pairs`` times: each tree's vector
-    env-steps/s at AGAINST_SIZES (:data:`_VECTOR_BEST`) and, with ``cold``, its empty-cache cold start
-    (:data:`_COLD_START`), in new processes with that tree first on the path."""
+    """``tree`` (another pour-env source tree) and this one, ``pairs`` times in alternating order (against, this,
+    this, against, ...): each tree's vector env-steps/s at AGAINST_SIZES (:data:`_VECTOR_RATE`: the best of three
+    timings) and, with ``cold``, its empty-cache cold start (:data:`_COLD_START`), in new processes with that tree
+    first on the path (and this process's environment, OMP_WAIT_POLICY included). A failure of the other tree's
+    process is a UserError."""
+    from rich.console import Console
     from rich.progress import track
 
     import pour_env
+    from pour_env.cli import UserError
 
     trees = {"against": tree.resolve(), "this": pathlib.Path(pour_env.__file__).resolve().parents[1]}
     res = {
         "trees": {k: str(v) for k, v in trees.items()},
+        "imported": {k: [] for k in trees},
         "vector": {k: {} for k in trees},
         "cold": {k: [] for k in trees},
     }
-    envs = {k: {**os.environ, "PYTHONPATH": str(v)} for k, v in trees.items()}  # numba caches by source path
-    for _ in track(range(pairs), description="alternating pairs", transient=True):
-        for k, env in envs.items():
-            for n, calls in AGAINST_SIZES.items():
-                cmd = [sys.executable, "-c", _VECTOR_BEST, str(n), str(calls)]
-                out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env, cwd=trees[k])
-                rate, imported = out.stdout.split()
-                if not pathlib.Path(imported).resolve().is_relative_to(trees[k]):
-                    raise RuntimeError(f"the {k} tree's process imported {imported}, not {trees[k]}'s pour_env")
-                res["vector"][k].setdefault(str(n), []).append(float(rate))
-            if cold:
-                res["cold"][k].append(_cold_start(empty_cache=True, env=env, cwd=trees[k]))
+    envs = {k: _tree_env(v) for k, v in trees.items()}  # numba caches by source path: the trees' caches apart
+    order = ["against", "this"]
+    for _ in track(range(pairs), description="alternating pairs", transient=True, console=Console(stderr=True)):
+        for k in order:
+            what = f"--against {tree}: its pour_env" if k == "against" else f"this tree's pour_env ({trees[k]})"
+            try:
+                for n, calls in AGAINST_SIZES.items():
+                    rate, imported = _child(_VECTOR_RATE, (n, calls), envs[k], what=what).rstrip("\n").split("\n")[-2:]
+                    if not pathlib.Path(imported).resolve().is_relative_to(trees[k]):
+                        raise ChildFailed(f"{what}: the process imported {imported} instead")
+                    res["imported"][k].append(imported)
+                    res["vector"][k].setdefault(str(n), []).append(float(rate))
+                if cold:
+                    res["cold"][k].append(_cold_start(empty_cache=True, env=envs[k], what=what))
+            except ChildFailed as e:
+                if k == "against":
+                    raise UserError(str(e)) from None
+                raise
+        order.reverse()
     return res
 
 
@@ -143,8 +225,8 @@ def report_against(res: dict) -> str:
     for n in v["this"]:
         a, b = np.array(v["against"][n]), np.array(v["this"][n])
         lines.append(
-            f"PourVectorEnv N={n:>5} [M env-steps/s]: against {a.min() / 1e6:.2f}-{a.max() / 1e6:.2f} (mean "
-            f"{a.mean() / 1e6:.2f}), this {b.min() / 1e6:.2f}-{b.max() / 1e6:.2f} (mean {b.mean() / 1e6:.2f}); "
+            f"PourVectorEnv N={n:>5} [M env-steps/s, best of 3]: against {a.min() / 1e6:.2f}-{a.max() / 1e6:.2f} "
+            f"(mean {a.mean() / 1e6:.2f}), this {b.min() / 1e6:.2f}-{b.max() / 1e6:.2f} (mean {b.mean() / 1e6:.2f}); "
             f"this higher in {int((b > a).sum())} of {len(a)} pairs"
         )
     if c["this"]:
@@ -167,7 +249,7 @@ def run(quick: bool = False) -> dict:
     import gymnasium as gym
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
-    import pour_env  # noqa: F401  (registers Pour-v0)
+    import pour_env  # registers Pour-v0
     from baselines.paper import paper_controller_row
     from pour_env import model, sim, task
     from pour_env.control import PAPER_GAINS
@@ -227,8 +309,9 @@ def run(quick: bool = False) -> dict:
     for _ in range(3):
         big.step(big.action_space.sample())
     res["memory_per_env_kb"] = (_rss_mb() - before) * 1024 / 4096
-    res["cold_start"] = _cold_start(empty_cache=False)
-    res["cold_start_empty_cache"] = _cold_start(empty_cache=True)
+    this = _tree_env(pathlib.Path(pour_env.__file__).resolve().parents[1])
+    res["cold_start"] = _cold_start(empty_cache=False, env=this)
+    res["cold_start_empty_cache"] = _cold_start(empty_cache=True, env=this)
     res["threads"] = int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))
     res["torch"] = _torch_rollouts(quick)
     res["ppo_training"] = _ppo_training(quick)
@@ -403,8 +486,13 @@ def add_command(sub) -> None:
         metavar="TREE",
         help="instead: compare with another pour-env source tree (the folder holding its pour_env/), alternating",
     )
-    p.add_argument("--pairs", type=count("--pairs"), default=6, help="with --against: alternations (default 6)")
+    p.add_argument("--pairs", type=count("--pairs"), help="with --against: alternations (default 6)")
     p.add_argument("--no-cold", action="store_true", help="with --against: leave out the empty-cache cold start")
+    p.add_argument(
+        "--compile-events",
+        action="store_true",
+        help="instead: where an empty-cache cold start's compile time goes (numba's compile events)",
+    )
     p.set_defaults(func=main)
 
 
@@ -412,14 +500,23 @@ def main(args) -> int:
     from pour_env.cli import UserError
     from pour_env.files import write_json
 
-    if args.against is None:
+    if args.against is None and (args.pairs is not None or args.no_cold):
+        raise UserError("--pairs and --no-cold go with --against")
+    if args.quick and (args.against is not None or args.compile_events):
+        raise UserError("--quick goes with the whole bench, not with --against or --compile-events")
+    if args.against is not None and args.compile_events:
+        raise UserError("--against and --compile-events are two runs: give one")
+    if args.compile_events:
+        res = {"compile_events": compile_events()}
+        print(report_compile_events(res["compile_events"]))
+    elif args.against is None:
         res = run(quick=args.quick)
         print(report(res))
     else:
         tree = pathlib.Path(args.against)
         if not (tree / "pour_env" / "__init__.py").is_file():
             raise UserError(f"--against {args.against}: must be a folder holding a pour_env/ package")
-        res = against(tree, args.pairs, cold=not args.no_cold)
+        res = against(tree, 6 if args.pairs is None else args.pairs, cold=not args.no_cold)
         print(report_against(res))
     if args.json:
         write_json(args.json, res)
