@@ -1,5 +1,8 @@
 # PPO for Pour-v0 in w3 mode with the measured observation (arm and tank joints only, as the paper's
 # controller sees the plant): agents/pretrained/ppo_w3_measured. Same format as ppo.yml.
+# Its sloshing weight is the default (w_slosh 4), not ppo.yml's 20: trained with w_slosh 20 (seed 0, 4 M steps,
+# pour-env 0.6), the joints-only agent sloshed no less and finished less often (pour evaluate, 64 default
+# scenarios: max abs(q_l) 0.0187 rad, success at the end 0.06; this recipe's five seeds: README, Agents).
 PourRandom-v0:
   n_envs: 32
   n_timesteps: !!float 4e6
