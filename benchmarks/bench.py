@@ -88,15 +88,14 @@ _COMPILE_EVENTS = (
 a function's seconds including those of what it compiles for itself (depth + 1)."""
 
 
-def _child(code: str, args=(), env: dict | None = None, cwd=None, what: str = "") -> str:
-    """stdout of ``python -c code args`` in a new process (``env``: its environment; ``cwd``: its folder, which
-    ``-c`` puts first on the path; default a new empty one). A failure raises ``ChildFailed`` with the end of the
-    child's stderr."""
+def _child(code: str, args=(), env: dict | None = None, what: str = "") -> str:
+    """stdout of ``python -c code args`` in a new process (``env``: its environment), run in an empty folder (``-c``
+    puts the folder first on the path). A failure raises ``ChildFailed`` with the end of the child's stderr."""
     import tempfile
 
     with tempfile.TemporaryDirectory() as empty:
         cmd = [sys.executable, "-c", code, *map(str, args)]
-        out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd or empty)
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=empty)
     if out.returncode != 0:
         last = (out.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise ChildFailed(f"{what or 'a benchmark process'} failed (exit status {out.returncode}): {last}")
@@ -130,9 +129,7 @@ def compile_events() -> list:
     import json
     import tempfile
 
-    import pour_env
-
-    env = _tree_env(pathlib.Path(pour_env.__file__).resolve().parents[1])
+    env = _tree_env(_this_tree())
     with tempfile.TemporaryDirectory() as cache:
         return json.loads(_child(_COMPILE_EVENTS, env={**env, "NUMBA_CACHE_DIR": cache}))
 
@@ -142,10 +139,10 @@ def report_compile_events(events: list, top: int = 6) -> str:
     their callees' compiles included."""
     lines = []
     for phase in dict.fromkeys(e[0] for e in events):
-        own = sorted((e for e in events if e[0] == phase), key=lambda e: -e[3])
-        total = sum(e[3] for e in own if e[2] == 0)
+        longest = sorted((e for e in events if e[0] == phase), key=lambda e: -e[3])
+        total = sum(e[3] for e in longest if e[2] == 0)
         lines.append(f"{phase}: {total:.2f} s compiling")
-        lines += [f"  {'  ' * depth}{name}  {seconds:.2f} s" for _, name, depth, seconds in own[:top]]
+        lines += [f"  {'  ' * depth}{name}  {seconds:.2f} s" for _, name, depth, seconds in longest[:top]]
     return "\n".join(lines)
 
 
@@ -162,6 +159,13 @@ _VECTOR_RATE = (
 then the pour_env it imported."""
 AGAINST_SIZES = {64: 4000, 1024: 500}
 """The vector env sizes ``--against`` times, and the steps each timing takes."""
+
+
+def _this_tree() -> pathlib.Path:
+    """The folder holding the pour_env this process runs (a source tree, or site-packages)."""
+    import pour_env
+
+    return pathlib.Path(pour_env.__file__).resolve().parents[1]
 
 
 def _tree_env(tree: pathlib.Path) -> dict:
@@ -185,10 +189,9 @@ def against(tree: pathlib.Path, pairs: int, cold: bool = True) -> dict:
     from rich.console import Console
     from rich.progress import track
 
-    import pour_env
     from pour_env.cli import UserError
 
-    trees = {"against": tree.resolve(), "this": pathlib.Path(pour_env.__file__).resolve().parents[1]}
+    trees = {"against": tree.resolve(), "this": _this_tree()}
     res = {
         "trees": {k: str(v) for k, v in trees.items()},
         "imported": {k: [] for k in trees},
@@ -249,7 +252,7 @@ def run(quick: bool = False) -> dict:
     import gymnasium as gym
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
-    import pour_env  # registers Pour-v0
+    import pour_env  # noqa: F401  (registers Pour-v0)
     from baselines.paper import paper_controller_row
     from pour_env import model, sim, task
     from pour_env.control import PAPER_GAINS
@@ -309,7 +312,7 @@ def run(quick: bool = False) -> dict:
     for _ in range(3):
         big.step(big.action_space.sample())
     res["memory_per_env_kb"] = (_rss_mb() - before) * 1024 / 4096
-    this = _tree_env(pathlib.Path(pour_env.__file__).resolve().parents[1])
+    this = _tree_env(_this_tree())
     res["cold_start"] = _cold_start(empty_cache=False, env=this)
     res["cold_start_empty_cache"] = _cold_start(empty_cache=True, env=this)
     res["threads"] = int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))
