@@ -106,12 +106,11 @@ class ChildFailed(RuntimeError):
     """A benchmark's child process failed."""
 
 
-def _cold_start(empty_cache: bool, env: dict | None = None, what: str = "") -> dict:
+def _cold_start(empty_cache: bool, env: dict, what: str = "") -> dict:
     """:data:`_COLD_START`'s times [s], with numba's on-disk cache as it is (warm after the run's own calls) or
     empty (a fresh install: every kernel the two envs need compiles); ``env`` the process's environment."""
     import tempfile
 
-    env = os.environ if env is None else env
     with tempfile.TemporaryDirectory() as cache:
         env = {**env, "NUMBA_CACHE_DIR": cache} if empty_cache else env
         out = _child(_COLD_START, env=env, what=what)

@@ -27,29 +27,6 @@ def test_bench_against_times_each_tree_in_its_own_processes(pour, tmp_path):
         assert all(pathlib.Path(p).resolve().is_relative_to(res["trees"][tree]) for p in res["imported"][tree])
 
 
-def broken_tree(tmp_path) -> pathlib.Path:
-    """A folder whose pour_env fails on import."""
-    (tmp_path / "broken" / "pour_env").mkdir(parents=True)
-    (tmp_path / "broken" / "pour_env" / "__init__.py").write_text("raise ImportError('this tree is broken')\n")
-    return tmp_path / "broken"
-
-
-def test_bench_against_a_tree_that_fails_is_one_error_line(pour, tmp_path):
-    r = pour("bench", "--against", str(broken_tree(tmp_path)), "--pairs", "1", cwd=tmp_path)
-    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
-    (line,) = r.stderr.strip().splitlines()
-    assert line.startswith("pour bench: error: --against ") and "this tree is broken" in line, line
-
-
-@pytest.mark.parametrize(
-    "args, needle",
-    [(("--pairs", "2"), "--against"), (("--no-cold",), "--against"), (("--compile-events", "--quick"), "--quick")],
-)
-def test_bench_options_that_go_together(pour, tmp_path, args, needle):
-    r = pour("bench", *args, cwd=tmp_path)
-    assert r.returncode == 2 and needle in r.stderr.strip().splitlines()[-1], r.stderr[-3000:]
-
-
 @pytest.mark.slow
 def test_bench_compile_events_cover_the_three_phases_of_the_cold_start(pour, tmp_path):
     out = tmp_path / "events.json"

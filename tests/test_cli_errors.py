@@ -458,3 +458,18 @@ def test_bench_against_a_folder_without_pour_env(pour, tmp_path):
 
 def test_bench_against_zero_pairs(pour, tmp_path):
     assert_usage_error(pour("bench", "--against", str(tmp_path), "--pairs", "0", cwd=tmp_path), "bench", "--pairs")
+
+
+def test_bench_against_a_tree_whose_pour_env_fails(pour, tmp_path):
+    (tmp_path / "broken" / "pour_env").mkdir(parents=True)
+    (tmp_path / "broken" / "pour_env" / "__init__.py").write_text("raise ImportError('this tree is broken')\n")
+    r = pour("bench", "--against", str(tmp_path / "broken"), "--pairs", "1", cwd=tmp_path)
+    assert_user_error(r, "bench", "--against", "this tree is broken")
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [(("--pairs", "2"), "--against"), (("--no-cold",), "--against"), (("--compile-events", "--quick"), "--quick")],
+)
+def test_bench_options_that_need_another(pour, tmp_path, args, needle):
+    assert_user_error(pour("bench", *args, cwd=tmp_path), "bench", needle)
