@@ -1,4 +1,4 @@
-"""``pour bench --against TREE``: each tree's figures come from processes that imported that tree."""
+"""``pour bench --against TREE``: each tree's figures come from processes that imported that tree; ``--compile-events``."""
 
 import json
 import pathlib
