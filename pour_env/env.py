@@ -298,7 +298,7 @@ class PourEnv(gym.Env):
         self._w3 = self.config.action_mode == "w3"
         self._episode_steps = self.config.episode_steps
         self._sensing = self.config.sensing
-        self._w3_step = core.w3_stepper(index)
+        self._w3_step = None  # the core's compiled w3 step, made on the first (compiling it then)
         self._obs = core.obs[index]
         self._renderer = None
         self._warned_after_end = False
@@ -307,13 +307,13 @@ class PourEnv(gym.Env):
         """Pickle and deepcopy without the cached views of the core's rows (they would come back as copies)
         and without the renderer."""
         state = dict(self.__dict__)
-        del state["_w3_step"], state["_obs"]
+        del state["_obs"]
+        state["_w3_step"] = None
         state["_renderer"] = None  # pygame surfaces do not pickle; a copy draws with a new renderer
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._w3_step = self.core.w3_stepper(self.index)
         self._obs = self.core.obs[self.index]
 
     def __getattr__(self, name: str):
@@ -403,6 +403,8 @@ class PourEnv(gym.Env):
         if core.done[i]:
             return self._step_after_end(action)
         if self._w3:
+            if self._w3_step is None:
+                self._w3_step = core.w3_stepper(i)
             step = self._w3_step(_check_w3_action(action))
             steps = core.steps
             steps[i] += 1

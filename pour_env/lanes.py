@@ -4,15 +4,17 @@ Each RK stage of :func:`pour_env.sim.advance_one` runs as loops over the lanes o
 LLVM turns into SIMD code; the same functions in the same order as the scalar path, so the numbers
 are the same bit for bit. :func:`advance` steps every env of a batch (lane sets, or one env at a
 time below LANES_MIN envs), :func:`advance_parallel` spreads the lane sets over threads; the task's
-kernels (pour_env/task.py) drive the ``lanes_*`` functions themselves.
+kernels (pour_env/task.py) drive the ``lanes_*`` functions themselves, and call the compiled integrators through
+their addresses (:func:`call_compiled`), so each compiles once.
 """
 
 from __future__ import annotations
 
 import operator
+import zlib
 
 import numpy as np
-from numba import njit, prange, types
+from numba import njit, prange, typeof, types
 from numba.core.errors import RequireLiteralValue
 from numba.core.typing import signature
 from numba.extending import intrinsic
@@ -97,6 +99,53 @@ def _lane_rows(typingctx, W, o, n):
         return out
 
     return tuple_type(W, o, n), codegen
+
+
+def _signature_key(function, arg_types) -> int:
+    """A compiled function's name and argument types as a number, to check a reference against its call."""
+    name = f"{function.__module__}.{function.__qualname__}"
+    return zlib.crc32(repr((name, tuple(types.unliteral(t) for t in arg_types))).encode())
+
+
+def compiled_ref(kernel, *args) -> tuple[int, int]:
+    """kernel compiled (or loaded from numba's cache) for args' types: (the address of its machine code, its
+    signature key), for :func:`call_compiled`. Valid in this process only (and its forks)."""
+    arg_types = tuple(typeof(a) for a in args)
+    kernel.compile(arg_types)
+    compiled = kernel.overloads[arg_types]
+    address = compiled.library.get_pointer_to_function(compiled.fndesc.llvm_func_name)
+    return address, _signature_key(kernel.py_func, arg_types)
+
+
+@intrinsic
+def call_compiled(typingctx, ref, kernel, args):
+    """kernel(*args) through its machine code at ``ref`` (:func:`compiled_ref` for args' types), which raises
+    RuntimeError if ref was made for other types. kernel is not linked into the caller: a function compiled on its
+    own links in, re-optimises and re-emits all the code it calls, which made most of the empty-cache cold start
+    (issue 12). Errors propagate as from a direct call."""
+    arg_types = tuple(types.unliteral(t) for t in args.types)
+    kernel.dispatcher.compile(arg_types)
+    callee = kernel.dispatcher.overloads[arg_types].signature
+    key = _signature_key(kernel.dispatcher.py_func, arg_types)
+
+    def codegen(context, builder, sig, llargs):
+        address, ref_key = (builder.extract_value(llargs[0], k) for k in range(2))
+        mismatch = builder.icmp_signed("!=", ref_key, context.get_constant(types.int64, key))
+        with builder.if_then(mismatch, likely=False):
+            message = f"call_compiled: the reference was not made for {kernel.dispatcher.__name__}{arg_types}"
+            context.call_conv.return_user_exc(builder, RuntimeError, (message,))
+        fn_type = context.call_conv.get_function_type(callee.return_type, callee.args).as_pointer()
+        values = [
+            context.cast(builder, builder.extract_value(llargs[2], k), args.types[k], callee.args[k])
+            for k in range(len(arg_types))
+        ]
+        fn = builder.inttoptr(address, fn_type)
+        status, result = context.call_conv.call_function(builder, fn, callee.return_type, callee.args, values)
+        with builder.if_then(status.is_error, likely=False):
+            context.call_conv.return_status_propagate(builder, status)
+        return result
+
+    return signature(callee.return_type, types.UniTuple(types.int64, 2), kernel, args), codegen
 
 
 @njit(**GLUE)

@@ -28,7 +28,8 @@ INLINED = {**KERNEL, "forceinline": True}
 GLUE = {**KERNEL, "inline": "always"}
 """KERNEL, for a thin function between compiled ones: inlined into each caller's numba IR, so it never compiles
 on its own. A function compiled on its own links in and recompiles all the code it calls (the physics, for the
-layers between a kernel and an RK stage), which made the empty-cache cold start (issue 12). Inside a caller the
+layers between a kernel and an RK stage), which made the empty-cache cold start (issue 12); the task kernels
+call the integrators and the lane step through their addresses instead (pour_env.lanes.call_compiled). Inside a caller the
 caller's flags apply: used where they do not change the function's own arithmetic (no division of its own)."""
 
 

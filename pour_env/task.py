@@ -29,7 +29,9 @@ Task row layout (columns of TASK): see the T_* indices below.
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange, vectorize
@@ -39,6 +41,8 @@ from pour_env.lanes import (
     LANES_MIN,
     MAX_CHUNKS,
     N_ROWS,
+    call_compiled,
+    compiled_ref,
     lane_chunk,
     lane_chunks,
     lanes_copy,
@@ -128,6 +132,25 @@ N_TASK = 24
     T_W_RETURN,
     T_W3_CEILING,
 ) = range(N_TASK)
+
+
+class Physics(NamedTuple):
+    """The two integrators as compiled once per process (:func:`pour_env.lanes.compiled_ref`): every task kernel
+    calls them through these references rather than linking in a copy of its own."""
+
+    advance_one: tuple[int, int]
+    lanes_run: tuple[int, int]
+
+
+@functools.cache
+def physics() -> Physics:
+    """This process's :class:`Physics` (compiled, or loaded from numba's cache, on the first call)."""
+    X, K, P = np.zeros((1, N_STATE)), np.zeros((1, N_CTRL)), np.zeros((1, N_PARAMS))
+    return Physics(
+        compiled_ref(advance_one, X, ROW0, 0.0, HOLD, K, P, P, 0.0, ROW0),
+        compiled_ref(lanes_run, lanes_new(), 0.0, ROW0, HOLD),
+    )
+
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
 """Status codes returned by :func:`control_step`: SUCCESS while the pour is over (settled for T_SETTLE_TIME
@@ -267,7 +290,7 @@ def _put_terms(terms, t, score):
 
 
 @njit(**GLUE)
-def control_step(X, i, w3, K, P, Pc, TASK, E, terms):
+def control_step(X, i, w3, K, P, Pc, TASK, E, terms, physics):
     """Hold w3 [rad] on env i for one agent step (TASK[T_REPEAT] control periods), then score it.
 
     Writes the reward terms into ``terms`` (length N_TERMS) and returns the status.
@@ -275,10 +298,17 @@ def control_step(X, i, w3, K, P, Pc, TASK, E, terms):
     (finite observation) and ends the episode.
     """
     before = _state_row(X, i)
-    for _ in range(int(TASK[i, T_REPEAT])):
-        advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+    _hold(X, i, w3, K, P, Pc, TASK, physics)
     status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5], terms[6] = _score(X, i, before, P, TASK, E, i)
     return status
+
+
+@njit(**GLUE)
+def _hold(X, i, w3, K, P, Pc, TASK, physics):
+    """Hold w3 [rad] on env i for one agent step: TASK[T_REPEAT] control periods of :func:`advance_one`."""
+    for _ in range(int(TASK[i, T_REPEAT])):
+        args = (X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+        call_compiled(physics.advance_one, advance_one, args)
 
 
 @njit(**INLINED)
@@ -295,11 +325,11 @@ def _same_timing(TASK, lo, hi):
 
 
 @njit(**GLUE)
-def _advance_lanes(W, nb, TASK, i0):
+def _advance_lanes(W, nb, TASK, i0, physics):
     """One agent step of the nb loaded lanes (timing of env i0): T_REPEAT control periods of T_NSUB substeps."""
     n_sub = int(TASK[i0, T_NSUB])
     lanes_pad(W, nb)
-    lanes_run(W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD)
+    call_compiled(physics.lanes_run, lanes_run, (W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD))
 
 
 N_SUMMARY = 8 + N_TERMS
@@ -369,15 +399,14 @@ def _track_end(X, i, P, tr, k, out):
 
 
 @njit(**KERNEL)
-def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k):
+def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k, physics):
     """Env i's whole episode under the sampled PID (9), one env at a time (summary in out[i])."""
     _track_start(X, i, tr, k)
     for _ in range(n_steps):
         h = X[i, HS]
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         before = _state_row(X, i)
-        for _ in range(int(TASK[i, T_REPEAT])):
-            advance_one(X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+        _hold(X, i, w3, K, P, Pc, TASK, physics)
         score = _score(X, i, before, P, TASK, tr, k)
         pid_integrate(X, i, e, TASK[i, T_DT] * TASK[i, T_REPEAT])
         if _ends(_track_step(X, i, h, score, tr, k, out), TASK, i):
@@ -386,7 +415,7 @@ def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k):
 
 
 @njit(**KERNEL)
-def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
+def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, physics):
     """The episodes of envs lo..hi-1 (sharing their timing) in lockstep, LANES envs per lane set: the
     same numbers as :func:`_rollout_one`. Envs that end leave their lane to the last running env."""
     n = hi - lo
@@ -410,7 +439,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
             w3, e[p] = pid_sample(X, i, K, w3_lo, w3_hi)
             lanes_reload(W[p // LANES], p % LANES, X, i, w3)
         for q in range((running + LANES - 1) // LANES):
-            _advance_lanes(W[q], min(LANES, running - q * LANES), TASK, lo)
+            _advance_lanes(W[q], min(LANES, running - q * LANES), TASK, lo, physics)
         p = 0
         while p < running:
             i = env[p]
@@ -434,28 +463,30 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi):
 
 
 @njit(**CACHED)
-def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
+def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, physics):
     """Run env 0 under the sampled PID (9) for up to n_steps agent steps; returns its summary row."""
     out = np.zeros((1, N_SUMMARY))
-    _rollout_one(X, ROW0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), ROW0)
+    _rollout_one(X, ROW0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), ROW0, physics)
     return out[0]
 
 
 @njit(**KERNEL, parallel=True)
-def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi):
+def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, physics):
     """:func:`rollout_pid` for every row of X (a population of gains in K), spread over threads: the same
     numbers, computed LANES envs at a time (SIMD) where envs share their timing."""
     n = X.shape[0]
     out = np.zeros((n, N_SUMMARY))
     n_chunks = lane_chunks(n, ROLLOUT_CHUNKS)
+    (a0, a1), (r0, r1) = physics.advance_one, physics.lanes_run  # a parfor takes no tuples
     for c in prange(n_chunks):
+        physics = Physics((a0, a1), (r0, r1))
         lo, hi = lane_chunk(n, c, n_chunks)
         if hi - lo >= LANES_MIN and _same_timing(TASK, lo, hi):
-            _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi)
+            _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, physics)
         else:
             tr = np.empty((hi - lo, N_TRACK))
             for i in range(lo, hi):
-                _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, i - lo)
+                _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, i - lo, physics)
     return out
 
 
@@ -559,35 +590,40 @@ def applied_w3(a, TASK, i, w3_lo, w3_hi):
 
 
 @njit(**GLUE)
-def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi):
+def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi, physics):
     """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
     a = min(max(action, -1.0), 1.0)
-    status = control_step(X, i, applied_w3(a, TASK, i, w3_lo, w3_hi), K, P, Pc, TASK, E, terms)
+    status = control_step(X, i, applied_w3(a, TASK, i, w3_lo, w3_hi), K, P, Pc, TASK, E, terms, physics)
     E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
     E[i, E_PREV_ACTION] = a
     return status
 
 
 @njit(**GLUE)
-def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
-    status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi)
+def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, physics):
+    status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi, physics)
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
 
 
 @njit(**KERNEL)
-def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, W):
-    """w3-mode agent step of envs lo..hi-1, LANES at a time where they share their timing (the same numbers
-    as one env at a time: :func:`act_w3` then :func:`observe`)."""
+def step_w3_range(
+    actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, W, physics
+):
+    """w3-mode agent step of envs lo..hi-1, LANES at a time in lane set W where they share their timing (the same
+    numbers as one env at a time: :func:`act_w3` then :func:`observe`). The step kernels below call it through its
+    address (``step_range``: :func:`pour_env.lanes.compiled_address`), so it compiles once for all of them."""
     if hi - lo < LANES_MIN or not _same_timing(TASK, lo, hi):
         for i in range(lo, hi):
-            _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi)
+            _step_w3_rows(
+                i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, physics
+            )
         return
     for b0 in range(lo, hi, LANES):
         nb = min(LANES, hi - b0)
         for j in range(nb):
             a = min(max(actions[b0 + j], -1.0), 1.0)
             lanes_load(W, j, X, b0 + j, applied_w3(a, TASK, b0 + j, w3_lo, w3_hi), K, P, Pc)
-        _advance_lanes(W, nb, TASK, b0)
+        _advance_lanes(W, nb, TASK, b0, physics)
         for j in range(nb):
             i = b0 + j
             before = _state_row(X, i)
@@ -598,53 +634,34 @@ def _step_w3_range(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scal
         _observe_rows(X, b0, b0 + nb, K, P, Pc, TASK, E, mode, scale, low, high, obs)
 
 
-@njit(**KERNEL)
-def step_w3_batch(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
-    """w3-mode agent step of every env (rows), writing status, reward terms and observations."""
-    _step_w3_range(
-        actions,
-        X,
-        K,
-        P,
-        Pc,
-        TASK,
-        E,
-        terms,
-        status,
-        obs,
-        mode,
-        scale,
-        low,
-        high,
-        w3_lo,
-        w3_hi,
-        ROW0,
-        X.shape[0],
-        lanes_new(),
-    )
-
-
 @njit(**KERNEL, parallel=True)
-def step_w3_batch_parallel(actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi):
-    """:func:`step_w3_batch` spread over threads (the same numbers)."""
+def step_w3_parallel(
+    step_range, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, physics
+):
+    """:func:`step_w3_range` of every env (rows), spread over threads in lane-set chunks (the same numbers)."""
     n = X.shape[0]
     n_chunks = lane_chunks(n, MAX_CHUNKS)
+    (s0, s1), (a0, a1), (r0, r1) = step_range, physics.advance_one, physics.lanes_run  # a parfor takes no tuples
     for c in prange(n_chunks):
         lo, hi = lane_chunk(n, c, n_chunks)
-        _step_w3_range(
-            actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, lanes_new()
-        )
+        args = (actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi)
+        call_compiled((s0, s1), step_w3_range, (*args, lanes_new(), Physics((a0, a1), (r0, r1))))
 
 
 @njit(**CACHED)
-def step_w3_single(X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, action):
-    """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
-    returns (status, terminated, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad],
-    time [s], outflowing, settled_time [s], cost, then the N_TERMS reward terms)."""
+def step_w3_single(
+    step_range, W, physics, X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi,
+    action,
+):  # fmt: skip
+    """The scalar env's w3 step of row 0 in one compiled call (:func:`step_w3_range` of that row; status and
+    outflowing written to their rows): returns (status, terminated, reward, poured_mass [kg], target_mass [kg],
+    h_s [m], eta [rad], q_l [rad], time [s], outflowing, settled_time [s], cost, then the N_TERMS reward terms)."""
     h_before = X[0, HS]
-    status[0] = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi)
+    actions = np.empty(1)
+    actions[0] = action
+    args = (actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, ROW0, ROW0 + 1)
+    call_compiled(step_range, step_w3_range, (*args, W, physics))
     outflowing[0] = X[0, HS] < h_before
-    _observe(X, ROW0, K, P, Pc, TASK, E, mode, scale, low, high, obs, ROW0)
     t = terms[0]
     return (
         status[0],

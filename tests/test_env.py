@@ -285,6 +285,26 @@ def test_copy_mid_episode_continues_identically(clone):
         assert_same(x, y, f"transition {k}")
 
 
+def test_a_pickled_env_continues_identically_in_a_new_process(tmp_path, run_python):
+    """The kernels' addresses (pour_env.lanes.compiled_ref) belong to one process: a pickle carries none of them, and
+    the env unpickled elsewhere compiles or loads its own."""
+    actions = np.random.default_rng(6).uniform(-1, 1, (40, 1))
+    env = gym.make("Pour-v0", randomize="default", observation="full")
+    run_actions(env, actions[:10], seed=12)
+    (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
+    script = (
+        "import pickle, sys, numpy as np\n"
+        "env = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+        "obs = [env.step(a)[0] for a in np.load(sys.argv[2])]\n"
+        "np.save(sys.argv[3], np.array(obs))\n"
+    )
+    np.save(tmp_path / "actions.npy", actions[10:])
+    out = run_python("-c", script, tmp_path / "env.pkl", tmp_path / "actions.npy", tmp_path / "obs.npy")
+    assert out.returncode == 0, out.stderr[-2000:]
+    here = np.array([env.step(a)[0] for a in actions[10:]])
+    np.testing.assert_array_equal(np.load(tmp_path / "obs.npy"), here)
+
+
 def test_close_twice():
     env = gym.make("Pour-v0")
     env.reset(seed=0)
