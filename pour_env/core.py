@@ -104,13 +104,13 @@ class PourCore:
         self._rows: list[tuple | None] = [None] * n
         self._lanes = lanes.lanes_new()
         """The lane set of the one-thread kernels."""
-        self._step_range: tuple[int, int] | None = None
-        """task.step_w3_range's address in this process (made on the first w3 step)."""
+        self._step_ref: tuple[int, int] | None = None
+        """task.step_w3_range's reference in this process (made on the first threaded w3 step)."""
 
     def __getstate__(self) -> dict:
         """Pickle and deepcopy without the cached row views (they would come back as copies, not views) and the
-        kernel address (valid only in this process)."""
-        return {**self.__dict__, "_rows": [None] * self.n, "_step_range": None}
+        kernel reference (valid only in this process)."""
+        return {**self.__dict__, "_rows": [None] * self.n, "_step_ref": None}
 
     def _w3_args(self, actions: np.ndarray) -> tuple:
         """task.step_w3_range's arguments for every env, without the lane set (actions: normalised, shape (n,))."""
@@ -118,13 +118,6 @@ class PourCore:
             actions, self.X, self.K, self.P, self.Pc, self.T, self.E, self.terms, self.status, self._kernel_obs,
             *self._obs_args, *W3_RANGE,
         )  # fmt: skip
-
-    def step_range(self) -> tuple[int, int]:
-        """task.step_w3_range's address (:func:`pour_env.lanes.compiled_ref`), for the kernels that call it."""
-        if self._step_range is None:
-            args = (*self._w3_args(np.zeros(self.n)), sim.ROW0, self.n, self._lanes, task.physics())
-            self._step_range = lanes.compiled_ref(task.step_w3_range, *args)
-        return self._step_range
 
     def rows(self, i: int) -> tuple[np.ndarray, ...]:
         """Views of env i's rows (X, K, P, Pc, T, E, terms, status, outflowing, obs) as 1-row arrays, for the
@@ -170,10 +163,14 @@ class PourCore:
     def step_w3(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One w3-mode agent step of every env (actions: normalised, shape (n,)): (rewards, terminated)."""
         h_before = self.X[:, sim.HS].copy()
-        if self.parallel:
-            task.step_w3_parallel(self.step_range(), *self._w3_args(actions), task.physics())
+        refs = task.advance_ref(), task.lanes_ref()
+        if not self.parallel:
+            task.step_w3_range(*self._w3_args(actions), sim.ROW0, self.n, self._lanes, *refs)
         else:
-            task.step_w3_range(*self._w3_args(actions), sim.ROW0, self.n, self._lanes, task.physics())
+            if self._step_ref is None:
+                args = (*self._w3_args(actions), sim.ROW0, self.n, self._lanes, *refs)
+                self._step_ref = lanes.compiled_ref(task.step_w3_range, *args)
+            task.step_w3_parallel(self._step_ref, *self._w3_args(actions), *refs)
         self.outflowing[:] = self.X[:, sim.HS] < h_before
         self.steps += 1
         if self.sensors is not None:
@@ -199,15 +196,7 @@ class PourCore:
         """Env i's w3 step as one compiled call of its action (the scalar env's hot path): returns
         task.step_w3_single's tuple (status, reward, poured_mass, target_mass, h_s, eta, q_l, time, outflowing,
         the reward terms)."""
-        return functools.partial(
-            task.step_w3_single,
-            self.step_range(),
-            self._lanes,
-            task.physics(),
-            *self.rows(i),
-            *self._obs_args,
-            *W3_RANGE,
-        )
+        return functools.partial(task.step_w3_single, *self.rows(i), *self._obs_args, *W3_RANGE, task.advance_ref())
 
     def rollout_gains(self, gains: np.ndarray, envs=None) -> np.ndarray:
         """Run each env's (or each of ``envs``') scenario to its end under the sampled PID with gains[j] = (f1, f2,
@@ -216,13 +205,15 @@ class PourCore:
         if envs is None:
             rows = (self.X, self.K, self.P, self.Pc, self.T)
             self.K[:, sim.K_F1 : sim.K_F3 + 1] = gains
-            summaries = task.rollout_pid_batch(*rows, cfg.episode_steps, *W3_RANGE, task.physics())
+            summaries = task.rollout_pid_batch(
+                *rows, cfg.episode_steps, *W3_RANGE, task.advance_ref(), task.lanes_ref()
+            )
             sel = slice(None)
         else:  # one env: the serial kernel on views of its rows
             (i,) = envs
             X, K, P, Pc, T = self.rows(i)[:5]
             K[0, sim.K_F1 : sim.K_F3 + 1] = gains
-            summaries = task.rollout_pid(X, K, P, Pc, T, cfg.episode_steps, *W3_RANGE, task.physics())[None, :]
+            summaries = task.rollout_pid(X, K, P, Pc, T, cfg.episode_steps, *W3_RANGE, task.advance_ref())[None, :]
             sel = slice(i, i + 1)
         self.status[sel] = summaries[:, task.S_STATUS].astype(np.int64)
         self.E[sel, task.E_TIME] = summaries[:, task.S_STEPS] * cfg.step_time

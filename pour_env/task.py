@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange, vectorize
@@ -134,22 +133,18 @@ N_TASK = 24
 ) = range(N_TASK)
 
 
-class Physics(NamedTuple):
-    """The two integrators as compiled once per process (:func:`pour_env.lanes.compiled_ref`): every task kernel
-    calls them through these references rather than linking in a copy of its own."""
-
-    advance_one: tuple[int, int]
-    lanes_run: tuple[int, int]
+@functools.cache
+def advance_ref() -> tuple[int, int]:
+    """:func:`advance_one` as compiled in this process (:func:`pour_env.lanes.compiled_ref`): the task kernels call
+    the integrators through such references (``advance_ref``, ``lanes_ref``) rather than each linking in a copy."""
+    X, K, P = np.zeros((1, N_STATE)), np.zeros((1, N_CTRL)), np.zeros((1, N_PARAMS))
+    return compiled_ref(advance_one, X, ROW0, 0.0, HOLD, K, P, P, 0.0, ROW0)
 
 
 @functools.cache
-def physics() -> Physics:
-    """This process's :class:`Physics` (compiled, or loaded from numba's cache, on the first call)."""
-    X, K, P = np.zeros((1, N_STATE)), np.zeros((1, N_CTRL)), np.zeros((1, N_PARAMS))
-    return Physics(
-        compiled_ref(advance_one, X, ROW0, 0.0, HOLD, K, P, P, 0.0, ROW0),
-        compiled_ref(lanes_run, lanes_new(), 0.0, ROW0, HOLD),
-    )
+def lanes_ref() -> tuple[int, int]:
+    """:func:`pour_env.lanes.lanes_run` as compiled in this process (see :func:`advance_ref`)."""
+    return compiled_ref(lanes_run, lanes_new(), 0.0, ROW0, HOLD)
 
 
 RUNNING, SUCCESS, OVERPOUR, OUT_OF_DOMAIN = 0, 1, 2, 3
@@ -290,7 +285,7 @@ def _put_terms(terms, t, score):
 
 
 @njit(**GLUE)
-def control_step(X, i, w3, K, P, Pc, TASK, E, terms, physics):
+def control_step(X, i, w3, K, P, Pc, TASK, E, terms, advance_ref):
     """Hold w3 [rad] on env i for one agent step (TASK[T_REPEAT] control periods), then score it.
 
     Writes the reward terms into ``terms`` (length N_TERMS) and returns the status.
@@ -298,17 +293,17 @@ def control_step(X, i, w3, K, P, Pc, TASK, E, terms, physics):
     (finite observation) and ends the episode.
     """
     before = _state_row(X, i)
-    _hold(X, i, w3, K, P, Pc, TASK, physics)
+    _hold(X, i, w3, K, P, Pc, TASK, advance_ref)
     status, terms[0], terms[1], terms[2], terms[3], terms[4], terms[5], terms[6] = _score(X, i, before, P, TASK, E, i)
     return status
 
 
 @njit(**GLUE)
-def _hold(X, i, w3, K, P, Pc, TASK, physics):
+def _hold(X, i, w3, K, P, Pc, TASK, advance_ref):
     """Hold w3 [rad] on env i for one agent step: TASK[T_REPEAT] control periods of :func:`advance_one`."""
     for _ in range(int(TASK[i, T_REPEAT])):
         args = (X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
-        call_compiled(physics.advance_one, advance_one, args)
+        call_compiled(advance_ref, advance_one, args)
 
 
 @njit(**INLINED)
@@ -325,11 +320,11 @@ def _same_timing(TASK, lo, hi):
 
 
 @njit(**GLUE)
-def _advance_lanes(W, nb, TASK, i0, physics):
+def _advance_lanes(W, nb, TASK, i0, lanes_ref):
     """One agent step of the nb loaded lanes (timing of env i0): T_REPEAT control periods of T_NSUB substeps."""
     n_sub = int(TASK[i0, T_NSUB])
     lanes_pad(W, nb)
-    call_compiled(physics.lanes_run, lanes_run, (W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD))
+    call_compiled(lanes_ref, lanes_run, (W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD))
 
 
 N_SUMMARY = 8 + N_TERMS
@@ -399,14 +394,14 @@ def _track_end(X, i, P, tr, k, out):
 
 
 @njit(**KERNEL)
-def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k, physics):
+def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k, advance_ref):
     """Env i's whole episode under the sampled PID (9), one env at a time (summary in out[i])."""
     _track_start(X, i, tr, k)
     for _ in range(n_steps):
         h = X[i, HS]
         w3, e = pid_sample(X, i, K, w3_lo, w3_hi)
         before = _state_row(X, i)
-        _hold(X, i, w3, K, P, Pc, TASK, physics)
+        _hold(X, i, w3, K, P, Pc, TASK, advance_ref)
         score = _score(X, i, before, P, TASK, tr, k)
         pid_integrate(X, i, e, TASK[i, T_DT] * TASK[i, T_REPEAT])
         if _ends(_track_step(X, i, h, score, tr, k, out), TASK, i):
@@ -415,7 +410,7 @@ def _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, k, physic
 
 
 @njit(**KERNEL)
-def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, physics):
+def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, lanes_ref):
     """The episodes of envs lo..hi-1 (sharing their timing) in lockstep, LANES envs per lane set: the
     same numbers as :func:`_rollout_one`. Envs that end leave their lane to the last running env."""
     n = hi - lo
@@ -439,7 +434,7 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, physic
             w3, e[p] = pid_sample(X, i, K, w3_lo, w3_hi)
             lanes_reload(W[p // LANES], p % LANES, X, i, w3)
         for q in range((running + LANES - 1) // LANES):
-            _advance_lanes(W[q], min(LANES, running - q * LANES), TASK, lo, physics)
+            _advance_lanes(W[q], min(LANES, running - q * LANES), TASK, lo, lanes_ref)
         p = 0
         while p < running:
             i = env[p]
@@ -463,30 +458,29 @@ def _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, physic
 
 
 @njit(**CACHED)
-def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, physics):
+def rollout_pid(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, advance_ref):
     """Run env 0 under the sampled PID (9) for up to n_steps agent steps; returns its summary row."""
     out = np.zeros((1, N_SUMMARY))
-    _rollout_one(X, ROW0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), ROW0, physics)
+    _rollout_one(X, ROW0, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, np.empty((1, N_TRACK)), ROW0, advance_ref)
     return out[0]
 
 
 @njit(**KERNEL, parallel=True)
-def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, physics):
+def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, advance_ref, lanes_ref):
     """:func:`rollout_pid` for every row of X (a population of gains in K), spread over threads: the same
     numbers, computed LANES envs at a time (SIMD) where envs share their timing."""
     n = X.shape[0]
     out = np.zeros((n, N_SUMMARY))
     n_chunks = lane_chunks(n, ROLLOUT_CHUNKS)
-    (a0, a1), (r0, r1) = physics.advance_one, physics.lanes_run  # a parfor takes no tuples
+    (a0, a1), (r0, r1) = advance_ref, lanes_ref  # a parfor takes no tuples: rebuilt in the loop
     for c in prange(n_chunks):
-        physics = Physics((a0, a1), (r0, r1))
         lo, hi = lane_chunk(n, c, n_chunks)
         if hi - lo >= LANES_MIN and _same_timing(TASK, lo, hi):
-            _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, physics)
+            _rollout_lanes(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, lo, hi, (r0, r1))
         else:
             tr = np.empty((hi - lo, N_TRACK))
             for i in range(lo, hi):
-                _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, i - lo, physics)
+                _rollout_one(X, i, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, out, tr, i - lo, (a0, a1))
     return out
 
 
@@ -590,32 +584,33 @@ def applied_w3(a, TASK, i, w3_lo, w3_hi):
 
 
 @njit(**GLUE)
-def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi, physics):
+def act_w3(X, i, action, K, P, Pc, TASK, E, terms, w3_lo, w3_hi, advance_ref):
     """One w3-mode agent step of env i: clip the action, map it to w3, hold it, score. Returns the status."""
     a = min(max(action, -1.0), 1.0)
-    status = control_step(X, i, applied_w3(a, TASK, i, w3_lo, w3_hi), K, P, Pc, TASK, E, terms, physics)
+    status = control_step(X, i, applied_w3(a, TASK, i, w3_lo, w3_hi), K, P, Pc, TASK, E, terms, advance_ref)
     E[i, E_TIME] += TASK[i, T_DT] * TASK[i, T_REPEAT]
     E[i, E_PREV_ACTION] = a
     return status
 
 
 @njit(**GLUE)
-def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, physics):
-    status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi, physics)
+def _step_w3_rows(i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, adv_ref):
+    status[i] = act_w3(X, i, actions[i], K, P, Pc, TASK, E, terms[i], w3_lo, w3_hi, adv_ref)
     _observe(X, i, K, P, Pc, TASK, E, mode, scale, low, high, obs, i)
 
 
 @njit(**KERNEL)
 def step_w3_range(
-    actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, W, physics
-):
+    actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi, W, advance_ref,
+    lanes_ref,
+):  # fmt: skip
     """w3-mode agent step of envs lo..hi-1, LANES at a time in lane set W where they share their timing (the same
-    numbers as one env at a time: :func:`act_w3` then :func:`observe`). The step kernels below call it through its
-    address (``step_range``: :func:`pour_env.lanes.compiled_address`), so it compiles once for all of them."""
+    numbers as one env at a time: :func:`act_w3` then :func:`observe`). :func:`step_w3_parallel` calls it through
+    its reference (:func:`pour_env.lanes.compiled_ref`), so it compiles once for both."""
     if hi - lo < LANES_MIN or not _same_timing(TASK, lo, hi):
         for i in range(lo, hi):
             _step_w3_rows(
-                i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, physics
+                i, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, advance_ref
             )
         return
     for b0 in range(lo, hi, LANES):
@@ -623,7 +618,7 @@ def step_w3_range(
         for j in range(nb):
             a = min(max(actions[b0 + j], -1.0), 1.0)
             lanes_load(W, j, X, b0 + j, applied_w3(a, TASK, b0 + j, w3_lo, w3_hi), K, P, Pc)
-        _advance_lanes(W, nb, TASK, b0, physics)
+        _advance_lanes(W, nb, TASK, b0, lanes_ref)
         for j in range(nb):
             i = b0 + j
             before = _state_row(X, i)
@@ -636,32 +631,31 @@ def step_w3_range(
 
 @njit(**KERNEL, parallel=True)
 def step_w3_parallel(
-    step_range, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, physics
-):
-    """:func:`step_w3_range` of every env (rows), spread over threads in lane-set chunks (the same numbers)."""
+    step_ref, actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, advance_ref,
+    lanes_ref,
+):  # fmt: skip
+    """:func:`step_w3_range` (through ``step_ref``, its :func:`pour_env.lanes.compiled_ref`) of every env (rows),
+    spread over threads in lane-set chunks (the same numbers)."""
     n = X.shape[0]
     n_chunks = lane_chunks(n, MAX_CHUNKS)
-    (s0, s1), (a0, a1), (r0, r1) = step_range, physics.advance_one, physics.lanes_run  # a parfor takes no tuples
+    (s0, s1), (a0, a1), (r0, r1) = step_ref, advance_ref, lanes_ref  # a parfor takes no tuples: rebuilt in the loop
     for c in prange(n_chunks):
         lo, hi = lane_chunk(n, c, n_chunks)
         args = (actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, lo, hi)
-        call_compiled((s0, s1), step_w3_range, (*args, lanes_new(), Physics((a0, a1), (r0, r1))))
+        call_compiled((s0, s1), step_w3_range, (*args, lanes_new(), (a0, a1), (r0, r1)))
 
 
 @njit(**CACHED)
 def step_w3_single(
-    step_range, W, physics, X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi,
-    action,
-):  # fmt: skip
-    """The scalar env's w3 step of row 0 in one compiled call (:func:`step_w3_range` of that row; status and
-    outflowing written to their rows): returns (status, terminated, reward, poured_mass [kg], target_mass [kg],
-    h_s [m], eta [rad], q_l [rad], time [s], outflowing, settled_time [s], cost, then the N_TERMS reward terms)."""
+    X, K, P, Pc, TASK, E, terms, status, outflowing, obs, mode, scale, low, high, w3_lo, w3_hi, advance_ref, action
+):
+    """The scalar env's w3 step of row 0 in one compiled call (status and outflowing written to their rows):
+    returns (status, terminated, reward, poured_mass [kg], target_mass [kg], h_s [m], eta [rad], q_l [rad],
+    time [s], outflowing, settled_time [s], cost, then the N_TERMS reward terms)."""
     h_before = X[0, HS]
-    actions = np.empty(1)
-    actions[0] = action
-    args = (actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, ROW0, ROW0 + 1)
-    call_compiled(step_range, step_w3_range, (*args, W, physics))
+    status[0] = act_w3(X, ROW0, action, K, P, Pc, TASK, E, terms[ROW0], w3_lo, w3_hi, advance_ref)
     outflowing[0] = X[0, HS] < h_before
+    _observe(X, ROW0, K, P, Pc, TASK, E, mode, scale, low, high, obs, ROW0)
     t = terms[0]
     return (
         status[0],

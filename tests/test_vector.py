@@ -156,9 +156,8 @@ def test_ppo_trains_identically_through_the_adapter_and_make_vec_env():
 def test_a_kernel_reference_made_for_other_types_raises():
     """call_compiled checks the reference's signature: a wrong one raises instead of calling with the wrong layout."""
     b = PourVectorEnv(1).core
-    wrong = task.physics()._replace(advance_one=task.physics().lanes_run)
     with pytest.raises(RuntimeError, match="advance_one"):
-        task.rollout_pid(b.X, b.K, b.P, b.Pc, b.T, 5, -1.5, 0.1, wrong)
+        task.rollout_pid(b.X, b.K, b.P, b.Pc, b.T, 5, -1.5, 0.1, task.lanes_ref())
 
 
 def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
@@ -189,8 +188,8 @@ def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
     lanes.advance(X2, w3, sim.HOLD, b.K, b.P, b.Pc, 0.01, 3)
     np.testing.assert_array_equal(X1, X2)
     X0 = b.X.copy()
-    batch = task.rollout_pid_batch(X0.copy(), b.K, b.P, b.Pc, b.T, 200, -1.5, 0.1, task.physics())
+    batch = task.rollout_pid_batch(X0.copy(), b.K, b.P, b.Pc, b.T, 200, -1.5, 0.1, task.advance_ref(), task.lanes_ref())
     for i in (0, 31, 32, 63, 96, 99):  # lane and chunk edges
         rows = (X0[i : i + 1].copy(), b.K[i : i + 1], b.P[i : i + 1], b.Pc[i : i + 1], b.T[i : i + 1])
-        one = task.rollout_pid(*rows, 200, -1.5, 0.1, task.physics())
+        one = task.rollout_pid(*rows, 200, -1.5, 0.1, task.advance_ref())
         np.testing.assert_array_equal(batch[i], one)
