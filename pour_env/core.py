@@ -65,6 +65,14 @@ SUMMARY_INFO = {
 """Added to ``info`` by a pid_gains step (one step = one whole episode under the sampled PID)."""
 
 
+class _CompiledStep(functools.partial):
+    """A compiled step bound to a core's row; it holds this process's kernel references, so it pickles as the core
+    and row it steps and is rebuilt from them."""
+
+    def __reduce__(self):
+        return PourCore.w3_stepper, (self.core, self.row)
+
+
 class PourCore:
     """N envs of one :class:`PourConfig`: state X, controller K, plant P, nominal model Pc, task row T,
     episode row E (time, previous action), reward terms, status and observations, one row per env."""
@@ -162,6 +170,7 @@ class PourCore:
     # Steps ----------------------------------------------------------------------------------
     def step_w3(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One w3-mode agent step of every env (actions: normalised, shape (n,)): (rewards, terminated)."""
+        actions = np.ascontiguousarray(actions, dtype=np.float64)  # the one type the step's reference is made for
         h_before = self.X[:, sim.HS].copy()
         refs = task.advance_ref(), task.lanes_ref()
         if not self.parallel:
@@ -193,10 +202,13 @@ class PourCore:
                 self.sensors.rngs[i] = np.random.default_rng(None if seed is None else [seed, SENSOR_STREAM])
 
     def w3_stepper(self, i: int) -> Callable[[float], tuple]:
-        """Env i's w3 step as one compiled call of its action (the scalar env's hot path): returns
+        """Env i's w3 step as one compiled call of its action (the scalar env's hot path; pickled, it is rebuilt in
+        the process that loads it): returns
         task.step_w3_single's tuple (status, reward, poured_mass, target_mass, h_s, eta, q_l, time, outflowing,
         the reward terms)."""
-        return functools.partial(task.step_w3_single, *self.rows(i), *self._obs_args, *W3_RANGE, task.advance_ref())
+        step = _CompiledStep(task.step_w3_single, *self.rows(i), *self._obs_args, *W3_RANGE, task.advance_ref())
+        step.core, step.row = self, i
+        return step
 
     def rollout_gains(self, gains: np.ndarray, envs=None) -> np.ndarray:
         """Run each env's (or each of ``envs``') scenario to its end under the sampled PID with gains[j] = (f1, f2,

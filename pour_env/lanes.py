@@ -10,12 +10,12 @@ their addresses (:func:`call_compiled`), so each compiles once.
 
 from __future__ import annotations
 
+import hashlib
 import operator
-import zlib
 
 import numpy as np
 from numba import njit, prange, typeof, types
-from numba.core.errors import RequireLiteralValue
+from numba.core.errors import RequireLiteralValue, TypingError
 from numba.core.typing import signature
 from numba.extending import intrinsic
 
@@ -101,51 +101,77 @@ def _lane_rows(typingctx, W, o, n):
     return tuple_type(W, o, n), codegen
 
 
-def _signature_key(function, arg_types) -> int:
-    """A compiled function's name and argument types as a number, to check a reference against its call."""
+def _signature_key(function, arg_types, return_type) -> int:
+    """A compiled function's name, argument and return types as a 64-bit number, to check a reference against its
+    call."""
     name = f"{function.__module__}.{function.__qualname__}"
-    return zlib.crc32(repr((name, tuple(types.unliteral(t) for t in arg_types))).encode())
+    text = repr((name, tuple(types.unliteral(t) for t in arg_types), return_type))
+    return int.from_bytes(hashlib.blake2b(text.encode(), digest_size=8).digest(), "little", signed=True)
 
 
 def compiled_ref(kernel, *args) -> tuple[int, int]:
     """kernel compiled (or loaded from numba's cache) for args' types: (the address of its machine code, its
-    signature key), for :func:`call_compiled`. Valid in this process only (and its forks)."""
+    signature key), for :func:`call_compiled`. Valid in this process only (and its forks): never pickle one."""
     arg_types = tuple(typeof(a) for a in args)
     kernel.compile(arg_types)
     compiled = kernel.overloads[arg_types]
     address = compiled.library.get_pointer_to_function(compiled.fndesc.llvm_func_name)
-    return address, _signature_key(kernel.py_func, arg_types)
+    return address, _signature_key(kernel.py_func, arg_types, compiled.signature.return_type)
+
+
+def _callee(kernel, args):
+    """The signature kernel compiles to for the argument tuple type args, and its key."""
+    arg_types = tuple(types.unliteral(t) for t in args.types)
+    kernel.dispatcher.compile(arg_types)
+    callee = kernel.dispatcher.overloads[arg_types].signature
+    if isinstance(callee.return_type, types.Optional):
+        raise TypingError(f"call_compiled: {kernel.dispatcher.__name__} returns an Optional, which it cannot pass")
+    return callee, _signature_key(kernel.dispatcher.py_func, arg_types, callee.return_type)
+
+
+def _raise_unless_made_for(context, builder, ref, kernel, callee, key):
+    ref_key = builder.extract_value(ref, 1)
+    with builder.if_then(builder.icmp_signed("!=", ref_key, context.get_constant(types.int64, key)), likely=False):
+        message = f"call_compiled: the reference was not made for {kernel.dispatcher.__name__}{callee}"
+        context.call_conv.return_user_exc(builder, RuntimeError, (message,))
 
 
 @intrinsic
 def call_compiled(typingctx, ref, kernel, args):
-    """kernel(*args) through its machine code at ``ref`` (:func:`compiled_ref` for args' types), which raises
-    RuntimeError if ref was made for other types. kernel is not linked into the caller: a function compiled on its
-    own links in, re-optimises and re-emits all the code it calls, which made most of the empty-cache cold start
-    (issue 12). Errors propagate as from a direct call."""
-    arg_types = tuple(types.unliteral(t) for t in args.types)
-    kernel.dispatcher.compile(arg_types)
-    callee = kernel.dispatcher.overloads[arg_types].signature
-    key = _signature_key(kernel.dispatcher.py_func, arg_types)
+    """kernel(*args) through its machine code at ``ref`` (:func:`compiled_ref` for args' types), not linked into
+    the caller: a function compiled on its own links in, re-optimises and re-emits all the code it calls, which
+    made most of the empty-cache cold start (issue 12). Raises RuntimeError if ref was made for another function or
+    other types (a stale numba cache after a callee's signature changed, too), and kernel's errors propagate as
+    from a direct call; inside a prange neither reaches the caller (numba's parallel workers drop them), so a
+    parallel kernel checks its references with :func:`check_compiled` before its prange."""
+    callee, key = _callee(kernel, args)
 
     def codegen(context, builder, sig, llargs):
-        address, ref_key = (builder.extract_value(llargs[0], k) for k in range(2))
-        mismatch = builder.icmp_signed("!=", ref_key, context.get_constant(types.int64, key))
-        with builder.if_then(mismatch, likely=False):
-            message = f"call_compiled: the reference was not made for {kernel.dispatcher.__name__}{arg_types}"
-            context.call_conv.return_user_exc(builder, RuntimeError, (message,))
+        _raise_unless_made_for(context, builder, llargs[0], kernel, callee, key)
         fn_type = context.call_conv.get_function_type(callee.return_type, callee.args).as_pointer()
         values = [
             context.cast(builder, builder.extract_value(llargs[2], k), args.types[k], callee.args[k])
-            for k in range(len(arg_types))
+            for k in range(len(callee.args))
         ]
-        fn = builder.inttoptr(address, fn_type)
+        fn = builder.inttoptr(builder.extract_value(llargs[0], 0), fn_type)
         status, result = context.call_conv.call_function(builder, fn, callee.return_type, callee.args, values)
         with builder.if_then(status.is_error, likely=False):
             context.call_conv.return_status_propagate(builder, status)
         return result
 
     return signature(callee.return_type, types.UniTuple(types.int64, 2), kernel, args), codegen
+
+
+@intrinsic
+def check_compiled(typingctx, ref, kernel, args):
+    """:func:`call_compiled`'s check alone: raises RuntimeError unless ref was made for kernel at args' types."""
+    callee, key = _callee(kernel, args)
+
+    def codegen(context, builder, sig, llargs):
+        _raise_unless_made_for(context, builder, llargs[0], kernel, callee, key)
+        return context.get_dummy_value()
+
+    return signature(types.none, types.UniTuple(types.int64, 2), kernel, args), codegen
 
 
 @njit(**GLUE)

@@ -41,6 +41,7 @@ from pour_env.lanes import (
     MAX_CHUNKS,
     N_ROWS,
     call_compiled,
+    check_compiled,
     compiled_ref,
     lane_chunk,
     lane_chunks,
@@ -302,8 +303,30 @@ def control_step(X, i, w3, K, P, Pc, TASK, E, terms, advance_ref):
 def _hold(X, i, w3, K, P, Pc, TASK, advance_ref):
     """Hold w3 [rad] on env i for one agent step: TASK[T_REPEAT] control periods of :func:`advance_one`."""
     for _ in range(int(TASK[i, T_REPEAT])):
-        args = (X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
-        call_compiled(advance_ref, advance_one, args)
+        call_compiled(advance_ref, advance_one, _advance_one_args(X, i, w3, K, P, Pc, TASK))
+
+
+@njit(**GLUE)
+def _advance_one_args(X, i, w3, K, P, Pc, TASK):
+    """advance_one's arguments for one control period of env i with w3 [rad] held."""
+    return (X, i, w3, HOLD, K, P, Pc, TASK[i, T_DT], int(TASK[i, T_NSUB]))
+
+
+@njit(**GLUE)
+def _lanes_run_args(W, TASK, i0):
+    """lanes_run's arguments for one agent step of lane set W: T_REPEAT control periods of T_NSUB substeps (the
+    timing of env i0)."""
+    n_sub = int(TASK[i0, T_NSUB])
+    return (W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD)
+
+
+@njit(**GLUE)
+def _check_integrators(X, K, P, Pc, TASK, advance_ref, lanes_ref):
+    """Raise RuntimeError unless the references are the integrators at the kernels' argument types (a parallel
+    kernel checks before its prange, whose workers drop errors)."""
+    if X.shape[0] > 0:
+        check_compiled(advance_ref, advance_one, _advance_one_args(X, ROW0, 0.0, K, P, Pc, TASK))
+        check_compiled(lanes_ref, lanes_run, _lanes_run_args(np.empty(0), TASK, ROW0))
 
 
 @njit(**INLINED)
@@ -322,9 +345,8 @@ def _same_timing(TASK, lo, hi):
 @njit(**GLUE)
 def _advance_lanes(W, nb, TASK, i0, lanes_ref):
     """One agent step of the nb loaded lanes (timing of env i0): T_REPEAT control periods of T_NSUB substeps."""
-    n_sub = int(TASK[i0, T_NSUB])
     lanes_pad(W, nb)
-    call_compiled(lanes_ref, lanes_run, (W, TASK[i0, T_DT] / n_sub, int(TASK[i0, T_REPEAT]) * n_sub, HOLD))
+    call_compiled(lanes_ref, lanes_run, _lanes_run_args(W, TASK, i0))
 
 
 N_SUMMARY = 8 + N_TERMS
@@ -472,6 +494,7 @@ def rollout_pid_batch(X, K, P, Pc, TASK, n_steps, w3_lo, w3_hi, advance_ref, lan
     n = X.shape[0]
     out = np.zeros((n, N_SUMMARY))
     n_chunks = lane_chunks(n, ROLLOUT_CHUNKS)
+    _check_integrators(X, K, P, Pc, TASK, advance_ref, lanes_ref)
     (a0, a1), (r0, r1) = advance_ref, lanes_ref  # a parfor takes no tuples: rebuilt in the loop
     for c in prange(n_chunks):
         lo, hi = lane_chunk(n, c, n_chunks)
@@ -638,6 +661,9 @@ def step_w3_parallel(
     spread over threads in lane-set chunks (the same numbers)."""
     n = X.shape[0]
     n_chunks = lane_chunks(n, MAX_CHUNKS)
+    _check_integrators(X, K, P, Pc, TASK, advance_ref, lanes_ref)
+    head = (actions, X, K, P, Pc, TASK, E, terms, status, obs, mode, scale, low, high, w3_lo, w3_hi, ROW0, n)
+    check_compiled(step_ref, step_w3_range, (*head, np.empty(0), advance_ref, lanes_ref))
     (s0, s1), (a0, a1), (r0, r1) = step_ref, advance_ref, lanes_ref  # a parfor takes no tuples: rebuilt in the loop
     for c in prange(n_chunks):
         lo, hi = lane_chunk(n, c, n_chunks)

@@ -303,6 +303,11 @@ def test_a_pickled_env_continues_identically_in_a_new_process(tmp_path, run_pyth
     assert out.returncode == 0, out.stderr[-2000:]
     here = np.array([env.step(a)[0] for a in actions[10:]])
     np.testing.assert_array_equal(np.load(tmp_path / "obs.npy"), here)
+    (tmp_path / "step.pkl").write_bytes(pickle.dumps(env.unwrapped.core.w3_stepper(0)))  # the compiled step alone
+    script = "import pickle, sys\nprint(pickle.loads(open(sys.argv[1], 'rb').read())(0.5)[4])\n"
+    out = run_python("-c", script, tmp_path / "step.pkl")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert float(out.stdout) == env.unwrapped.core.w3_stepper(0)(0.5)[4]  # target_mass, from the same rows
 
 
 def test_close_twice():

@@ -153,11 +153,20 @@ def test_ppo_trains_identically_through_the_adapter_and_make_vec_env():
     np.testing.assert_array_equal(_params(models[0]), _params(models[1]))
 
 
-def test_a_kernel_reference_made_for_other_types_raises():
-    """call_compiled checks the reference's signature: a wrong one raises instead of calling with the wrong layout."""
+def test_a_kernel_reference_made_for_another_function_raises():
+    """call_compiled checks the reference's function and signature: a wrong one raises instead of calling with the
+    wrong layout, in the threaded kernels too (checked before their prange, whose workers drop errors)."""
     b = PourVectorEnv(1).core
     with pytest.raises(RuntimeError, match="advance_one"):
         task.rollout_pid(b.X, b.K, b.P, b.Pc, b.T, 5, -1.5, 0.1, task.lanes_ref())
+    b = PourVectorEnv(64, action_mode="pid_gains").core
+    with pytest.raises(RuntimeError, match="advance_one"):
+        task.rollout_pid_batch(b.X, b.K, b.P, b.Pc, b.T, 5, -1.5, 0.1, task.lanes_ref(), task.lanes_ref())
+    v = PourVectorEnv(64)
+    v.reset(seed=0)
+    v.core._step_ref = task.advance_ref()
+    with pytest.raises(RuntimeError, match="step_w3_range"):
+        v.step(np.zeros((64, 1)))
 
 
 def test_threaded_kernels_equal_the_serial_ones_across_chunk_and_lane_edges():
