@@ -172,14 +172,14 @@ class PourCore:
         """One w3-mode agent step of every env (actions: normalised, shape (n,)): (rewards, terminated)."""
         actions = np.ascontiguousarray(actions, dtype=np.float64)  # the one type the step's reference is made for
         h_before = self.X[:, sim.HS].copy()
-        refs = task.advance_ref(), task.lanes_ref()
+        w3_args, refs = self._w3_args(actions), (task.advance_ref(), task.lanes_ref())
+        whole = (*w3_args, sim.ROW0, self.n, self._lanes, *refs)  # step_w3_range's arguments for every env
         if not self.parallel:
-            task.step_w3_range(*self._w3_args(actions), sim.ROW0, self.n, self._lanes, *refs)
+            task.step_w3_range(*whole)
         else:
             if self._step_ref is None:
-                args = (*self._w3_args(actions), sim.ROW0, self.n, self._lanes, *refs)
-                self._step_ref = lanes.compiled_ref(task.step_w3_range, *args)
-            task.step_w3_parallel(self._step_ref, *self._w3_args(actions), *refs)
+                self._step_ref = lanes.compiled_ref(task.step_w3_range, *whole)
+            task.step_w3_parallel(self._step_ref, *w3_args, *refs)
         self.outflowing[:] = self.X[:, sim.HS] < h_before
         self.steps += 1
         if self.sensors is not None:
