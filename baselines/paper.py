@@ -225,6 +225,9 @@ def main(args) -> int:
     if args.control_period is not None and not 1e-3 <= args.control_period <= 0.1:
         raise UserError(f"--control-period {args.control_period}: must be in [0.001, 0.1] s")
     out = pathlib.Path(args.out)
+    json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
+    for folder in (out, json_path.parent):  # a blocked output path fails now, not after the run
+        folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = run(gains=args.gains, t_end=args.t_end, control_period=args.control_period)
     bad = ~np.all(np.isfinite(result.traj.X), axis=1)
@@ -237,7 +240,6 @@ def main(args) -> int:
     s = summary(result)
     s["wall_time_s"] = wall
     paths = write_figures(result, out)
-    json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
     write_json(json_path, s)
     if args.gif:
         from pour_env.render import write_gif

@@ -321,6 +321,7 @@ def test_paper_output_path_blocked_by_a_file(pour, tmp_path, option):
     (tmp_path / "blocker").write_text("a file, not a folder")
     target = "blocker" if option == "--out" else "blocker/paper.json"
     assert_user_error(pour("paper", option, target, "--t-end", "0.1", cwd=tmp_path), "paper", "blocker")
+    assert not list(tmp_path.glob("out/paper/*")), "a blocked output path is found before the run writes anything"
 
 
 @pytest.mark.parametrize("args", [("--t-end", "1e9"), ("--control-period", "1e-12", "--t-end", "0.1")])
@@ -344,7 +345,11 @@ def test_unknown_subcommand(pour, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "args, command, needle", [(("compare", "--scenarios", "moon"), "compare", "moon"), (("pur",), None, "pur")]
+    "args, command, needle",
+    [
+        (("compare", "--scenarios", "moon"), "compare", "moon"),
+        pytest.param(("pur",), None, "pur", marks=pytest.mark.slow),
+    ],
 )
 def test_console_script_reports_errors_in_one_line(run_pour, tmp_path, args, command, needle):
     """The installed ``pour`` script, in a fresh process: a user error, and argparse's usage error."""
@@ -356,7 +361,7 @@ def test_console_script_reports_errors_in_one_line(run_pour, tmp_path, args, com
 
 
 def test_module_entry_point_reports_user_errors_in_one_line(run_pour, tmp_path):
-    assert_user_error(run_pour("train", "--config", "nope.yml", cwd=tmp_path, how="module"), "train", "nope.yml")
+    assert_user_error(run_pour("paper", "--t-end", "1e9", cwd=tmp_path, how="module"), "paper", "--t-end")
 
 
 # Issue 18: the error table (each case ended in a traceback, or said nothing useful) --------------------------
