@@ -18,8 +18,9 @@ Fixtures (all built on public APIs only: ``pour_env.cli.main``, the ``pour`` con
 * ``start_pour(*args, cwd, sigint=True)``: the same as a ``subprocess.Popen``, for Ctrl-C and kill tests;
 * ``tiny_ppo``: PPO hyperparameters that train in seconds (:class:`TinyPPO`).
 
-Long tests carry ``@pytest.mark.slow``: ``python -m pytest -q -m "not slow" tests`` is the fast loop,
-``python -m pytest -q tests`` runs everything (CI).
+Tests of 2 s or more carry ``@pytest.mark.slow``: ``python -m pytest -q -n auto -m "not slow" tests`` is the
+fast loop, ``python -m pytest -q -n auto tests`` runs everything (CI); ``-n auto`` is pytest-xdist's one worker
+per core.
 """
 
 from __future__ import annotations

@@ -207,6 +207,7 @@ def test_shipped_checkpoint_loads_and_evaluates(name, mode):
     assert 0.0 <= res["success"]["mean"] <= 1.0 and np.isfinite(res["mass_error_kg"]["mean"])
 
 
+@pytest.mark.slow
 def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
     import argparse
     import json

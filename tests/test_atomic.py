@@ -186,6 +186,7 @@ def not_renamed(folder: pathlib.Path, renamed: set, skip=("tb",)) -> list[str]:
     return sorted(out)
 
 
+@pytest.mark.slow
 def test_pour_paper_writes_every_output_by_rename(tmp_path, renames, pour):
     out = tmp_path / "o"
     assert pour("paper", "--out", out, "--t-end", "0.2").returncode == 0

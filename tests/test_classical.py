@@ -149,6 +149,7 @@ def test_kalman_estimate_on_the_nonlinear_plant_the_paper_scenario(capsys):
     assert rms_error < rms  # better than knowing nothing of the slosh (an estimate of zero)
 
 
+@pytest.mark.slow  # a 15 s closed loop of the CasADi MPC: ~3 s each
 @pytest.mark.parametrize("observation", ["full", "measured"])
 def test_mpc_respects_its_constraints_on_the_nominal_scenario(observation):
     pol = mpc.LinearMPC(observation)

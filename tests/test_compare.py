@@ -4,6 +4,7 @@ import csv
 import json
 
 import numpy as np
+import pytest
 
 from baselines.policy import IDPIDPolicy
 from benchmarks import compare
@@ -13,6 +14,7 @@ from pour_env.control import PAPER_GAINS
 from pour_env.evaluation import Controller
 
 
+@pytest.mark.slow  # every default controller, MPC's included: ~40 s
 def test_compare_quick_end_to_end(tmp_path):
     assert main(["compare", "--quick", "--out", str(tmp_path)]) == 0
     for name in ("compare.md", "compare.csv", "compare.json", "compare_metrics.png", "compare_paper_trajectories.png"):
@@ -71,6 +73,7 @@ def test_outflow_interruptions_counts_restarts_after_any_stop():
     np.testing.assert_array_equal(outflow_interruptions(np.stack([h, h[::-1]], axis=1)), [2, 0])
 
 
+@pytest.mark.slow
 def test_outflow_interruptions_mean_the_same_in_pour_compare_and_pour_paper(tmp_path):
     """On the paper's scenario, the paper's ID+PID sampled every 10 ms (as Pour-v0 runs it): pour compare's
     JSON and pour paper's JSON count the same restarts of outflow, and run_episodes' count is the shared one

@@ -155,6 +155,7 @@ def test_the_cycle_objective_ranks_a_failing_controller_worse():
     assert np.all(np.isfinite(cost))
 
 
+@pytest.mark.slow
 def test_pour_tune_task_cycle_writes_its_report(pour, tmp_path):
     out = tmp_path / "cycle.json"
     r = pour("tune", "--task", "cycle", "--budget", "4", "--no-progress", "--json", str(out), cwd=tmp_path)
@@ -167,6 +168,7 @@ def test_pour_tune_task_cycle_writes_its_report(pour, tmp_path):
     assert bad.returncode == 2 and "--model" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_pour_compare_task_cycle_has_its_own_table_and_figures(pour, tmp_path):
     r = pour(
         "compare", "--task", "cycle", "--quick", "--seeds", "2", "--controllers", "cycle_pid", "paper_pid",

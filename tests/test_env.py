@@ -285,6 +285,7 @@ def test_copy_mid_episode_continues_identically(clone):
         assert_same(x, y, f"transition {k}")
 
 
+@pytest.mark.slow  # two child processes
 def test_a_pickled_env_continues_identically_in_a_new_process(tmp_path, run_python):
     """The kernels' addresses (pour_env.lanes.compiled_ref) belong to one process: a pickle carries none of them, and
     the env unpickled elsewhere compiles or loads its own."""

@@ -161,7 +161,14 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
-@pytest.mark.parametrize("args", [["--version"], ["--help"], ["compare", "--help"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--version"],
+        pytest.param(["--help"], marks=pytest.mark.slow),
+        pytest.param(["compare", "--help"], marks=pytest.mark.slow),
+    ],
+)
 def test_pour_runs_without_the_extras(args, tmp_path):
     """``pour`` imports every subcommand to build its parser: none may need an extra at import time."""
     r = subprocess.run(

@@ -36,6 +36,10 @@ TINY_SWEEP = {
 }
 
 
+ON_RAY = pytest.mark.xdist_group("ray")
+"""The tests that use ``ray_local``: under ``pytest -n`` they run in one worker, so one local Ray starts."""
+
+
 @pytest.fixture(scope="module")
 def ray_local():
     """A local Ray with 2 CPUs whose workers run this tree; shut down after the module."""
@@ -54,6 +58,7 @@ def _write(path, data):
 
 
 @pytest.mark.slow
+@ON_RAY
 def test_sweep_of_two_seeds_then_resume_reruns_nothing(pour, tmp_path, ray_local):
     pytest.importorskip("stable_baselines3")
     cfg = _write(tmp_path / "sweep.yml", TINY_SWEEP)
@@ -116,6 +121,7 @@ def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(star
 
 
 @pytest.mark.slow
+@ON_RAY
 def test_a_random_draw_is_the_same_for_every_seed(ray_local, tmp_path):
     """samples x grid: 2 draws of the learning rate x 2 sloshing weights, each configuration with both seeds."""
     from ray import tune
@@ -140,6 +146,7 @@ def test_a_random_draw_is_the_same_for_every_seed(ray_local, tmp_path):
 
 
 @pytest.mark.slow
+@ON_RAY
 def test_distributed_compare_gives_the_local_numbers(ray_local):
     from benchmarks import compare
     from pour_env import scenarios
@@ -162,6 +169,7 @@ def _without_timing(results: dict) -> str:
 
 
 @pytest.mark.slow
+@ON_RAY
 def test_one_rllib_ppo_iteration_on_the_batched_env(ray_local):
     pytest.importorskip("ray.rllib")
     from ray.rllib.algorithms.ppo import PPOConfig
@@ -198,6 +206,7 @@ def test_the_library_does_not_import_ray():
     assert out.stdout.strip() == "False", out.stderr
 
 
+@pytest.mark.slow  # imports Ray and RLlib's env registry
 def test_register_refuses_an_unknown_id():
     pytest.importorskip("ray")
     from pour_env.rllib import register

@@ -48,6 +48,7 @@ def test_the_torch_path_runs_the_generated_code_objects():
     assert pt._outflow_on.__code__ is sim.outflow_on.py_func.__code__
 
 
+@pytest.mark.slow
 def test_rollouts_equal_the_numba_path_with_the_exact_ratchet():
     X, K, P, Pc = _batch(30)
     n = 300
@@ -91,11 +92,13 @@ def _ad_and_fd(ratchet, rel_eps=1e-6):
     return theta.grad[0].numpy(), ((L[:6] - L[6:]) / (2 * eps)).numpy()
 
 
+@pytest.mark.slow
 def test_smoothed_ratchet_gradients_match_central_differences():
     ad, fd = _ad_and_fd("smooth")
     np.testing.assert_allclose(ad, fd, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_exact_ratchet_gradients_match_in_the_gains_not_in_the_rim_width():
     """docs/MODEL.md: the exact switch moves across an RK stage when R changes the rim level, a jump that finite
     differences see and the derivative of each branch does not; the gains do not move it over this window."""
