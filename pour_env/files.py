@@ -36,6 +36,15 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], Any]) -> pathli
     return path
 
 
+def not_a_folder(folder: str | os.PathLike) -> pathlib.Path | None:
+    """The first of ``folder`` and its parents that exists and is not a folder (a file in the way of writing
+    into ``folder``), or None."""
+    for p in (pathlib.Path(folder), *pathlib.Path(folder).parents):
+        if p.exists() or p.is_symlink():
+            return None if p.is_dir() else p
+    return None
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

@@ -316,12 +316,12 @@ def test_paper_json_is_strict_when_q_t_never_settles(pour, tmp_path):
     assert sorted(p.name[:5] for p in (tmp_path / "o").glob("fig*.png")) == [f"fig{n:02d}" for n in range(3, 13)]
 
 
-@pytest.mark.parametrize("option", ["--out", "--json"])
+@pytest.mark.parametrize("option", ["--out", "--json", "--gif"])
 def test_paper_output_path_blocked_by_a_file(pour, tmp_path, option):
     (tmp_path / "blocker").write_text("a file, not a folder")
-    target = "blocker" if option == "--out" else "blocker/paper.json"
-    assert_user_error(pour("paper", option, target, "--t-end", "0.1", cwd=tmp_path), "paper", "blocker")
-    assert not list(tmp_path.glob("out/paper/*")), "a blocked output path is found before the run writes anything"
+    target = {"--out": "blocker", "--json": "blocker/paper.json", "--gif": "blocker/paper.gif"}[option]
+    assert_user_error(pour("paper", option, target, "--t-end", "0.1", cwd=tmp_path), "paper", option, "blocker")
+    assert [p.name for p in tmp_path.iterdir()] == ["blocker"], "found before the run wrote anything"
 
 
 @pytest.mark.parametrize("args", [("--t-end", "1e9"), ("--control-period", "1e-12", "--t-end", "0.1")])
