@@ -89,6 +89,18 @@ def make_child_env() -> dict:
     return {**os.environ, **HEADLESS, "PYTHONWARNINGS": "ignore", "PYTHONPATH": path}
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """Under pytest-xdist's ``-n`` (its default ``--dist load``), the tests of one ``xdist_group`` run in one worker
+    (``--dist loadgroup``): the tests that start a local Ray, so that two never run at once. Another ``--dist``
+    given on the command line is kept."""
+    if config.getoption("dist") == "load":
+        from xdist.scheduler import LoadGroupScheduling
+
+        return LoadGroupScheduling(config, log)
+    return None
+
+
 @pytest.fixture(scope="session")
 def child_env() -> dict:
     """The environment of every child process: this tree first on PYTHONPATH, headless, warnings off."""

@@ -16,7 +16,7 @@ import time
 import pytest
 import yaml
 
-from tests.conftest import make_child_env
+from tests.conftest import TIMEOUT, make_child_env
 
 TINY_SWEEP = {
     "seeds": [0, 1],
@@ -37,7 +37,7 @@ TINY_SWEEP = {
 
 
 ON_RAY = pytest.mark.xdist_group("ray")
-"""The tests that use ``ray_local``: under ``pytest -n`` they run in one worker, so one local Ray starts."""
+"""The tests that start a local Ray: under ``pytest -n`` they run in one worker, one after another."""
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +94,7 @@ def test_sweep_of_two_seeds_then_resume_reruns_nothing(pour, tmp_path, ray_local
 
 
 @pytest.mark.slow
+@ON_RAY  # its pour sweep starts a local Ray of its own: not beside ray_local
 def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(start_pour, pour, tmp_path):
     """A sweep (its own local Ray, 1 CPU: trials one after another) stopped by Ctrl-C while its second trial
     trains: the first trial's result is kept, the status says a trial did not finish, --resume runs only it."""
@@ -104,9 +105,12 @@ def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(star
     cfg = _write(tmp_path / "sweep.yml", {**sweep, "seeds": [0], "space": space})
     out = tmp_path / "sw"
     proc = start_pour("sweep", "--config", cfg, "--cpus", 1, "--out", out, cwd=tmp_path)
-    deadline = time.monotonic() + 300
+    deadline = time.monotonic() + TIMEOUT  # the first trial compiles the kernels: minutes on a loaded machine
     while not list(out.glob("trial_*_00000_*/progress.csv")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.5)
+    if proc.poll() is not None or not list(out.glob("trial_*_00000_*/progress.csv")):
+        proc.kill()
+        pytest.fail(f"the first trial did not report within {TIMEOUT} s:\n{proc.communicate()[1][-3000:]}")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err[-2000:]

@@ -48,10 +48,9 @@ def test_the_torch_path_runs_the_generated_code_objects():
     assert pt._outflow_on.__code__ is sim.outflow_on.py_func.__code__
 
 
-@pytest.mark.slow
-def test_rollouts_equal_the_numba_path_with_the_exact_ratchet():
-    X, K, P, Pc = _batch(30)
-    n = 300
+def _assert_rollout_equals_the_numba_path(n_random: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """pt.rollout of _batch(n_random) over n 10 ms PID steps equals sim's to 1e-9; returns (sim's states, x0)."""
+    X, K, P, Pc = _batch(n_random)
     ref, Xn = [X.copy()], X.copy()
     for _ in range(n):
         sim.advance_sampled_pid(Xn, K, P, Pc, 0.01, 1, *W3_RANGE)
@@ -61,6 +60,17 @@ def test_rollouts_equal_the_numba_path_with_the_exact_ratchet():
     assert got.shape == (n + 1, len(X), sim.N_STATE)
     assert np.abs(got[:, :, : sim.HS] - ref[:, :, : sim.HS]).max() < 1e-9  # angles [rad] and rates
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    return ref, X
+
+
+def test_a_short_rollout_equals_the_numba_path():
+    """The fast loop's check of the torch rollout: 0.2 s of 4 scenarios (the slow test below runs 3 s of 32)."""
+    _assert_rollout_equals_the_numba_path(2, 20)
+
+
+@pytest.mark.slow
+def test_rollouts_equal_the_numba_path_with_the_exact_ratchet():
+    ref, X = _assert_rollout_equals_the_numba_path(30, 300)
     assert (ref[-1, :, sim.HS] < X[:, sim.HS]).all()  # every env poured: the outflow switch was exercised
 
 
