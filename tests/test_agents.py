@@ -93,6 +93,7 @@ def test_hyperparameter_file_is_checked(tmp_path):
         load_hyperparams(bad, "Pour-v0")
 
 
+@pytest.mark.slow  # one 8192-step rollout of the shipped recipe
 def test_config_reaches_the_model(tmp_path):
     cfg = tmp_path / "ppo.yml"
     data = yaml.safe_load(HYPERPARAMS.read_text())

@@ -34,6 +34,7 @@ def test_compare_quick_end_to_end(tmp_path):
     assert {"controller", "scenario", "episodes", "success_mean", "pouring_time_s_ci_high", "success_n"} <= set(rows[0])
 
 
+@pytest.mark.slow
 def test_changing_a_controllers_gains_changes_its_row():
     ctrls = [
         Controller("a", lambda: IDPIDPolicy(gains=PAPER_GAINS)),
