@@ -217,8 +217,8 @@ def add_command(sub) -> None:
 def main(args) -> int:
     import time
 
-    from pour_env.cli import UserError
-    from pour_env.files import not_a_folder, write_json
+    from pour_env.cli import UserError, check_output_folders
+    from pour_env.files import write_json
 
     if args.t_end > 3600:
         raise UserError(f"--t-end {args.t_end}: at most 3600 s")
@@ -226,13 +226,7 @@ def main(args) -> int:
         raise UserError(f"--control-period {args.control_period}: must be in [0.001, 0.1] s")
     out = pathlib.Path(args.out)
     json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
-    for option, folder in (
-        ("--out", out),
-        ("--json", json_path.parent),
-        ("--gif", pathlib.Path(args.gif or ".").parent),
-    ):
-        if (blocker := not_a_folder(folder)) is not None:  # found now, not after the run has written the rest
-            raise UserError(f"{option}: {blocker} is a file, not a folder; nothing written")
+    check_output_folders(("--out", out), ("--json", json_path.parent), ("--gif", pathlib.Path(args.gif or ".").parent))
     t0 = time.perf_counter()
     result = run(gains=args.gains, t_end=args.t_end, control_period=args.control_period)
     bad = ~np.all(np.isfinite(result.traj.X), axis=1)

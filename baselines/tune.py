@@ -26,6 +26,7 @@ env): the same tuners, the paper's gains and the shaped PID's defaults scored be
 from __future__ import annotations
 
 import math
+import pathlib
 import time
 
 import numpy as np
@@ -211,8 +212,10 @@ def add_command(sub) -> None:
 
 
 def main(args) -> int:
-    from pour_env.cli import UserError
+    from pour_env.cli import UserError, check_output_folders
 
+    given = [(option, path) for option, path in (("--json", args.json), ("--gains-out", args.gains_out)) if path]
+    check_output_folders(*((option, pathlib.Path(path).parent) for option, path in given))
     if args.scenarios is not None and args.method != "gradient":
         raise UserError("--scenarios is an option of --method gradient")
     if args.task == "cycle":

@@ -36,7 +36,7 @@ import numpy as np
 from agents.runs import ppo_controller
 from baselines.policy import IDPIDPolicy, describe_gains
 from pour_env import evaluation, scenarios
-from pour_env.cli import UserError
+from pour_env.cli import UserError, check_output_folders
 from pour_env.config import TASKS
 from pour_env.control import PAPER_GAINS
 from pour_env.evaluation import Controller
@@ -486,6 +486,9 @@ def main(args) -> int:
             raise UserError(
                 f"--gif needs the render extra ({', '.join(missing)} missing): pip install 'pour-env[render]'"
             )
+    out = pathlib.Path(args.out or ("out/compare-cycle" if cycle else "out/compare"))
+    json_path = pathlib.Path(args.json) if args.json else out / "compare.json"
+    check_output_folders(("--out", out), ("--json", json_path.parent), ("--gif", pathlib.Path(args.gif or ".").parent))
     controllers = resolve(names)
     other = [f"{c.name} ({c.task})" for c in controllers if c.task not in (None, args.task)]
     if other:
@@ -497,13 +500,12 @@ def main(args) -> int:
     results = run(controllers, [suite[s] for s in suite_names], seeds, address=args.address)
     results["task"] = args.task
     results["wall_time_s"] = time.perf_counter() - t0
-    out = pathlib.Path(args.out or ("out/compare-cycle" if cycle else "out/compare"))
     figures(results, out)
     trajectories = results.pop("_trajectories", None)
     results.pop("_trajectory_family", None)
     write_text(out / "compare.md", markdown(results) + "\n")
     write_text(out / "compare.csv", csv_text(results))
-    write_json(pathlib.Path(args.json) if args.json else out / "compare.json", results)
+    write_json(json_path, results)
     if args.gif:  # after the tables: a failed animation loses none of them
         from pour_env.params import PourParams
         from pour_env.render import write_gif

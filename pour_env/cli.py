@@ -8,11 +8,22 @@ with status 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
 class UserError(Exception):
     """A problem with the command line or its inputs: printed as one line, exit status 2."""
+
+
+def check_output_folders(*options: tuple[str, str | os.PathLike]) -> None:
+    """Raise UserError for the first (option, folder) whose folder, or a parent of it, is a file: a blocked output
+    path found before a command's run, not after the run has written its other outputs."""
+    from pour_env.files import not_a_folder
+
+    for option, folder in options:
+        if (blocker := not_a_folder(folder)) is not None:
+            raise UserError(f"{option}: {blocker} is a file, not a folder; nothing written")
 
 
 def finite(name):

@@ -316,6 +316,26 @@ def test_paper_json_is_strict_when_q_t_never_settles(pour, tmp_path):
     assert sorted(p.name[:5] for p in (tmp_path / "o").glob("fig*.png")) == [f"fig{n:02d}" for n in range(3, 13)]
 
 
+BLOCKED = [
+    ("compare", "--out", "blocker/compare"),
+    ("compare", "--json", "blocker/compare.json"),
+    ("tune", "--json", "blocker/tune.json"),
+    ("tune", "--gains-out", "blocker/tune.gains"),
+]
+
+
+@pytest.mark.parametrize("command, option, target", BLOCKED)
+def test_a_blocked_output_path_fails_before_the_run(pour, tmp_path, command, option, target):
+    """compare and tune, like paper: a file in the way of an output is named before the run writes anything."""
+    (tmp_path / "blocker").write_text("a file, not a folder")
+    quick = {
+        "compare": ["--controllers", "paper_pid", "--scenarios", "paper", "--seeds", "1"],
+        "tune": ["--budget", "8"],
+    }
+    assert_user_error(pour(command, option, target, *quick[command], cwd=tmp_path), command, option, "blocker")
+    assert [p.name for p in tmp_path.iterdir()] == ["blocker"], "found before the run wrote anything"
+
+
 @pytest.mark.parametrize("option", ["--out", "--json", "--gif"])
 def test_paper_output_path_blocked_by_a_file(pour, tmp_path, option):
     (tmp_path / "blocker").write_text("a file, not a folder")
