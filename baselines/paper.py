@@ -217,7 +217,7 @@ def add_command(sub) -> None:
 def main(args) -> int:
     import time
 
-    from pour_env.cli import UserError, check_output_folders
+    from pour_env.cli import UserError, check_outputs, require_modules
     from pour_env.files import write_json
 
     if args.t_end > 3600:
@@ -226,7 +226,9 @@ def main(args) -> int:
         raise UserError(f"--control-period {args.control_period}: must be in [0.001, 0.1] s")
     out = pathlib.Path(args.out)
     json_path = pathlib.Path(args.json) if args.json else out / "paper.json"
-    check_output_folders(("--out", out), ("--json", json_path.parent), ("--gif", pathlib.Path(args.gif or ".").parent))
+    check_outputs(folders=[("--out", out)], files=[("--json", json_path), ("--gif", args.gif)])
+    if args.gif:
+        require_modules("--gif", "render", "pygame", "PIL")  # before the run, not after
     t0 = time.perf_counter()
     result = run(gains=args.gains, t_end=args.t_end, control_period=args.control_period)
     bad = ~np.all(np.isfinite(result.traj.X), axis=1)

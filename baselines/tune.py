@@ -26,7 +26,6 @@ env): the same tuners, the paper's gains and the shaped PID's defaults scored be
 from __future__ import annotations
 
 import math
-import pathlib
 import time
 
 import numpy as np
@@ -212,10 +211,9 @@ def add_command(sub) -> None:
 
 
 def main(args) -> int:
-    from pour_env.cli import UserError, check_output_folders
+    from pour_env.cli import UserError, check_outputs
 
-    given = [(option, path) for option, path in (("--json", args.json), ("--gains-out", args.gains_out)) if path]
-    check_output_folders(*((option, pathlib.Path(path).parent) for option, path in given))
+    check_outputs(files=[("--json", args.json), ("--gains-out", args.gains_out)])
     if args.scenarios is not None and args.method != "gradient":
         raise UserError("--scenarios is an option of --method gradient")
     if args.task == "cycle":

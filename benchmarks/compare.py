@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import importlib
-import importlib.util
 import io
 import json
 import pathlib
@@ -36,7 +35,7 @@ import numpy as np
 from agents.runs import ppo_controller
 from baselines.policy import IDPIDPolicy, describe_gains
 from pour_env import evaluation, scenarios
-from pour_env.cli import UserError, check_output_folders
+from pour_env.cli import UserError, check_outputs, require_modules
 from pour_env.config import TASKS
 from pour_env.control import PAPER_GAINS
 from pour_env.evaluation import Controller
@@ -481,14 +480,10 @@ def main(args) -> int:
                 f"--gif: no scenario family with a recorded episode among {suite_names}; add "
                 f"{[s for s in suite if suite[s].trajectories]} to --scenarios"
             )
-        missing = [m for m in ("pygame", "PIL") if importlib.util.find_spec(m) is None]
-        if missing:  # before the comparison's minutes, not after
-            raise UserError(
-                f"--gif needs the render extra ({', '.join(missing)} missing): pip install 'pour-env[render]'"
-            )
+        require_modules("--gif", "render", "pygame", "PIL")  # before the comparison's minutes, not after
     out = pathlib.Path(args.out or ("out/compare-cycle" if cycle else "out/compare"))
     json_path = pathlib.Path(args.json) if args.json else out / "compare.json"
-    check_output_folders(("--out", out), ("--json", json_path.parent), ("--gif", pathlib.Path(args.gif or ".").parent))
+    check_outputs(folders=[("--out", out)], files=[("--json", json_path), ("--gif", args.gif)])
     controllers = resolve(names)
     other = [f"{c.name} ({c.task})" for c in controllers if c.task not in (None, args.task)]
     if other:

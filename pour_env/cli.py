@@ -16,14 +16,29 @@ class UserError(Exception):
     """A problem with the command line or its inputs: printed as one line, exit status 2."""
 
 
-def check_output_folders(*options: tuple[str, str | os.PathLike]) -> None:
-    """Raise UserError for the first (option, folder) whose folder, or a parent of it, is a file: a blocked output
-    path found before a command's run, not after the run has written its other outputs."""
+def check_outputs(folders=(), files=()) -> None:
+    """Raise UserError for the first blocked output, before a command's run rather than after it has written its
+    other outputs: of ``folders`` and ``files`` (each (option, path); a path of None is skipped), a folder that is,
+    or is under, something other than a folder, or a file that is a folder or under something other than one."""
     from pour_env.files import not_a_folder
 
-    for option, folder in options:
-        if (blocker := not_a_folder(folder)) is not None:
-            raise UserError(f"{option}: {blocker} is a file, not a folder; nothing written")
+    for option, path in (*folders, *((o, p and os.path.dirname(os.path.abspath(p))) for o, p in files)):
+        if path is not None and (blocker := not_a_folder(path)) is not None:
+            raise UserError(f"{option}: {blocker} is not a folder; nothing written")
+    for option, path in files:
+        if path is not None and os.path.isdir(path):
+            raise UserError(f"{option}: {path} is a folder, not a file; nothing written")
+
+
+def require_modules(option: str, extra: str, *modules: str) -> None:
+    """Raise UserError naming ``option`` and the extra that installs them if any of ``modules`` is missing."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise UserError(
+            f"{option} needs the {extra} extra ({', '.join(missing)} missing): pip install 'pour-env[{extra}]'"
+        )
 
 
 def finite(name):

@@ -37,8 +37,8 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], Any]) -> pathli
 
 
 def not_a_folder(folder: str | os.PathLike) -> pathlib.Path | None:
-    """The first of ``folder`` and its parents that exists and is not a folder (a file in the way of writing
-    into ``folder``), or None."""
+    """The first of ``folder`` and its parents that exists and is not a folder (a file or a broken symbolic link in
+    the way of writing into ``folder``), or None."""
     for p in (pathlib.Path(folder), *pathlib.Path(folder).parents):
         if p.exists() or p.is_symlink():
             return None if p.is_dir() else p

@@ -18,9 +18,9 @@ Fixtures (all built on public APIs only: ``pour_env.cli.main``, the ``pour`` con
 * ``start_pour(*args, cwd, sigint=True)``: the same as a ``subprocess.Popen``, for Ctrl-C and kill tests;
 * ``tiny_ppo``: PPO hyperparameters that train in seconds (:class:`TinyPPO`).
 
-Tests of 2 s or more carry ``@pytest.mark.slow``: ``python -m pytest -q -n auto -m "not slow" tests`` is the
-fast loop, ``python -m pytest -q -n auto tests`` runs everything (CI); ``-n auto`` is pytest-xdist's one worker
-per core.
+Most tests of 2 s or more carry ``@pytest.mark.slow``: ``python -m pytest -q -n auto --dist loadgroup -m "not
+slow" tests`` is the fast loop, ``python -m pytest -q -n auto --dist loadgroup tests`` runs everything (CI):
+pytest-xdist's one worker per core, the tests of one ``xdist_group`` (those that start a local Ray) in one worker.
 """
 
 from __future__ import annotations
@@ -87,18 +87,6 @@ TINY_PPO = {
 def make_child_env() -> dict:
     path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
     return {**os.environ, **HEADLESS, "PYTHONWARNINGS": "ignore", "PYTHONPATH": path}
-
-
-@pytest.hookimpl(optionalhook=True)
-def pytest_xdist_make_scheduler(config, log):
-    """Under pytest-xdist's ``-n`` (its default ``--dist load``), the tests of one ``xdist_group`` run in one worker
-    (``--dist loadgroup``): the tests that start a local Ray, so that two never run at once. Another ``--dist``
-    given on the command line is kept."""
-    if config.getoption("dist") == "load":
-        from xdist.scheduler import LoadGroupScheduling
-
-        return LoadGroupScheduling(config, log)
-    return None
 
 
 @pytest.fixture(scope="session")

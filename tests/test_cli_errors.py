@@ -316,9 +316,16 @@ def test_paper_json_is_strict_when_q_t_never_settles(pour, tmp_path):
     assert sorted(p.name[:5] for p in (tmp_path / "o").glob("fig*.png")) == [f"fig{n:02d}" for n in range(3, 13)]
 
 
+QUICK = {
+    "compare": ["--controllers", "paper_pid", "--scenarios", "paper", "--seeds", "1"],
+    "tune": ["--budget", "8"],
+    "paper": ["--t-end", "0.1"],
+}
+"""Short runs of the commands that write outputs."""
 BLOCKED = [
     ("compare", "--out", "blocker/compare"),
     ("compare", "--json", "blocker/compare.json"),
+    ("compare", "--gif", "blocker/compare.gif"),
     ("tune", "--json", "blocker/tune.json"),
     ("tune", "--gains-out", "blocker/tune.gains"),
 ]
@@ -328,12 +335,18 @@ BLOCKED = [
 def test_a_blocked_output_path_fails_before_the_run(pour, tmp_path, command, option, target):
     """compare and tune, like paper: a file in the way of an output is named before the run writes anything."""
     (tmp_path / "blocker").write_text("a file, not a folder")
-    quick = {
-        "compare": ["--controllers", "paper_pid", "--scenarios", "paper", "--seeds", "1"],
-        "tune": ["--budget", "8"],
-    }
-    assert_user_error(pour(command, option, target, *quick[command], cwd=tmp_path), command, option, "blocker")
+    assert_user_error(pour(command, option, target, *QUICK[command], cwd=tmp_path), command, option, "blocker")
     assert [p.name for p in tmp_path.iterdir()] == ["blocker"], "found before the run wrote anything"
+
+
+@pytest.mark.parametrize(
+    "command, option", [("paper", "--json"), ("paper", "--gif"), ("compare", "--json"), ("tune", "--gains-out")]
+)
+def test_an_output_file_that_is_a_folder_fails_before_the_run(pour, tmp_path, command, option):
+    (tmp_path / "a_folder").mkdir()
+    r = pour(command, option, "a_folder", *QUICK[command], cwd=tmp_path)
+    assert_user_error(r, command, option, "a_folder", "is a folder")
+    assert [p.name for p in tmp_path.iterdir()] == ["a_folder"] and not any((tmp_path / "a_folder").iterdir())
 
 
 @pytest.mark.parametrize("option", ["--out", "--json", "--gif"])

@@ -37,7 +37,7 @@ TINY_SWEEP = {
 
 
 ON_RAY = pytest.mark.xdist_group("ray")
-"""The tests that start a local Ray: under ``pytest -n`` they run in one worker, one after another."""
+"""The tests that start a local Ray: under ``pytest -n N --dist loadgroup`` they run in one worker, one after another."""
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +109,15 @@ def test_a_stopped_sweep_keeps_its_finished_trial_and_resume_runs_the_other(star
     while not list(out.glob("trial_*_00000_*/progress.csv")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.5)
     if proc.poll() is not None or not list(out.glob("trial_*_00000_*/progress.csv")):
-        proc.kill()
-        pytest.fail(f"the first trial did not report within {TIMEOUT} s:\n{proc.communicate()[1][-3000:]}")
+        proc.send_signal(signal.SIGINT)  # so that the sweep shuts its Ray down (no-op if it has ended)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate(timeout=60)
+        pytest.fail(
+            f"the sweep ended (exit status {proc.returncode}) or its first trial had not reported in {TIMEOUT} s:\n{err[-3000:]}"
+        )
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err[-2000:]
