@@ -22,7 +22,7 @@ def check_outputs(folders=(), files=()) -> None:
     or is under, something other than a folder, or a file that is a folder or under something other than one."""
     from pour_env.files import not_a_folder
 
-    for option, path in (*folders, *((o, p and os.path.dirname(os.path.abspath(p))) for o, p in files)):
+    for option, path in (*folders, *((o, p and os.path.dirname(p)) for o, p in files)):  # dirname '' is here
         if path is not None and (blocker := not_a_folder(path)) is not None:
             raise UserError(f"{option}: {blocker} is not a folder; nothing written")
     for option, path in files:
