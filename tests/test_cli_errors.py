@@ -323,6 +323,9 @@ QUICK = {
 }
 """Short runs of the commands that write outputs."""
 BLOCKED = [
+    ("paper", "--out", "blocker"),
+    ("paper", "--json", "blocker/paper.json"),
+    ("paper", "--gif", "blocker/paper.gif"),
     ("compare", "--out", "blocker/compare"),
     ("compare", "--json", "blocker/compare.json"),
     ("compare", "--gif", "blocker/compare.gif"),
@@ -333,7 +336,7 @@ BLOCKED = [
 
 @pytest.mark.parametrize("command, option, target", BLOCKED)
 def test_a_blocked_output_path_fails_before_the_run(pour, tmp_path, command, option, target):
-    """compare and tune, like paper: a file in the way of an output is named before the run writes anything."""
+    """A file in the way of an output is named before the run writes anything."""
     (tmp_path / "blocker").write_text("a file, not a folder")
     assert_user_error(pour(command, option, target, *QUICK[command], cwd=tmp_path), command, option, "blocker")
     assert [p.name for p in tmp_path.iterdir()] == ["blocker"], "found before the run wrote anything"
@@ -347,14 +350,6 @@ def test_an_output_file_that_is_a_folder_fails_before_the_run(pour, tmp_path, co
     r = pour(command, option, "a_folder", *QUICK[command], cwd=tmp_path)
     assert_user_error(r, command, option, "a_folder", "is a folder")
     assert [p.name for p in tmp_path.iterdir()] == ["a_folder"] and not any((tmp_path / "a_folder").iterdir())
-
-
-@pytest.mark.parametrize("option", ["--out", "--json", "--gif"])
-def test_paper_output_path_blocked_by_a_file(pour, tmp_path, option):
-    (tmp_path / "blocker").write_text("a file, not a folder")
-    target = {"--out": "blocker", "--json": "blocker/paper.json", "--gif": "blocker/paper.gif"}[option]
-    assert_user_error(pour("paper", option, target, "--t-end", "0.1", cwd=tmp_path), "paper", option, "blocker")
-    assert [p.name for p in tmp_path.iterdir()] == ["blocker"], "found before the run wrote anything"
 
 
 @pytest.mark.parametrize("args", [("--t-end", "1e9"), ("--control-period", "1e-12", "--t-end", "0.1")])
