@@ -55,7 +55,9 @@ within 10 % in a second on the linear plant (24 %, 13 %, 7 %; tests/test_classic
 seeds: 0.91, 0.97, 0.88."""
 SENSOR_FLOOR = {"joint_angle": 1e-4, "joint_rate": 1e-3, "liquid_angle": 1e-4, "liquid_rate": 1e-3}
 """Sensor standard deviations the filter assumes where the env sets none (rad, rad/s)."""
-OBSERVATIONS = ("measured", "full")
+OBSERVATIONS = ("measured", "load_cell", "full")
+"""The env observations the observers run on: the joints (with ``"load_cell"`` the env observes the poured mass too,
+which they do not read), or the joints and the liquid."""
 LIQUID = (3, 7)
 """q_l and dq_l among the 8 states."""
 TANK = (2, 3, 6, 7)
@@ -137,10 +139,11 @@ class JointsObserver:
             raise ValueError(f"{name}(observation={self.observation!r}) on an env observing {cfg.observation!r}")
         self.period = cfg.step_time
         self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
-        self.scenarios, self._started = venv.scenarios, False
+        self.scenarios, self._started = list(venv.scenarios), False
         self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
         self._qd = np.array([sched.points[0].x_eq[:2] for sched in self.reference.schedules])
-        return sensor_std(cfg, len(self.measured))
+        self._sensor_std = sensor_std(cfg, len(self.measured))
+        return self._sensor_std
 
     def _observe(self, observation, episode_start):
         """(decoded observation, measurements, whether the episodes start now)."""
@@ -166,22 +169,64 @@ class LQGPolicy(JointsObserver):
         self.observation, self.weights, self.shaper, self.ramp_time = observation, weights, shaper, ramp_time
 
     def begin(self, venv) -> None:
-        std = self._begin(venv)
-        self.schedules = [
-            (sched, [design(p, self.period, self.measured, std, self.weights) for p in sched.points])
-            for sched in self.reference.schedules
-        ]
+        self._begin(venv)
+        self.schedules = [(sched, self._designs(sched)) for sched in self.reference.schedules]
+
+    def _designs(self, sched) -> list:
+        """The LQR and Kalman gains at each level of ``sched``."""
+        return [design(p, self.period, self.measured, self._sensor_std, self.weights) for p in sched.points]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         d, y, start = self._observe(observation, episode_start)
-        n = len(y)
         if start:
-            self._z = np.zeros(n)
-        for i, (sched, designs) in enumerate(self.schedules):  # measurement update
+            self._z = np.zeros(len(y))
+        self.update(y)
+        return PourEnv.w3_to_action(self.act()).astype(np.float32)[:, None], None
+
+    def start(self, observation) -> None:
+        """Every env starts an episode from ``observation`` (after ``begin``), as a ``predict`` with every
+        ``episode_start`` set does before its update."""
+        self._observe(observation, np.ones(len(observation), dtype=bool))
+        self._z = np.zeros(len(observation))
+
+    def restart(self, rows, scenarios, observation) -> None:
+        """The envs ``rows`` (indices) start new episodes on ``scenarios`` from their first ``observation`` (one row
+        each), the others' going on: designed for their scenarios and the estimate and reference started, as
+        ``begin`` and a starting ``predict`` do for all (their measurement update is then no change). For the
+        envs of a VecEnv that reset on their own, after an :meth:`update`."""
+        rows = np.asarray(rows, dtype=np.int64)
+        d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
+        self.reference.restart(rows, scenarios, d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
+        for i, s in zip(rows, scenarios):
+            self.scenarios[i] = s
+            sched = self.reference.schedules[i]
+            self.schedules[i] = (sched, self._designs(sched))
+            self._qd[i] = sched.points[0].x_eq[:2]
+        y = measurements(d, self._qd[rows], self.observation)
+        self._x[rows], self._y[rows], self._z[rows] = initial_estimate(y), y, 0.0  # measured: no innovation left
+
+    def measure(self, observation) -> np.ndarray:
+        """The measured states of a batch of observations (``measurements``)."""
+        d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
+        return measurements(d, self._qd, self.observation)
+
+    def update(self, y: np.ndarray) -> None:
+        """The Kalman filter's measurement update with the measured states y (envs x measured)."""
+        for i, (sched, designs) in enumerate(self.schedules):
             M = designs[sched.index(self.reference.h[i])][1]
             self._x[i] += M @ (y[i] - self._x[i, list(self.measured)])
-        r, m, dm = self.reference.step(self._x[:, 3] - self._x[:, 2])
-        w3 = np.empty(n)
+        self._y = y
+
+    def estimate(self) -> np.ndarray:
+        """The filter's estimate of the 8 states and the w3 disturbance [rad, rad/s] (envs x 9), after the last
+        :meth:`update`."""
+        return self._x.copy()
+
+    def act(self, offset=None) -> np.ndarray:
+        """w3 [rad] per env from the estimate of the last :meth:`update`, with ``offset`` [rad] per env (if given)
+        added to the tank reference r; then the filter's time update with that w3 and the integrator's step."""
+        r, m, dm = self.reference.step(self._x[:, 3] - self._x[:, 2], offset=offset)
+        w3 = np.empty(len(self._x))
         for i, (sched, designs) in enumerate(self.schedules):
             k = sched.index(self.reference.h[i])
             p = sched.points[k]
@@ -190,5 +235,5 @@ class LQGPolicy(JointsObserver):
             feedback = designs[k][0][0] @ np.append(self._x[i, :8] - x_ref, self._z[i])
             w3[i] = np.clip(r[i] - feedback - self._x[i, 8], *W3_RANGE)  # the disturbance estimate cancelled
             self._x[i] = p.step(self._x[i], w3[i])  # time update
-            self._z[i] += self.period * (y[i, 2] - m[i])
-        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
+            self._z[i] += self.period * (self._y[i, 2] - m[i])
+        return w3

@@ -94,11 +94,18 @@ class TimeVaryingShaper:
         self.r0, self.r1 = np.array(r0, dtype=np.float64), np.array(r1, dtype=np.float64)
         n, n_imp = len(self.r0), len(impulses(kind, 0.0)[0])
         self.phase = np.zeros(n)
-        self.t = 0.0
+        self.t = np.zeros(n)
+        """Each env's time since its move's start [s]."""
         self.fire_time = np.full((n, n_imp), np.inf)
         """When each impulse fired [s] (inf: not yet)."""
         self.amplitude = np.zeros((n, n_imp))
         self.count = np.zeros(n, dtype=np.int64)
+
+    def restart(self, rows, r0: np.ndarray, r1: np.ndarray) -> None:
+        """A new move from r0 to r1 [rad] for the envs ``rows`` (indices), the others' moves going on."""
+        self.r0[rows], self.r1[rows] = r0, r1
+        self.phase[rows], self.t[rows], self.count[rows] = 0.0, 0.0, 0
+        self.fire_time[rows], self.amplitude[rows] = np.inf, 0.0
 
     def step(self, dt: float, omega: np.ndarray, zeta: np.ndarray, active=None) -> np.ndarray:
         """The shaped reference [rad] held over the next dt [s]; then the phase advanced by dt. Impulse i fires at
@@ -113,10 +120,10 @@ class TimeVaryingShaper:
             while self.count[i] < n_imp and self.phase[i] + 0.5 * dt * omega_d[i] >= times[self.count[i]] * math.pi:
                 j = self.count[i]
                 self.amplitude[i, j] = 1.0 - self.amplitude[i, :j].sum() if j == n_imp - 1 else amps[j]
-                self.fire_time[i, j] = self.t + (times[j] * math.pi - self.phase[i]) / omega_d[i]
+                self.fire_time[i, j] = self.t[i] + (times[j] * math.pi - self.phase[i]) / omega_d[i]
                 self.count[i] += 1
         if self.ramp_time > 0:
-            progress = np.clip((self.t - self.fire_time) / self.ramp_time, 0.0, 1.0)
+            progress = np.clip((self.t[:, None] - self.fire_time) / self.ramp_time, 0.0, 1.0)
         else:
             progress = np.isfinite(self.fire_time) * 1.0
         r = self.r0 + (self.r1 - self.r0) * (self.amplitude * progress).sum(axis=1)
@@ -150,28 +157,44 @@ class ShapedReference:
         impulses(shaper, 0.0)
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}: must be one of {list(MODES)}")
-        self.shaper, self.ramp_time = shaper, ramp_time
+        self.shaper, self.ramp_time, self.mode = shaper, ramp_time, mode
         self.period = venv.config.step_time
-        self.scenarios = venv.scenarios
+        self.scenarios = list(venv.scenarios)
+        self.gains = np.broadcast_to(np.asarray(gains, dtype=np.float64), (len(self.scenarios), 3))
         self.schedules, self.modes = [], []  # per env: the schedule, (levels ascending, omega_n, zeta)
-        gains = np.broadcast_to(np.asarray(gains, dtype=np.float64), (len(self.scenarios), 3))
-        for s, g in zip(self.scenarios, gains):
-            sched = level_schedule(s.nominal, s.q_dt, self.period, s.target_mass)
-            if mode == "linearized":
-                pairs = [closed_loop_mode(p.A, p.B, g) for p in sched.points]
-            else:
-                pairs = []
-                for h in sched.levels:
-                    omega = 2.0 * math.pi * s.nominal.slosh_frequency(h)
-                    pairs.append((omega, s.nominal.c / (2.0 * s.nominal.liquid_mass(h) * omega)))
-            omega, zeta = np.array(pairs).T
+        for s, g in zip(self.scenarios, self.gains):
+            sched, mode_of_level = self._design(s, g)
             self.schedules.append(sched)
-            self.modes.append((sched.levels[::-1], omega[::-1], zeta[::-1]))
+            self.modes.append(mode_of_level)
+
+    def _design(self, s, gains) -> tuple:
+        """Scenario s's schedule and its slosh mode by level (levels ascending, omega_n, zeta) under ``gains``."""
+        sched = level_schedule(s.nominal, s.q_dt, self.period, s.target_mass)
+        if self.mode == "linearized":
+            pairs = [closed_loop_mode(p.A, p.B, gains) for p in sched.points]
+        else:
+            pairs = []
+            for h in sched.levels:
+                omega = 2.0 * math.pi * s.nominal.slosh_frequency(h)
+                pairs.append((omega, s.nominal.c / (2.0 * s.nominal.liquid_mass(h) * omega)))
+        omega, zeta = np.array(pairs).T
+        return sched, (sched.levels[::-1], omega[::-1], zeta[::-1])
 
     def start(self, q_t: np.ndarray, dq_t: np.ndarray, q_dt: np.ndarray) -> None:
         """A new episode from the tank's angle q_t [rad] and rate dq_t [rad/s] towards q_dt [rad]."""
         self._shaper = TimeVaryingShaper(self.shaper, q_t, q_dt, self.ramp_time)
         self._start_model(q_t, dq_t)
+
+    def restart(self, rows, scenarios, q_t: np.ndarray, dq_t: np.ndarray, q_dt: np.ndarray) -> None:
+        """The envs ``rows`` (indices) start new episodes on ``scenarios`` (as :meth:`start` does for all), the
+        others' going on: what an env that resets on its own needs."""
+        for i, s in zip(rows, scenarios):
+            self.scenarios[i] = s
+            self.schedules[i], self.modes[i] = self._design(s, self.gains[i])
+        self._shaper.restart(rows, q_t, q_dt)
+        self.h[rows] = [s.nominal.h_s0 for s in scenarios]
+        self.m[rows], self.dm[rows] = q_t, dq_t
+        self._lead.restart(rows, K1 / K2 * np.asarray(dq_t, dtype=np.float64), 0.0)
 
     def _start_model(self, q_t: np.ndarray, dq_t: np.ndarray) -> None:
         """The level estimate, the reference's lead (:data:`LEAD_TIME`) and the reference model at an episode's
@@ -180,13 +203,13 @@ class ShapedReference:
         self.m, self.dm = np.array(q_t, dtype=np.float64), np.array(dq_t, dtype=np.float64)
         self._lead = TimeVaryingShaper(self.shaper, K1 / K2 * self.dm, np.zeros_like(self.dm), LEAD_TIME)
 
-    def step(self, eta: np.ndarray, tank=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, eta: np.ndarray, tank=None, offset=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet) and the measured tank
         (q_t [rad], dq_t [rad/s]: read by a reference whose moves wait for the tank; unused here); then one period
-        on."""
+        on. ``offset`` [rad] per env, if given, is added to r, and the reference model follows r with it."""
         for i, sched in enumerate(self.schedules):
             self.h[i] = sched.update_level(self.h[i], eta[i])
-        return self._advance(*self._mode())
+        return self._advance(*self._mode(), offset)
 
     def preview(self, n: int) -> np.ndarray:
         """m [rad] at the next n periods (n columns per env) with the mode at the level estimated now; the
@@ -205,8 +228,10 @@ class ShapedReference:
         zeta = np.array([np.interp(h, levels, ze) for h, (levels, _, ze) in zip(self.h, self.modes)])
         return omega, zeta
 
-    def _advance(self, omega: np.ndarray, zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _advance(self, omega: np.ndarray, zeta: np.ndarray, offset=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r = self._shaper.step(self.period, omega, zeta) + self._lead.step(self.period, omega, zeta)
+        if offset is not None:
+            r = r + offset
         m, dm = self.m.copy(), self.dm.copy()
         n = max(1, int(round(self.period / 1e-3)))
         h = self.period / n
