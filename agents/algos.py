@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 from importlib.resources import files
 
+from agents.residual import BASES as RESIDUAL_BASES
 from pour_env.cli import UserError
 
 HYPERPARAMS_DIR = files("agents") / "hyperparams"
@@ -123,6 +124,9 @@ ZOO_KEYS = {  # rl-zoo3's keys (frame_stack: agents.runs.config_frame_stack; pol
     "frame_stack": ("an integer in [1, 64]", integer(1, 64)),
     "env_kwargs": ("a mapping of env arguments", lambda v: isinstance(v, dict)),
 }
+POUR_KEYS = {  # pour train's own keys, which rl-zoo3 does not know
+    "residual": (f"one of {list(RESIDUAL_BASES)} (agents/residual.py)", lambda v: v in RESIDUAL_BASES),
+}
 
 
 @dataclass(frozen=True)
@@ -177,7 +181,7 @@ def check_hyperparams(hp: dict, where, algo: str = "ppo") -> dict:
     """``hp`` if every key is known for ``algo`` and every value allowed; else HyperparameterError naming each bad
     key, its value and what it must be (one line). zoo's string forms are parsed here too."""
     a = get_algo(algo)
-    rules = {**a.keys, **ZOO_KEYS, "policy": (repr(a.policy), lambda v: v == a.policy)}
+    rules = {**a.keys, **ZOO_KEYS, **POUR_KEYS, "policy": (repr(a.policy), lambda v: v == a.policy)}
     unknown = sorted(set(hp) - set(rules))
     if unknown:
         raise HyperparameterError(f"{where}: unknown hyperparameter(s) {unknown} for {algo}; allowed: {sorted(rules)}")
@@ -186,6 +190,10 @@ def check_hyperparams(hp: dict, where, algo: str = "ppo") -> dict:
         raise HyperparameterError(f"{where}: " + "; ".join(bad))
     if a.name == "recurrent_ppo" and hp.get("frame_stack", 1) > 1:
         raise HyperparameterError(f"{where}: frame_stack with recurrent_ppo: the LSTM is the agent's memory")
+    if "residual" in hp and hp.get("env_kwargs", {}).get("action_mode", "w3") != "w3":
+        raise HyperparameterError(
+            f"{where}: residual with action_mode {hp['env_kwargs']['action_mode']!r}: a residual agent sets w3"
+        )
     normalize_kwargs(hp, where)
     policy_kwargs(hp, where)
     return hp

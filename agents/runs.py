@@ -28,6 +28,7 @@ from importlib.resources import files
 
 import numpy as np
 
+from agents import residual
 from pour_env import evaluation, observations
 from pour_env.cli import UserError
 from pour_env.evaluation import Controller
@@ -297,8 +298,13 @@ class NormalizedPolicy:
         self.mode = self.env_kwargs.get("action_mode", "w3") if isinstance(self.env_kwargs, dict) else "w3"
         cfg = env_config(self.env_kwargs, self.mode, run / "config.yml")
         self.frame_stack = config_frame_stack(config, run / "config.yml")
+        self.residual = config.get("residual")
+        if self.residual is not None and (self.residual not in residual.BASES or self.mode != "w3"):
+            raise UserError(f"{run / 'config.yml'}: residual = {self.residual!r} must be one of {list(residual.BASES)} "
+                            "on a w3 run")  # fmt: skip
         normalize = normalize_kwargs(config, run / "config.yml") is not None
-        obs_space = stacked(cfg.observation_space, self.frame_stack)
+        seen = residual.observation_space(cfg.observation_space) if self.residual else cfg.observation_space
+        obs_space = stacked(seen, self.frame_stack)
         self.model = load_model(
             model_path, obs_space, cfg.action_space, trust_pickle=trust, algo=self.algo,
             policy_kwargs=policy_kwargs(config, run / "config.yml"),
@@ -316,7 +322,7 @@ class NormalizedPolicy:
                     f"{run}: config.yml says normalize: true but there is no {STATS}: the policy would act on "
                     "unnormalised observations"
                 )
-            s = read_stats(path, cfg.observation_space.shape[0], trust)
+            s = read_stats(path, seen.shape[0], trust)
             self.stats = s if bool(s["norm_obs"]) else None
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
@@ -362,6 +368,12 @@ def ppo_controller(run, name: str | None = None, best: bool = False, trust_pickl
     kwargs = {k: v for k, v in policy.env_kwargs.items() if k in RUN_KWARGS}
     how = ", ".join(f"{k} {v!r}" for k, v in sorted(kwargs.items()))
     again = lambda: NormalizedPolicy(run, best=best, trust_pickle=trust_pickle)
+    if policy.mode == "w3" and policy.residual:
+        return Controller(
+            name or run.name, lambda: residual.ResidualPolicy(again()), kwargs,
+            f"{ALGOS[policy.algo].cls} correcting the {policy.residual.upper()}'s tank reference ({how})",
+            task=policy.env_kwargs.get("task", "pour"),
+        )  # fmt: skip
     if policy.mode == "w3":
         trained_on = policy.env_kwargs.get("task", "pour")
         return Controller(

@@ -41,6 +41,7 @@ from agents.algos import (
     model_kwargs,
     normalize_kwargs,
 )
+from agents.residual import residual_env
 from agents.runs import (
     STATS,
     config_frame_stack,
@@ -154,18 +155,23 @@ def make_envs(
     training: bool = True,
     frame_stack: int = 1,
     stats: dict | None = None,
+    residual: str | None = None,
 ):
-    """The batched SB3 VecEnv seeded at ``seed``, wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, with
-    the arguments ``normalize`` (agents.algos.normalize_kwargs; True: the defaults), or with the statistics
-    ``stats`` of :func:`agents.runs.read_stats`) if ``normalize``, then VecFrameStack if ``frame_stack`` > 1.
-    Evaluation envs (not ``training``) normalise no reward."""
+    """The batched SB3 VecEnv seeded at ``seed``, as the ``residual`` agent's env if one is named
+    (agents.residual), wrapped as rl-zoo3 does: VecMonitor, VecNormalize (new, with the arguments ``normalize``
+    (agents.algos.normalize_kwargs; True: the defaults), or with the statistics ``stats`` of
+    :func:`agents.runs.read_stats`) if ``normalize``, then VecFrameStack if ``frame_stack`` > 1. Evaluation envs
+    (not ``training``) normalise no reward."""
     from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
 
     from pour_env.sb3 import PourSB3VecEnv
 
     kwargs = {**env_kwargs, "action_mode": mode}  # max_episode_steps, if given, is the adapter's own
-    venv = VecMonitor(PourSB3VecEnv(n_envs, **kwargs), info_keywords=("is_success",))
+    venv = PourSB3VecEnv(n_envs, **kwargs)
     venv.seed(seed)
+    if residual is not None:
+        venv = residual_env(venv)
+    venv = VecMonitor(venv, info_keywords=("is_success",))
     if normalize and stats is not None:
         venv = normalized(venv, stats, training)
     elif normalize:
@@ -225,10 +231,11 @@ def train(args: TrainArgs) -> pathlib.Path:
     env_kwargs = {k: v for k, v in hp["env_kwargs"].items() if k != "action_mode"} if "env_kwargs" in hp else {}
     normalize = normalize_kwargs(hp, where)
     frame_stack = config_frame_stack(hp, where)
+    residual = hp.get("residual")
     if algo.on_policy and n_envs * hp.get("n_steps", 2048) < 2:
         raise UserError(f"{where}: n_steps x n_envs = {n_envs * hp['n_steps']} must be >= 2 (a rollout)")
     try:  # build the envs before the run folder, so a bad config leaves nothing behind
-        env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack)
+        env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, residual=residual)
         eval_env = make_envs(
             args.mode,
             min(args.eval_episodes, 16),
@@ -237,6 +244,7 @@ def train(args: TrainArgs) -> pathlib.Path:
             normalize,
             training=False,
             frame_stack=frame_stack,
+            residual=residual,
         )
     except (TypeError, ValueError) as e:
         raise UserError(f"{where}: env_kwargs {env_kwargs}: {' '.join(str(e).split())}") from None
@@ -252,7 +260,10 @@ def train(args: TrainArgs) -> pathlib.Path:
             obs_dim = env.venv.observation_space.shape[0] if frame_stack > 1 else env.observation_space.shape[0]
             loaded = read_stats(stats, obs_dim, args.trust_pickle)
             env.close()
-            env = make_envs(args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, stats=loaded)
+            env = make_envs(
+                args.mode, n_envs, args.seed, env_kwargs, normalize, frame_stack=frame_stack, stats=loaded,
+                residual=residual,
+            )  # fmt: skip
         schedules = {
             "learning_rate": kwargs.get("learning_rate", 3e-4),
             "clip_range": kwargs.get("clip_range", 0.2),

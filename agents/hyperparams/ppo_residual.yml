@@ -1,0 +1,29 @@
+# PPO correcting the scheduled LQG (agents/residual.py: its action shifts the LQG's tank reference by at most
+# 0.1 rad; it observes the env's observation and the LQG's estimates of the slosh and the level). For the hard
+# level, PourHard-v0: the tank width +-10 % in the randomisation, a real robot's sensors (noise on every channel,
+# the load cell's lag); observed: the joints and the load cell. ppo.yml's recipe (sloshing weight, 2 s settled
+# window), a quarter of its steps. `residual` is pour train's own key (rl-zoo3 does not know it).
+PourHard-v0:
+  residual: lqg
+  n_envs: 32
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  normalize: true
+  n_steps: 256
+  batch_size: 512
+  gamma: 0.99
+  gae_lambda: 0.95
+  n_epochs: 10
+  ent_coef: 0.0
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  max_grad_norm: 0.5
+  # Smooth exploration (gSDE, noise resampled every 8 steps, small), as ppo.yml: a settled tank stays settled.
+  use_sde: true
+  sde_sample_freq: 8
+  policy_kwargs:
+    net_arch: {pi: [64, 64], vf: [64, 64]}
+    log_std_init: -4.0
+  env_kwargs:
+    w_slosh: 20.0
+    settle_time: 2.0  # trained to hold the settled window twice as long as a success needs (1 s)

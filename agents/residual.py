@@ -1,0 +1,144 @@
+"""Residual agents: PPO (any w3 algorithm of agents/algos.py) correcting the scheduled LQG of baselines/lqg.py.
+
+A config's ``residual: lqg`` (not an rl-zoo3 key: ``pour train`` only) makes the agent's action a correction
+to the LQG, which runs beside it on the same observations (residual policy learning: Silver et al. 2018,
+Johannink et al. 2019):
+
+- **Action.** a in [-1, 1] shifts the LQG's tank reference r by OFFSET_RANGE * a [rad]
+  (``LQGPolicy.act``). The LQG's reference model follows the shifted reference, so its integrator does not
+  fight a held offset: a constant offset moves the angle the tank settles at (what a tank of another width
+  needs), a fast one passes to w3. The Kalman filter's time update uses the w3 applied. With a = 0 the agent
+  is the LQG, bit for bit.
+- **Observation.** The env's observation and :data:`FEATURES`, the LQG's own estimates: the liquid's tilt and
+  rate from the joints (its Kalman filter) and the level (its ratchet), scaled as the ``"full"`` layout scales
+  the measured ones (pour_env/observations.py).
+
+:class:`ResidualVecEnv` is the training side (an SB3 VecEnvWrapper over the batched env, whose envs reset on
+their own), :class:`ResidualPolicy` the evaluation side (a PolicyPredictor over a trained run); both go through
+:func:`features` and :func:`offsets`.
+"""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+
+from pour_env.env import PourEnv
+from pour_env.observations import LAYOUTS
+
+BASES = ("lqg",)
+"""The controllers an agent may correct (a config's ``residual``)."""
+OFFSET_RANGE = 0.1
+"""The largest correction [rad] of the tank reference (|a| = 1); set, not tuned, at twice what the comparison's
+widest plant change needs: from the tank width's -10 % to +10 % the rim angle at a target's level
+(``params.critical_angle``) moves by 0.084-0.100 rad over the targets 0.15-0.8 kg, so +-0.05 rad about the
+nominal."""
+FEATURES = tuple(e for e in LAYOUTS["full"] if e.key in ("q_l", "dq_l", "level_fraction"))
+"""The LQG's estimates the agent observes after the env's observation: q_l, dq_l (Kalman filter) and the level
+h_s / h_s0 (the ratchet on the largest estimated tilt), as the ``"full"`` layout's entries scale them."""
+
+
+def observation_space(space):
+    """The env's observation space with :data:`FEATURES` appended."""
+    from gymnasium import spaces
+
+    low = np.append(space.low, [e.low for e in FEATURES]).astype(np.float32)
+    high = np.append(space.high, [e.high for e in FEATURES]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def features(base) -> np.ndarray:
+    """:data:`FEATURES` of the LQG ``base`` after its measurement update (envs x 3, float32)."""
+    x = base.estimate()
+    h_s0 = np.array([s.nominal.h_s0 for s in base.scenarios])
+    values = (x[:, 3], x[:, 7], base.reference.h / h_s0)
+    return np.column_stack([v / e.scale for v, e in zip(values, FEATURES)]).astype(np.float32)
+
+
+def offsets(action) -> np.ndarray:
+    """The tank reference's correction [rad] per env from the agent's actions (envs x 1, clipped to [-1, 1])."""
+    return OFFSET_RANGE * np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+
+
+def new_base(config):
+    """The LQG for an env of ``config`` (its observation: the joints, with or without the load cell or the liquid)."""
+    from baselines.lqg import LQGPolicy
+
+    return LQGPolicy(observation=config.observation)
+
+
+def _vec_env_wrapper():
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class ResidualVecEnv(VecEnvWrapper):
+        """The batched SB3 VecEnv ``venv`` (pour_env.sb3.PourSB3VecEnv, w3 mode) as the residual agent's env: its
+        actions correct the LQG (module docstring), its observations carry the LQG's :data:`FEATURES`. An env
+        that ends restarts the LQG's rows on its next scenario; ``terminal_observation`` carries the features
+        of the ended episode's last step."""
+
+        def __init__(self, venv):
+            self.config = venv.config
+            if self.config.action_mode != "w3":
+                raise ValueError(f"residual: action_mode = {self.config.action_mode!r}; a residual agent sets w3")
+            self.base = new_base(self.config)
+            super().__init__(venv, observation_space=observation_space(venv.observation_space))
+
+        def reset(self) -> np.ndarray:
+            obs = self.venv.reset()
+            self.base.begin(types.SimpleNamespace(config=self.config, scenarios=self.venv.get_attr("scenario")))
+            self.base.start(obs)
+            self.base.update(self.base.measure(obs))
+            return np.hstack([obs, features(self.base)])
+
+        def step_async(self, actions: np.ndarray) -> None:
+            w3 = self.base.act(offsets(actions))
+            self.venv.step_async(as_action(w3))
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            ended = np.flatnonzero(dones)
+            seen = obs.copy()
+            for i in ended:
+                seen[i] = infos[i]["terminal_observation"]
+            self.base.update(self.base.measure(seen))
+            last = features(self.base)
+            for i in ended:
+                infos[i]["terminal_observation"] = np.append(infos[i]["terminal_observation"], last[i])
+            if len(ended):
+                self.base.restart(ended, self.venv.get_attr("scenario", ended), obs[ended])
+            return np.hstack([obs, features(self.base)]), rewards, dones, infos
+
+    return ResidualVecEnv
+
+
+def residual_env(venv):
+    """``venv`` wrapped as the residual agent's env (:class:`ResidualVecEnv`; SB3 imported on use)."""
+    return _vec_env_wrapper()(venv)
+
+
+class ResidualPolicy:
+    """A trained residual run (``agent``: a PolicyPredictor on the augmented observations, agents.runs) with its
+    LQG, as a PolicyPredictor of the env's observations; ``begin(venv)`` designs the LQG for the scenarios."""
+
+    def __init__(self, agent):
+        self.agent = agent
+
+    def begin(self, venv) -> None:
+        self.base = new_base(venv.config)
+        self.base.begin(venv)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        from baselines.schedule import starts_all
+
+        obs = np.asarray(observation, dtype=np.float32)
+        if starts_all(self.base, episode_start, len(obs)):
+            self.base.start(obs)
+        self.base.update(self.base.measure(obs))
+        action, state = self.agent.predict(np.hstack([obs, features(self.base)]), state, episode_start, deterministic)
+        return as_action(self.base.act(offsets(action))), state
+
+
+def as_action(w3: np.ndarray) -> np.ndarray:
+    """w3 [rad] per env as the env's actions (envs x 1, float32)."""
+    return PourEnv.w3_to_action(w3).astype(np.float32)[:, None]
