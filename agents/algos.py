@@ -190,13 +190,22 @@ def check_hyperparams(hp: dict, where, algo: str = "ppo") -> dict:
         raise HyperparameterError(f"{where}: " + "; ".join(bad))
     if a.name == "recurrent_ppo" and hp.get("frame_stack", 1) > 1:
         raise HyperparameterError(f"{where}: frame_stack with recurrent_ppo: the LSTM is the agent's memory")
-    if "residual" in hp and hp.get("env_kwargs", {}).get("action_mode", "w3") != "w3":
-        raise HyperparameterError(
-            f"{where}: residual with action_mode {hp['env_kwargs']['action_mode']!r}: a residual agent sets w3"
-        )
+    if "residual" in hp:
+        check_residual_task(hp.get("env_kwargs", {}), where)
     normalize_kwargs(hp, where)
     policy_kwargs(hp, where)
     return hp
+
+
+def check_residual_task(env_kwargs: dict, where) -> None:
+    """A residual agent's task: the outpouring (the LQG pours, it never turns the tank back) in w3 mode (it corrects
+    the LQG's w3); HyperparameterError otherwise."""
+    mode, task = env_kwargs.get("action_mode", "w3"), env_kwargs.get("task", "pour")
+    if mode != "w3" or task != "pour":
+        raise HyperparameterError(
+            f"{where}: residual with action_mode {mode!r}, task {task!r}: a residual agent sets the LQG's w3 on the "
+            "outpouring task (action_mode 'w3', task 'pour')"
+        )
 
 
 # zoo's string forms --------------------------------------------------------------------------------------

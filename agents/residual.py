@@ -30,10 +30,10 @@ from pour_env.observations import LAYOUTS
 BASES = ("lqg",)
 """The controllers an agent may correct (a config's ``residual``)."""
 OFFSET_RANGE = 0.1
-"""The largest correction [rad] of the tank reference (|a| = 1); set, not tuned, at twice what the comparison's
-widest plant change needs: from the tank width's -10 % to +10 % the rim angle at a target's level
-(``params.critical_angle``) moves by 0.084-0.100 rad over the targets 0.15-0.8 kg, so +-0.05 rad about the
-nominal."""
+"""The largest correction [rad] of the tank reference (|a| = 1); set, not tuned, just above what the comparison's
+widest plant change needs: the rim angle at the level that pours the target (``params.critical_angle``; a wider
+tank holds more liquid, ``scenarios.build``) moves from the nominal width's by +0.049 to +0.088 rad at -10 % and
+-0.040 to -0.077 rad at +10 % (h_s0 0.12-0.15 m, targets 0.15-0.8 kg)."""
 FEATURES = tuple(e for e in LAYOUTS["full"] if e.key in ("q_l", "dq_l", "level_fraction"))
 """The LQG's estimates the agent observes after the env's observation: q_l, dq_l (Kalman filter) and the level
 h_s / h_s0 (the ratchet on the largest estimated tilt), as the ``"full"`` layout's entries scale them."""
@@ -53,7 +53,7 @@ def features(base) -> np.ndarray:
     x = base.estimate()
     h_s0 = np.array([s.nominal.h_s0 for s in base.scenarios])
     values = (x[:, 3], x[:, 7], base.reference.h / h_s0)
-    return np.column_stack([v / e.scale for v, e in zip(values, FEATURES)]).astype(np.float32)
+    return np.column_stack([np.clip(v / e.scale, e.low, e.high) for v, e in zip(values, FEATURES)]).astype(np.float32)
 
 
 def offsets(action) -> np.ndarray:
@@ -61,8 +61,16 @@ def offsets(action) -> np.ndarray:
     return OFFSET_RANGE * np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
 
 
+def require_control() -> None:
+    """UserError unless the LQG's extra (python-control) is installed."""
+    from pour_env.cli import require_modules
+
+    require_modules("residual: lqg", "control", "control")
+
+
 def new_base(config):
     """The LQG for an env of ``config`` (its observation: the joints, with or without the load cell or the liquid)."""
+    require_control()
     from baselines.lqg import LQGPolicy
 
     return LQGPolicy(observation=config.observation)
@@ -127,12 +135,13 @@ class ResidualPolicy:
     def begin(self, venv) -> None:
         self.base = new_base(venv.config)
         self.base.begin(venv)
+        self.scenarios, self._started = self.base.scenarios, False
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        from baselines.schedule import starts_all
+        from baselines.schedule import starts_all  # the LQG's module: installed (begin)
 
         obs = np.asarray(observation, dtype=np.float32)
-        if starts_all(self.base, episode_start, len(obs)):
+        if starts_all(self, episode_start, len(obs)):
             self.base.start(obs)
         self.base.update(self.base.measure(obs))
         action, state = self.agent.predict(np.hstack([obs, features(self.base)]), state, episode_start, deterministic)

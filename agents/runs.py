@@ -299,9 +299,15 @@ class NormalizedPolicy:
         cfg = env_config(self.env_kwargs, self.mode, run / "config.yml")
         self.frame_stack = config_frame_stack(config, run / "config.yml")
         self.residual = config.get("residual")
-        if self.residual is not None and (self.residual not in residual.BASES or self.mode != "w3"):
-            raise UserError(f"{run / 'config.yml'}: residual = {self.residual!r} must be one of {list(residual.BASES)} "
-                            "on a w3 run")  # fmt: skip
+        if self.residual is not None:
+            from agents.algos import check_residual_task
+
+            if self.residual not in residual.BASES:
+                raise UserError(
+                    f"{run / 'config.yml'}: residual = {self.residual!r} must be one of {list(residual.BASES)}"
+                )
+            check_residual_task({"action_mode": self.mode, **self.env_kwargs}, run / "config.yml")
+            residual.require_control()
         normalize = normalize_kwargs(config, run / "config.yml") is not None
         seen = residual.observation_space(cfg.observation_space) if self.residual else cfg.observation_space
         obs_space = stacked(seen, self.frame_stack)

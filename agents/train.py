@@ -36,6 +36,7 @@ import yaml
 from agents.algos import (
     ALGOS,
     check_hyperparams,
+    check_residual_task,
     get_algo,
     integer,
     model_kwargs,
@@ -130,6 +131,8 @@ def config_entry(path: str | pathlib.Path, mode: str | None, algo: str = "ppo", 
     env_kwargs["action_mode"] = env_kwargs.get("action_mode", "w3")
     if mode is not None and env_kwargs["action_mode"] != mode:
         raise UserError(f"--mode {mode}: the config's entry {env} is {env_kwargs['action_mode']}")
+    if "residual" in hp:
+        check_residual_task(env_kwargs, f"config {path} ({env})")
     return env, {**hp, "env_kwargs": env_kwargs}
 
 
@@ -199,6 +202,7 @@ def train(args: TrainArgs) -> pathlib.Path:
     """Train (or continue) a run of ``args.algo``; returns its folder. Raises :class:`Interrupted` after a
     signal."""
     import torch
+    from threadpoolctl import threadpool_limits
 
     lock = None
     if args.resume:
@@ -287,7 +291,8 @@ def train(args: TrainArgs) -> pathlib.Path:
         if not args.resume:
             write_text(run / "config.yml", yaml.safe_dump({**hp, "n_envs": n_envs, "n_timesteps": timesteps}))
             write_text(run / "args.yml", yaml.safe_dump(dataclasses.asdict(args)))
-        return _learn(args, run, model, env, eval_env, normalize is not None, timesteps, done)
+        with threadpool_limits(limits=1, user_api="blas"):  # small matrices (the LQG of a residual agent): no gain
+            return _learn(args, run, model, env, eval_env, normalize is not None, timesteps, done)
     except BaseException:
         if not args.resume and model.num_timesteps == 0:  # failed before its first step: nothing to keep
             lock.release()

@@ -13,6 +13,8 @@ from __future__ import annotations
 import pathlib
 import shutil
 
+from pour_env.cli import UserError
+
 
 def export_run(run: str | pathlib.Path, folder: str | pathlib.Path) -> pathlib.Path:
     """``run`` written in rl-zoo3's layout under ``folder`` as the next experiment of its algorithm and env id
@@ -26,6 +28,10 @@ def export_run(run: str | pathlib.Path, folder: str | pathlib.Path) -> pathlib.P
 
     run = pathlib.Path(run)
     policy = NormalizedPolicy(run)  # refuses what a run folder must not hold
+    if policy.residual:
+        raise UserError(f"{run}: a residual agent (residual: {policy.residual}) acts through the "
+                        f"{policy.residual.upper()} beside it, which rl-zoo3 does not run; pour evaluate and pour "
+                        "compare do")  # fmt: skip
     saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}
     env_id = saved.get("env") if saved.get("env") in VARIANTS else ENV_ID
     keep = (*RUN_KWARGS, "action_mode", "randomize", "task", "episode_time")

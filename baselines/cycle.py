@@ -99,6 +99,9 @@ class CycleReference(ShapedReference):
         self._shaper.tank = tank
         return super().step(eta)
 
+    def restart(self, rows, scenarios, q_t, dq_t, q_dt) -> None:
+        raise NotImplementedError("the whole pour's reference starts all its envs together (start)")
+
 
 class CyclePID(ShapedPID):
     """The ID+PID on the cycle's three-phase ZVD-shaped reference (module docstring), a PolicyPredictor of the

@@ -158,7 +158,7 @@ class JointsObserver:
 
 
 class LQGPolicy(JointsObserver):
-    """The scheduled LQG as a PolicyPredictor of Pour-v0's w3 mode (``observation`` "measured" or "full": the
+    """The scheduled LQG as a PolicyPredictor of Pour-v0's w3 mode (``observation`` one of OBSERVATIONS: the
     joints, or the joints and the liquid); ``begin(venv)`` designs it for each env's nominal model and target."""
 
     def __init__(
@@ -215,7 +215,7 @@ class LQGPolicy(JointsObserver):
         for i, (sched, designs) in enumerate(self.schedules):
             M = designs[sched.index(self.reference.h[i])][1]
             self._x[i] += M @ (y[i] - self._x[i, list(self.measured)])
-        self._y = y
+        self._y = np.array(y, dtype=np.float64)
 
     def estimate(self) -> np.ndarray:
         """The filter's estimate of the 8 states and the w3 disturbance [rad, rad/s] (envs x 9), after the last

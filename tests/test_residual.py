@@ -1,6 +1,8 @@
-"""Residual agents (agents/residual.py): with a zero action the agent is the LQG, including across the resets of
-envs that end on their own; a residual run trains, loads and is scored; its config errors are one line."""
+"""Residual agents (agents/residual.py): with a zero action the agent is the LQG, across the resets of envs that
+end on their own; scored, it observes and acts as in training; a residual run trains, loads and is scored; its
+config errors are one line."""
 
+import copy
 import types
 
 import numpy as np
@@ -8,76 +10,133 @@ import pytest
 import yaml
 
 pytest.importorskip("stable_baselines3")
+pytest.importorskip("control")
 
 from agents import residual  # noqa: E402
 from agents.evaluate import evaluate_run  # noqa: E402
 from agents.train import TrainArgs, train  # noqa: E402
 from baselines.lqg import LQGPolicy  # noqa: E402
 from pour_env.config import PourConfig  # noqa: E402
+from pour_env.observations import LAYOUTS  # noqa: E402
 from pour_env.sb3 import PourSB3VecEnv  # noqa: E402
 
 CONFIG = dict(randomize="default", frame_skip=5, observation="load_cell", sensor_noise="robot")
 """Short episodes (the default randomisation, 50 ms steps), the observation and the noise of the hard level."""
 
 
-def _lqg_alone(seed: int, steps: int, config: PourConfig) -> np.ndarray:
-    """The actions the LQG takes in one env seeded ``seed`` over ``steps`` steps, designed afresh by ``begin`` at
-    each of its episodes (its own, all-envs path)."""
+FULL = {e.key: e for e in LAYOUTS["full"]}
+
+
+def _expected_features(lqg) -> np.ndarray:
+    """What the agent should see of a one-env LQG: its estimated q_l, dq_l and level h_s / h_s0, scaled as the full
+    observation scales the measured ones."""
+    x, h_s0 = lqg.estimate()[0], lqg.scenarios[0].nominal.h_s0
+    return np.array(
+        [x[3] / FULL["q_l"].scale, x[7] / FULL["dq_l"].scale, lqg.reference.h[0] / h_s0 / FULL["level_fraction"].scale],
+        dtype=np.float32,
+    )
+
+
+def _lqg_alone(seed: int, steps: int, config: PourConfig):
+    """One env seeded ``seed`` run ``steps`` steps by the LQG alone, designed afresh by ``begin`` at each of its
+    episodes (its all-envs path): its actions, the features after each step and those of each terminal
+    observation."""
     venv = PourSB3VecEnv(1, config=config)
     venv.seed(seed)
-    obs, done, actions = venv.reset(), np.array([True]), []
+    obs, done = venv.reset(), np.array([True])
+    actions, seen, terminal = [], [], []
     for _ in range(steps):
         if done[0]:
             lqg = LQGPolicy(config.observation)
             lqg.begin(types.SimpleNamespace(config=config, scenarios=venv.get_attr("scenario")))
         action, _ = lqg.predict(obs, episode_start=done)
         actions.append(action[0, 0])
-        obs, _, done, _ = venv.step(action)
-    return np.array(actions)
+        obs, _, done, infos = venv.step(action)
+        twin = copy.deepcopy(lqg)  # the features the agent sees now: the LQG's estimate after this observation
+        if done[0]:
+            twin.update(twin.measure(infos[0]["terminal_observation"][None]))
+            terminal.append(_expected_features(twin))
+            twin = LQGPolicy(config.observation)
+            twin.begin(types.SimpleNamespace(config=config, scenarios=venv.get_attr("scenario")))
+            twin.start(obs)
+        twin.update(twin.measure(obs))
+        seen.append(_expected_features(twin))
+    return np.array(actions), np.array(seen), np.array(terminal)
 
 
 def test_a_zero_residual_is_the_lqg_bit_for_bit_across_resets():
     """Three envs that end at different steps (and restart the LQG's rows on their next scenarios) take, under a
-    zero action, exactly the actions the LQG takes in each env alone, designed afresh at each episode."""
+    zero action, exactly the actions the LQG takes in each env alone, designed afresh at each episode, and observe
+    exactly its estimates (after each step, and in each terminal observation)."""
     config = PourConfig(**CONFIG)
-    steps, seed = 260, 7
+    steps, seed, width = 260, 7, config.observation_space.shape[0]
     venv = residual.residual_env(PourSB3VecEnv(3, config=config))
     venv.seed(seed)
     obs = venv.reset()
-    assert obs.shape == (3, config.observation_space.shape[0] + len(residual.FEATURES))
-    actions, ends = [], [[] for _ in range(3)]
+    assert obs.shape == (3, width + len(residual.FEATURES)) and obs.dtype == np.float32
+    assert venv.observation_space.contains(obs[0])
+    actions, seen, terminal, ends = [], [], [[] for _ in range(3)], [[] for _ in range(3)]
     inner_step = venv.venv.step_async
     venv.venv.step_async = lambda a: (actions.append(np.array(a)[:, 0]), inner_step(a))
     for k in range(steps):
         obs, _, dones, infos = venv.step(np.zeros((3, 1), dtype=np.float32))
+        seen.append(obs[:, width:])
         for i in np.flatnonzero(dones):
             ends[i].append(k)
-            assert infos[i]["terminal_observation"].shape == obs[i].shape
+            terminal[i].append(infos[i]["terminal_observation"][width:])
     assert all(ends) and len({tuple(e) for e in ends}) == 3, ends  # each env restarts, at steps of its own
-    actions = np.array(actions)
+    actions, seen = np.array(actions), np.array(seen)
+    assert np.abs(seen[:, :, 0]).max() * residual.FEATURES[0].scale > 1e-3  # the estimated slosh moves (rad)
     for i in range(3):
-        np.testing.assert_array_equal(actions[:, i], _lqg_alone(seed + i, steps, config))
+        alone = _lqg_alone(seed + i, steps, config)
+        np.testing.assert_array_equal(actions[:, i], alone[0])
+        np.testing.assert_array_equal(seen[:, i], alone[1])
+        np.testing.assert_array_equal(np.array(terminal[i]), alone[2])
 
 
-def test_the_features_are_the_lqg_estimates_and_the_offset_moves_the_reference():
-    """The observation's last entries are the LQG's estimate of q_l, dq_l and the level, scaled; a full action
-    shifts the tank reference by OFFSET_RANGE, so the LQG's w3 differs."""
-    config = PourConfig(**CONFIG)
-    venv = residual.residual_env(PourSB3VecEnv(2, config=config))
+class _FixedAgent:
+    """A stand-in for a trained agent: a fixed, non-zero function of what it observes."""
+
+    def __init__(self, width: int):
+        self.w = np.random.default_rng(0).normal(size=width) * 0.3
+        self.seen = []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.seen.append(np.array(obs))
+        return np.tanh(np.asarray(obs) @ self.w)[:, None].astype(np.float32), state
+
+
+def test_the_scored_agent_observes_and_acts_as_in_training():
+    """ResidualPolicy (pour evaluate, pour compare) and ResidualVecEnv (pour train) give a fixed agent the same
+    observations, step for step, over the same scenarios: it is scored on what it was trained on."""
+    from pour_env import evaluation
+
+    task = PourConfig(**CONFIG)
+    width = task.observation_space.shape[0] + len(residual.FEATURES)
+    scored = _FixedAgent(width)
+    evaluation.run_episodes(residual.ResidualPolicy(scored), [100, 101, 102], task)
+    scoring = task.replace(terminate_on_success=False, mass_tolerance=evaluation.EVAL_OVERPOUR_LIMIT)
+    venv = residual.residual_env(PourSB3VecEnv(3, config=scoring))
+    venv.seed(100)
+    trained, obs = _FixedAgent(width), venv.reset()
+    for _ in range(120):
+        action, _ = trained.predict(obs)
+        obs, _, dones, _ = venv.step(action)
+        assert not dones.any()
+    seen = np.array(trained.seen)
+    assert np.abs(seen[:, :, -3]).max() > 0.01  # a slosh estimate, not zeros
+    np.testing.assert_array_equal(seen, np.array(scored.seen[: len(seen)]))
+
+
+def test_a_full_action_shifts_the_tank_reference_by_the_offset_range():
+    venv = residual.residual_env(PourSB3VecEnv(2, config=PourConfig(**CONFIG)))
     venv.seed(3)
-    obs = venv.reset()
-    x = venv.base.estimate()
-    np.testing.assert_allclose(obs[:, -3] * 0.05, x[:, 3], rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(obs[:, -1], 1.0)  # the level estimate starts at the initial level
-    for e in residual.FEATURES:
-        assert e.key in ("q_l", "dq_l", "level_fraction")
+    venv.reset()
     np.testing.assert_allclose(residual.offsets([[1.0], [-3.0]]), [residual.OFFSET_RANGE, -residual.OFFSET_RANGE])
-    import copy
-
     twin = copy.deepcopy(venv.base)
-    w3_zero = twin.act(residual.offsets([[0.0], [0.0]]))
-    w3_full = venv.base.act(residual.offsets([[1.0], [1.0]]))
-    assert np.all(w3_full > w3_zero)
+    r_zero = twin.reference.step(np.zeros(2))[0]
+    r_full = venv.base.reference.step(np.zeros(2), offset=residual.offsets([[1.0], [1.0]]))[0]
+    np.testing.assert_allclose(r_full - r_zero, residual.OFFSET_RANGE, rtol=1e-12)
 
 
 def _tiny_residual(tmp_path) -> str:
@@ -86,7 +145,7 @@ def _tiny_residual(tmp_path) -> str:
 
     data = yaml.safe_load((files("agents") / "hyperparams" / "ppo_residual.yml").read_text())
     data["PourHard-v0"].update(
-        n_envs=2, n_steps=64, batch_size=64, n_epochs=1, policy_kwargs={"net_arch": [8], "log_std_init": -4.0}
+        n_envs=2, n_steps=64, batch_size=64, n_epochs=1, policy_kwargs={"net_arch": [8], "log_std_init": -5.0}
     )
     path = tmp_path / "ppo_residual.yml"
     path.write_text(yaml.safe_dump(data))
@@ -96,9 +155,12 @@ def _tiny_residual(tmp_path) -> str:
 @pytest.mark.slow
 def test_a_residual_run_trains_loads_and_is_scored(tmp_path):
     """pour train with residual: lqg trains; the run loads as the LQG with its correction and is scored; an
-    untrained policy (its action near zero) pours like the LQG on the same scenarios."""
+    untrained policy (its action near zero) pours like the LQG on the same scenarios; rl-zoo3's export refuses it
+    (zoo runs no LQG)."""
     from agents.runs import ppo_controller
+    from agents.zoo import export_run
     from pour_env import evaluation
+    from pour_env.cli import UserError
 
     cfg = _tiny_residual(tmp_path)
     args = TrainArgs(config=cfg, env="PourHard-v0", timesteps=256, n_envs=2, out=str(tmp_path), eval_freq=128,
@@ -112,13 +174,16 @@ def test_a_residual_run_trains_loads_and_is_scored(tmp_path):
     lqg = evaluation.run_episodes(LQGPolicy("load_cell"), seeds, task)
     agent = evaluation.run_episodes(controller.make_policy(), seeds, task)
     np.testing.assert_allclose(agent.metrics["mass_error_kg"], lqg.metrics["mass_error_kg"], atol=5e-3)
+    with pytest.raises(UserError, match="which rl-zoo3 does not run"):
+        export_run(run, tmp_path / "zoo")
 
 
 @pytest.mark.parametrize(
     "entry, message",
     [
         ({"residual": "pid"}, "residual = 'pid' must be one of ['lqg']"),
-        ({"residual": "lqg", "env_kwargs": {"action_mode": "pid_gains"}}, "a residual agent sets w3"),
+        ({"residual": "lqg", "env_kwargs": {"action_mode": "pid_gains"}}, "action_mode 'pid_gains', task 'pour'"),
+        ({"residual": "lqg", "env_kwargs": {"task": "cycle"}}, "action_mode 'w3', task 'cycle': a residual agent"),
     ],
 )
 def test_a_bad_residual_is_one_line(pour, tmp_path, entry, message):
