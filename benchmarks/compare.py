@@ -93,6 +93,7 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "ppo_w3_measured": _ppo("ppo_w3_measured"),
     "ppo_w3_noise": _ppo("ppo_w3_noise"),
     "ppo_pid_gains": _ppo("ppo_pid_gains"),
+    "ppo_lqg_residual": _ppo("ppo_lqg_residual"),
     "shaped_pid": _model_based(
         "shaped_pid", "shaping:ShapedPID", ("zvd",), {}, "ID+PID on a time-varying ZVD-shaped reference"
     ),

@@ -262,6 +262,8 @@ class PourEnv(gym.Env):
       as before; the kernels compile faster from an empty cache); the comparison's numbers change: the shaped
       reference of the shaped PID, the LQG and the linear MPC starts ahead of a turning tank
       (``baselines.shaping.LEAD_TIME``), and the default controllers add ``ppo_w3_noise``.
+      Since 0.7: the env is unchanged; the default controllers add ``ppo_lqg_residual`` (PPO correcting the LQG,
+      agents/residual.py).
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

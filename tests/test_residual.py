@@ -144,7 +144,7 @@ def _tiny_residual(tmp_path) -> str:
     from importlib.resources import files
 
     data = yaml.safe_load((files("agents") / "hyperparams" / "ppo_residual.yml").read_text())
-    data["PourHard-v0"].update(
+    data["PourRandom-v0"].update(
         n_envs=2, n_steps=64, batch_size=64, n_epochs=1, policy_kwargs={"net_arch": [8], "log_std_init": -5.0}
     )
     path = tmp_path / "ppo_residual.yml"
@@ -163,15 +163,15 @@ def test_a_residual_run_trains_loads_and_is_scored(tmp_path):
     from pour_env.cli import UserError
 
     cfg = _tiny_residual(tmp_path)
-    args = TrainArgs(config=cfg, env="PourHard-v0", timesteps=256, n_envs=2, out=str(tmp_path), eval_freq=128,
+    args = TrainArgs(config=cfg, env="PourRandom-v0", timesteps=256, n_envs=2, out=str(tmp_path), eval_freq=128,
                      eval_episodes=2, checkpoint_freq=128, progress=False)  # fmt: skip
     run = train(args)
     controller = ppo_controller(run)
     assert "correcting the LQG" in controller.description
     r = evaluate_run(run, episodes=4)
     assert r["episodes"] == 4
-    seeds, task = range(1000, 1004), dict(CONFIG, randomize="hard")
-    lqg = evaluation.run_episodes(LQGPolicy("load_cell"), seeds, task)
+    seeds, task = range(1000, 1004), {"randomize": "default", "frame_skip": 5}
+    lqg = evaluation.run_episodes(LQGPolicy("measured"), seeds, task)
     agent = evaluation.run_episodes(controller.make_policy(), seeds, task)
     np.testing.assert_allclose(agent.metrics["mass_error_kg"], lqg.metrics["mass_error_kg"], atol=5e-3)
     with pytest.raises(UserError, match="which rl-zoo3 does not run"):
