@@ -24,7 +24,6 @@ import types
 
 import numpy as np
 
-from pour_env.env import PourEnv
 from pour_env.observations import LAYOUTS
 
 BASES = ("lqg",)
@@ -150,4 +149,6 @@ class ResidualPolicy:
 
 def as_action(w3: np.ndarray) -> np.ndarray:
     """w3 [rad] per env as the env's actions (envs x 1, float32)."""
+    from pour_env.env import PourEnv
+
     return PourEnv.w3_to_action(w3).astype(np.float32)[:, None]

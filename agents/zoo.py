@@ -27,11 +27,12 @@ def export_run(run: str | pathlib.Path, folder: str | pathlib.Path) -> pathlib.P
     from pour_env.sb3 import PourSB3VecEnv
 
     run = pathlib.Path(run)
+    config = read_yaml(run / "config.yml") if (run / "config.yml").is_file() else {}
+    if config.get("residual"):
+        raise UserError(f"{run}: a residual agent (residual: {config['residual']}) acts through the "
+                        f"{str(config['residual']).upper()} beside it, which rl-zoo3 does not run; pour evaluate and "
+                        "pour compare do")  # fmt: skip
     policy = NormalizedPolicy(run)  # refuses what a run folder must not hold
-    if policy.residual:
-        raise UserError(f"{run}: a residual agent (residual: {policy.residual}) acts through the "
-                        f"{policy.residual.upper()} beside it, which rl-zoo3 does not run; pour evaluate and pour "
-                        "compare do")  # fmt: skip
     saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}
     env_id = saved.get("env") if saved.get("env") in VARIANTS else ENV_ID
     keep = (*RUN_KWARGS, "action_mode", "randomize", "task", "episode_time")
@@ -43,7 +44,6 @@ def export_run(run: str | pathlib.Path, folder: str | pathlib.Path) -> pathlib.P
     exp = base / f"{env_id}_{n}"
     (exp / env_id).mkdir(parents=True)
     shutil.copyfile(run / "model.zip", exp / f"{env_id}.zip")
-    config = read_yaml(run / "config.yml")
     config = {**{k: v for k, v in config.items() if k != "env_kwargs"}, "env_kwargs": env_kwargs}
     config["normalize"] = policy.stats is not None
     (exp / env_id / "config.yml").write_text(yaml.safe_dump(config))

@@ -79,7 +79,7 @@ class _Prediction:
 
 class LinearMPC(JointsObserver):
     """The linear MPC (module docstring) as a PolicyPredictor of Pour-v0's w3 mode at ``frame_skip`` 5;
-    ``observation`` "measured" (joints) or "full" (the liquid too)."""
+    ``observation`` one of OBSERVATIONS: "measured" or "load_cell" (the joints) or "full" (the liquid too)."""
 
     def __init__(
         self,

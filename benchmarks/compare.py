@@ -101,6 +101,13 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
         "shaped_pid_zv", "shaping:ShapedPID", ("zv",), {}, "ID+PID on a time-varying ZV-shaped reference"
     ),
     "lqg": _model_based("lqg", "lqg:LQGPolicy", (), {}, "scheduled LQR + Kalman filter of the slosh from the joints"),
+    "lqg_50ms": _model_based(
+        "lqg_50ms",
+        "lqg:LQGPolicy",
+        (),
+        {"frame_skip": 5},
+        "the scheduled LQG deciding every 50 ms (ppo_lqg_residual's)",
+    ),
     "lqg_full": _model_based(
         "lqg_full", "lqg:LQGPolicy", ("full",), {"observation": "full"}, "scheduled LQG, the liquid measured"
     ),
@@ -137,9 +144,10 @@ CYCLE_ONLY = ("cycle_pid", "cycle_pid_paper_gains", "ppo_cycle")
 """The whole pour's controllers, which the outpouring comparison leaves out."""
 CYCLE_DEFAULT = [*CYCLE_ONLY, "paper_pid"]
 """The controllers ``pour compare --task cycle`` runs (paper_pid: the outpouring controller, which never returns)."""
-DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "nmpc", *CYCLE_ONLY)]
-"""The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling; nmpc:
-about 0.5 s per decision and env on the paper's scenario, days for the whole suite on one machine)."""
+DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "lqg_50ms", "nmpc", *CYCLE_ONLY)]
+"""The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling;
+lqg_50ms: the LQG that ppo_lqg_residual corrects, slower than lqg's 10 ms; nmpc: about 0.5 s per decision and env
+on the paper's scenario, days for the whole suite on one machine)."""
 
 
 def _cycle_pid(method: str) -> Controller:

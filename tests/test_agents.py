@@ -343,3 +343,13 @@ def test_training_logs_the_task_and_best_loads_its_own_statistics(tmp_path, capf
         best.stats["obs_mean"], read_stats(run / "best" / "vecnormalize.npz", width)["obs_mean"]
     )
     assert not np.array_equal(best.stats["obs_mean"], final.stats["obs_mean"])  # the final ones moved on after
+
+
+def test_pour_train_can_hold_blas_to_one_thread():
+    """threadpoolctl (the agents extra's floor) finds numpy's BLAS, so pour train's limit of one thread takes effect
+    (below 3.5 it finds no scipy-openblas and the limit does nothing)."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
+    assert blas and all(i["num_threads"] == 1 for i in blas), threadpool_info()
