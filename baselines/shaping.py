@@ -72,6 +72,12 @@ def impulses(kind: str, zeta: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([1.0, 2.0 * K, K * K]) / (1.0 + K) ** 2, np.array([0.0, 1.0, 2.0])
 
 
+def lead_angle(dq_t: np.ndarray) -> np.ndarray:
+    """The reference's lead over a tank turning at dq_t [rad/s] at a start [rad]: K1/K2 dq_t, the w3 under which
+    law (8) keeps the tank's rate (:data:`LEAD_TIME`)."""
+    return K1 / K2 * dq_t
+
+
 def closed_loop_mode(A: np.ndarray, B: np.ndarray, gains) -> tuple[float, float]:
     """Slosh mode (natural frequency [rad/s], damping ratio) of the linearised plant (A, B; input w3) closed by
     the PID (9) on q_t with ``gains``."""
@@ -194,14 +200,14 @@ class ShapedReference:
         self._shaper.restart(rows, q_t, q_dt)
         self.h[rows] = [s.nominal.h_s0 for s in scenarios]
         self.m[rows], self.dm[rows] = q_t, dq_t
-        self._lead.restart(rows, K1 / K2 * np.asarray(dq_t, dtype=np.float64), 0.0)
+        self._lead.restart(rows, lead_angle(self.dm[rows]), 0.0)
 
     def _start_model(self, q_t: np.ndarray, dq_t: np.ndarray) -> None:
         """The level estimate, the reference's lead (:data:`LEAD_TIME`) and the reference model at an episode's
         start."""
         self.h = np.array([s.nominal.h_s0 for s in self.scenarios])
         self.m, self.dm = np.array(q_t, dtype=np.float64), np.array(dq_t, dtype=np.float64)
-        self._lead = TimeVaryingShaper(self.shaper, K1 / K2 * self.dm, np.zeros_like(self.dm), LEAD_TIME)
+        self._lead = TimeVaryingShaper(self.shaper, lead_angle(self.dm), np.zeros_like(self.dm), LEAD_TIME)
 
     def step(self, eta: np.ndarray, tank=None, offset=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(r, m, m') now, given the tilt eta [rad] now (the level estimate's ratchet) and the measured tank
