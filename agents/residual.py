@@ -85,9 +85,10 @@ def _vec_env_wrapper():
         of the ended episode's last step."""
 
         def __init__(self, venv):
+            from agents.algos import check_residual_task
+
             self.config = venv.config
-            if self.config.action_mode != "w3":
-                raise ValueError(f"residual: action_mode = {self.config.action_mode!r}; a residual agent sets w3")
+            check_residual_task({"action_mode": self.config.action_mode, "task": self.config.task}, "residual_env")
             self.base = new_base(self.config)
             super().__init__(venv, observation_space=observation_space(venv.observation_space))
 

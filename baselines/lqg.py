@@ -139,8 +139,8 @@ class JointsObserver:
             raise ValueError(f"{name}(observation={self.observation!r}) on an env observing {cfg.observation!r}")
         self.period = cfg.step_time
         self.measured = JOINTS + (LIQUID if self.observation == "full" else ())
-        self.scenarios, self._started = list(venv.scenarios), False
         self.reference = ShapedReference(venv, self.shaper, ramp_time=self.ramp_time)
+        self.scenarios, self._started = self.reference.scenarios, False  # one list: restart changes both
         self._qd = np.array([sched.points[0].x_eq[:2] for sched in self.reference.schedules])
         self._sensor_std = sensor_std(cfg, len(self.measured))
         return self._sensor_std
@@ -197,8 +197,7 @@ class LQGPolicy(JointsObserver):
         rows = np.asarray(rows, dtype=np.int64)
         d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
         self.reference.restart(rows, scenarios, d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
-        for i, s in zip(rows, scenarios):
-            self.scenarios[i] = s
+        for i in rows:
             sched = self.reference.schedules[i]
             self.schedules[i] = (sched, self._designs(sched))
             self._qd[i] = sched.points[0].x_eq[:2]
