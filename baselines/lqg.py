@@ -153,8 +153,13 @@ class JointsObserver:
         y = measurements(d, self._qd, self.observation)
         if start:
             self._x = initial_estimate(y)
-            self.reference.start(d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
+            self.reference.start(d["q_t"], d["dq_t"], self._move_target(d, self.scenarios))
         return d, y, start
+
+    def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
+        """The angle [rad] the reference moves each tank to, from the decoded observations at the start of episodes
+        on ``scenarios`` (one each): q_dt (the env's e_t + q_t)."""
+        return d["e_t"] + d["q_t"]
 
 
 class LQGPolicy(JointsObserver):
@@ -196,7 +201,7 @@ class LQGPolicy(JointsObserver):
         envs of a VecEnv that reset on their own, after an :meth:`update`."""
         rows = np.asarray(rows, dtype=np.int64)
         d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
-        self.reference.restart(rows, scenarios, d["q_t"], d["dq_t"], d["e_t"] + d["q_t"])
+        self.reference.restart(rows, scenarios, d["q_t"], d["dq_t"], self._move_target(d, scenarios))
         for i in rows:
             sched = self.reference.schedules[i]
             self.schedules[i] = (sched, self._designs(sched))

@@ -215,20 +215,24 @@ class ShapedReference:
         on. ``offset`` [rad] per env, if given, is added to r, and the reference model follows r with it."""
         for i, sched in enumerate(self.schedules):
             self.h[i] = sched.update_level(self.h[i], eta[i])
-        return self._advance(*self._mode(), offset)
+        return self._advance(*self.current_mode(), offset)
+
+    def end_time(self) -> np.ndarray:
+        """When each env's move is over [s after its start]: its last impulse's ramp done (inf until it fired)."""
+        return self._shaper.end_time()
 
     def preview(self, n: int) -> np.ndarray:
         """m [rad] at the next n periods (n columns per env) with the mode at the level estimated now; the
         reference's own state is left as it was."""
         saved = copy.deepcopy((self._shaper, self._lead)), self.m.copy(), self.dm.copy()
-        omega, zeta = self._mode()
+        omega, zeta = self.current_mode()
         future = np.empty((len(self.m), n))
         for k in range(n):
             future[:, k] = self._advance(omega, zeta)[1]  # m at the start of period k + 1 from now
         (self._shaper, self._lead), self.m, self.dm = saved
         return future
 
-    def _mode(self) -> tuple[np.ndarray, np.ndarray]:
+    def current_mode(self) -> tuple[np.ndarray, np.ndarray]:
         """The slosh mode (omega_n [rad/s], damping ratio) per env at the estimated level."""
         omega = np.array([np.interp(h, levels, om) for h, (levels, om, _) in zip(self.h, self.modes)])
         zeta = np.array([np.interp(h, levels, ze) for h, (levels, _, ze) in zip(self.h, self.modes)])

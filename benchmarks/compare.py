@@ -111,6 +111,13 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "lqg_full": _model_based(
         "lqg_full", "lqg:LQGPolicy", ("full",), {"observation": "full"}, "scheduled LQG, the liquid measured"
     ),
+    "lqg_weighing": _model_based(
+        "lqg_weighing",
+        "weighing:WeighingLQG",
+        (),
+        {"observation": "load_cell"},
+        "the scheduled LQG with a load cell, pouring in weighed moves (the tank width within +-10 %)",
+    ),
     "mpc": _model_based(
         "mpc", "mpc:LinearMPC", (), {"frame_skip": 5}, "constrained linear MPC on a joints-only Kalman estimate"
     ),

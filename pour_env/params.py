@@ -98,6 +98,10 @@ class PourParams:
             raise TypeError(f"unknown PourParams field(s) {unknown}; allowed: {list(self.field_names())}")
         return dataclasses.replace(self, **changes)
 
+    def widened(self, scale: float) -> PourParams:
+        """The tank ``scale`` times as wide (R), the liquid's mass per metre of level with it (m_p0 at the same h_s0)."""
+        return self.replace(R=self.R * scale, m_p0=self.m_p0 * scale)
+
     def as_array(self) -> np.ndarray:
         """The fields in declaration order as float64 (the compiled kernels' layout)."""
         return np.array([getattr(self, f[0]) for f in _FIELDS], dtype=np.float64)

@@ -164,9 +164,7 @@ def build(values: dict, base: PourParams = PAPER, task_name: str = "pour") -> Sc
     m_p0 = base.m_p0 if v["h_s0"] == base.h_s0 else base.m_p0 * v["h_s0"] / base.h_s0  # same liquid, its level
     try:
         nominal = base.replace(h_s0=v["h_s0"], m_p0=m_p0)
-        plant = nominal.replace(
-            c=base.c * v["c_scale"], m_t=base.m_t * v["m_t_scale"], R=base.R * v["R_scale"], m_p0=m_p0 * v["R_scale"]
-        )
+        plant = nominal.widened(v["R_scale"]).replace(c=base.c * v["c_scale"], m_t=base.m_t * v["m_t_scale"])
     except ValueError as e:
         raise ValueError(f"scenario {values}: {e}") from None
     if not v["target_mass"] < 0.95 * min(nominal.m_p0, plant.m_p0):

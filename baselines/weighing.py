@@ -1,0 +1,195 @@
+"""Weighed pouring: the scheduled LQG of ``baselines.lqg`` with a load cell, for a tank whose width is known only
+within WIDTH_TOLERANCE.
+
+The width scales the liquid's mass per metre of level and moves the rim (eq. (5)), so the angle that pours a mass
+is the plant's: the nominal q_dt pours 1.26-1.93 times the target from a 10 % wider tank and 0.22-0.77 times it
+from a 10 % narrower one (targets 0.15 and 0.8 kg, levels 0.12 and 0.15 m). As a weigh filler does, the controller
+pours in moves it weighs:
+
+1. it tilts to the angle that pours FIRST_SHARE of the target from the widest tank still possible (at first
+   1 + WIDTH_TOLERANCE times the nominal), so that no tank in the range over-pours at rest;
+2. it holds the angle HOLD_TIME after the move, for the outflow to stop, and weighs over the hold's last
+   WEIGH_TIME (the load cell's mean, the tank angle's mean);
+3. if the load cell reads less than MIN_SHARE of the target, the width is at most the one whose static model
+   (eqs. (1), (4), (5): the liquid at rest, its surface at the rim) pours that much at the held tilt: that is the
+   widest tank still possible, and it moves on as in 1;
+4. otherwise the width is the one whose static model pours the weighed mass at the held tilt, and the next move
+   goes to the angle that pours the target from that tank;
+5. it is done at the first sample where the load cell reads within TOP_UP_GAP of the target, or when too little of
+   the episode is left for another move (LAST_MOVE), and then turns back by BACK_OFF. The moves before only tilt
+   further: the outflow is a ratchet, so a move that pours too little can be topped up and one that pours too much
+   cannot be undone.
+
+What it cannot undo is what the start pours before anything is weighed. The static angle of step 1 leaves no room
+for the surface's tilt past the tank's in the drawn initial slosh and rate. So the smallest target from the widest
+tank at the lowest level can be over-poured in the first 0.5 s (``tests/test_weighing.py``). A margin of 0.01-0.03
+rad on the first move did not help: the corner's over-pour fell from 9.7 g to 3-7.4 g, but a narrow tank's top-up
+then over-poured (11.8-25.8 g).
+
+The constants were picked on the seeds 20000-20031 of the default, tank_width, robot_sensors, hard and
+sensor_noise families, which no evaluation uses. BACK_OFF 0, 0.005, 0.01, 0.02 rad (TOP_UP_GAP 2.5 g, done once
+weighed): success at the end 1 in the default and tank_width families; robot_sensors and hard 0.84 without the
+back-off and 1 with it; sensor_noise 0.41, 0.78, 0.81, 0.81. Then TOP_UP_GAP 0, 1, 2.5 g, done at the first sample:
+1 in all five families at 1 and 2.5 g (1 g kept: the nearer the target), 0.97 under sensor noise at 0 g.
+
+Each move after the first is the reference's shaper (the same kind, ramp and mode) on an offset of the LQG's
+tank reference (``LQGPolicy.act``), which its reference model follows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import brentq
+
+from baselines.lqg import LQGPolicy
+from baselines.shaping import TimeVaryingShaper
+from pour_env.control import tank_angle_for_mass
+from pour_env.env import PourEnv
+from pour_env.params import PourParams
+
+WIDTH_TOLERANCE = 0.1
+"""How far [share of the nominal] the tank's width may be from the nominal model's: the hard level's +-10 %."""
+FIRST_SHARE = 0.8
+"""The share of the target a move pours from the widest tank still possible."""
+MIN_SHARE = 0.1
+"""The weighed share of the target below which a move only bounds the width (step 3 of the module docstring)."""
+HOLD_TIME = 1.0
+"""How long [s] a move's angle is held before it is weighed, from the move's end."""
+WEIGH_TIME = 0.25
+"""The end of the hold [s] over which the load cell and the tank angle are averaged."""
+BACK_OFF = 0.01
+"""How far [rad] the tank turns back once the pour is done, so that the jitter noisy feedback puts on the tilt stays
+below the rim (the outflow is a ratchet: turning back pours nothing and undoes nothing)."""
+TOP_UP_GAP = 0.001
+"""How far [kg] below the target the load cell may read for the pour to be done."""
+LAST_MOVE = 3.0
+"""No move starts later than this [s] before the episode's end: a move takes about 1.5 s (the ramp and the shaper),
+and success asks 1 s settled after it."""
+
+
+def static_pour(eta: float, nominal: PourParams, scale: float) -> float:
+    """The mass [kg] that a tank ``scale`` times as wide as ``nominal`` has poured at rest at the tilt eta [rad]
+    (negative: the surface is below the rim by that much liquid)."""
+    p = nominal.widened(scale)
+    return p.poured_mass(p.rim_level(eta))
+
+
+def width_for_pour(eta: float, poured: float, nominal: PourParams, lo: float, hi: float) -> float:
+    """The width scale in [lo, hi] whose static model pours ``poured`` [kg] at the tilt eta [rad] (an end of the
+    range if none does): the static pour grows with the width at a fixed tilt."""
+    excess = lambda scale: static_pour(eta, nominal, scale) - poured  # noqa: E731
+    if excess(lo) >= 0:
+        return lo
+    if excess(hi) <= 0:
+        return hi
+    return float(brentq(excess, lo, hi, xtol=1e-9))
+
+
+class WeighingLQG(LQGPolicy):
+    """The scheduled LQG pouring in weighed moves (module docstring), as a PolicyPredictor of Pour-v0's w3 mode with
+    ``observation="load_cell"``. ``width_estimate`` holds each env's width scale (plant / nominal) once weighed
+    (nan before)."""
+
+    def __init__(
+        self,
+        width_tolerance: float = WIDTH_TOLERANCE,
+        first_share: float = FIRST_SHARE,
+        min_share: float = MIN_SHARE,
+        hold_time: float = HOLD_TIME,
+        weigh_time: float = WEIGH_TIME,
+        top_up_gap: float = TOP_UP_GAP,
+        back_off: float = BACK_OFF,
+        **lqg_kwargs,
+    ):
+        checks = {  # name: (value, lower bound, whether the bound is allowed, upper bound)
+            "width_tolerance": (width_tolerance, 0.0, False, 0.5),
+            "first_share": (first_share, 0.0, False, 1.0),
+            "min_share": (min_share, 0.0, False, 1.0),
+            "hold_time": (hold_time, 0.0, False, 10.0),
+            "weigh_time": (weigh_time, 0.0, False, hold_time),
+            "top_up_gap": (top_up_gap, 0.0, True, 1.0),
+            "back_off": (back_off, 0.0, True, 0.2),
+        }
+        for name, (value, lo, closed, hi) in checks.items():
+            if not (np.isfinite(value) and (lo <= value if closed else lo < value) and value <= hi):
+                raise ValueError(f"{name} = {value!r}: must be in {'[' if closed else '('}{lo}, {hi}]")
+        super().__init__(observation="load_cell", **lqg_kwargs)
+        self.width_tolerance, self.first_share, self.min_share = width_tolerance, first_share, min_share
+        self.hold_time, self.weigh_time, self.top_up_gap = hold_time, weigh_time, top_up_gap
+        self.back_off = back_off
+
+    def begin(self, venv) -> None:
+        super().begin(venv)
+        self._last_move = venv.config.episode_time - LAST_MOVE
+
+    def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
+        """The first move's angle [rad]: FIRST_SHARE of the target from the widest tank in the tolerance."""
+        widest = 1.0 + self.width_tolerance
+        angles = [tank_angle_for_mass(self.first_share * s.target_mass, s.nominal.widened(widest)) for s in scenarios]
+        return np.array(angles)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        d, y, start = self._observe(observation, episode_start)
+        if start:
+            self._z = np.zeros(len(y))
+            self._start_weighing()
+        self.update(y)
+        self._weigh(d)
+        omega, zeta = self.reference.current_mode()
+        self._offset = self._moves.step(self.period, omega, zeta, active=self._moving)
+        w3 = self.act(self._offset)
+        self._t += self.period
+        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
+
+    def restart(self, rows, scenarios, observation) -> None:
+        raise NotImplementedError("WeighingLQG starts all its envs together (no residual agent corrects it)")
+
+    def _start_weighing(self) -> None:
+        """The weighing's state at the start of the episodes."""
+        n = len(self.scenarios)
+        self._t, self._move_start, self._offset = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._first = self._move_target({}, self.scenarios)
+        self._widest, self.width_estimate = np.full(n, 1.0 + self.width_tolerance), np.full(n, np.nan)
+        self._weighed = np.zeros((n, 3))  # per env: the sums of the load cell [kg], the tilt [rad] and the samples
+        self._n_moves, self._moving, self._done = np.zeros(n, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool)
+        self._moves = TimeVaryingShaper(self.reference.shaper, np.zeros(n), np.zeros(n), self.reference.ramp_time)
+
+    def _weigh(self, d: dict) -> None:
+        """Weigh the envs at the end of a hold, and start their next move (module docstring, steps 2-5)."""
+        moved = np.where(self._n_moves == 0, self.reference.end_time(), self._move_start + self._moves.end_time())
+        end = moved + self.hold_time
+        weighing = ~self._done & (self._t >= end - self.weigh_time) & (self._t < end)
+        m_p0 = np.array([s.nominal.m_p0 for s in self.scenarios])
+        reading = np.column_stack([d["poured_fraction"] * m_p0, -d["q_t"], np.ones(len(m_p0))])
+        self._weighed[weighing] += reading[weighing]
+        target = np.array([s.target_mass for s in self.scenarios])
+        full = ~self._done & ((reading[:, 0] >= target - self.top_up_gap) | (self._t > self._last_move))
+        for i in np.flatnonzero(full):  # done: back below the rim, from where the reference model has the tank now
+            self._move(i, self.reference.m[i] + self.back_off)
+            self._done[i] = True
+        due = ~self._done & (self._t >= end) & (self._weighed[:, 2] > 0)
+        for i in np.flatnonzero(due):
+            s = self.scenarios[i]
+            poured, eta = self._weighed[i, :2] / self._weighed[i, 2]
+            self._weighed[i] = 0.0
+            lo = 1.0 - 2.0 * self.width_tolerance
+            held = self._held(i)
+            if poured < self.min_share * s.target_mass:  # the width is at most the one that pours that much
+                self._widest[i] = width_for_pour(eta, self.min_share * s.target_mass, s.nominal, lo, self._widest[i])
+                angle = min(
+                    held, tank_angle_for_mass(self.first_share * s.target_mass, s.nominal.widened(self._widest[i]))
+                )
+            else:
+                self.width_estimate[i] = width_for_pour(eta, poured, s.nominal, lo, self._widest[i])
+                angle = min(held, tank_angle_for_mass(s.target_mass, s.nominal.widened(self.width_estimate[i])))
+            self._move(i, angle)
+
+    def _held(self, i: int) -> float:
+        """The tank angle [rad] env i's moves end at: the first move's and the offset's."""
+        return self._first[i] + self._moves.r1[i]
+
+    def _move(self, i: int, angle: float) -> None:
+        """Start env i's next move, to the tank angle ``angle`` [rad]."""
+        self._moves.restart([i], self._offset[i], angle - self._first[i])
+        self._move_start[i], self._moving[i] = self._t[i], True
+        self._n_moves[i] += 1

@@ -1,0 +1,79 @@
+"""The weighing LQG (baselines.weighing): its static model is the plant's at rest, it finds the tank's width from the
+load cell and pours the target from tanks the nominal model misjudges, and it refuses bad settings in one line."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("control")
+
+from baselines import weighing  # noqa: E402
+from baselines.lqg import LQGPolicy  # noqa: E402
+from pour_env import evaluation, scenarios  # noqa: E402
+from pour_env.config import PourConfig  # noqa: E402
+from pour_env.control import tank_angle_for_mass  # noqa: E402
+
+
+@pytest.mark.parametrize("scale", [0.9, 0.97, 1.04, 1.1])
+@pytest.mark.parametrize("h_s0", [0.12, 0.15])
+def test_the_static_model_is_the_plant_at_rest_and_its_width_is_found_again(scale, h_s0):
+    """static_pour is what the scenario's plant (scenarios.build with R_scale) pours with its surface at the rim, and
+    width_for_pour inverts it; a wider tank pours more at the same tilt."""
+    s = scenarios.build({"R_scale": scale, "h_s0": h_s0, "target_mass": 0.3})
+    eta = -tank_angle_for_mass(0.3, s.plant)
+    plant_pours = s.plant.poured_mass(s.plant.rim_level(eta))
+    assert weighing.static_pour(eta, s.nominal, scale) == pytest.approx(plant_pours, abs=1e-12)
+    assert plant_pours == pytest.approx(0.3, abs=1e-9)
+    assert weighing.width_for_pour(eta, plant_pours, s.nominal, 0.8, 1.2) == pytest.approx(scale, abs=1e-7)
+    assert weighing.static_pour(eta, s.nominal, scale * 1.01) > plant_pours
+    assert weighing.width_for_pour(eta, 10.0, s.nominal, 0.8, 1.2) == 1.2  # nothing in the range pours that much
+
+
+CASES = [{"R_scale": r, "h_s0": h, "target_mass": m} for r in (0.9, 1.1) for h in (0.12, 0.15) for m in (0.15, 0.6)]
+"""The corners of the hard level's width, level and target ranges, otherwise the paper's plant."""
+
+
+@pytest.fixture(scope="module")
+def corners():
+    seeds = list(range(len(CASES)))
+    env = {"randomize": "hard", "observation": "load_cell"}
+    pol = weighing.WeighingLQG()
+    weighed = evaluation.run_episodes(pol, seeds, env, options=CASES, record=True)
+    alone = evaluation.run_episodes(LQGPolicy("load_cell"), seeds, env, options=CASES).metrics
+    return pol, weighed, alone
+
+
+def test_weighing_pours_the_target_where_the_nominal_model_misjudges_the_width(corners):
+    """At the corners the LQG alone misses every target; the weighing LQG pours all but one within the band. The
+    one (seed 4: the smallest target from the widest tank at the lowest level) is poured 1.06 times over by the start's
+    slosh and initial rate within 0.5 s, before anything is weighed (module docstring of baselines.weighing)."""
+    pol, weighed, alone = corners
+    tol = PourConfig().mass_tolerance
+    assert np.all(alone["mass_error_kg"] > tol)
+    assert weighed.metrics["success_final"].sum() >= len(CASES) - 1
+    target = weighed.traj["target_mass"]
+    overshot = weighed.traj["poured_mass"].max(axis=0) > target + tol
+    assert np.all(weighed.traj["poured_mass"][50:][:, overshot] == weighed.traj["poured_mass"][50, overshot])
+
+
+def test_weighing_finds_the_tank_width_from_the_load_cell(corners):
+    pol, _, _ = corners
+    true = np.array([c["R_scale"] for c in CASES])
+    found = np.isfinite(pol.width_estimate)
+    assert found.sum() >= len(CASES) - 2  # a tank whose first move already pours the target needs no estimate
+    assert np.all(np.abs(pol.width_estimate[found] - true[found]) <= 0.01 * true[found])
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"first_share": 0.0}, "first_share"),
+        ({"width_tolerance": 0.7}, "width_tolerance"),
+        ({"hold_time": 0.5, "weigh_time": 0.6}, "weigh_time"),
+        ({"back_off": float("nan")}, "back_off"),
+        ({"top_up_gap": -0.001}, "top_up_gap"),
+    ],
+)
+def test_bad_settings_are_one_line_naming_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=rf"^{field} = .*: must be in [\[(]") as e:
+        weighing.WeighingLQG(**kwargs)
+    assert "\n" not in str(e.value)
