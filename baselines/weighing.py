@@ -1,5 +1,6 @@
-"""Weighed pouring: the scheduled LQG of ``baselines.lqg`` with a load cell, for a tank whose width is known only
-within WIDTH_TOLERANCE.
+"""The scheduled LQG of ``baselines.lqg`` for a tank whose width is known only within WIDTH_TOLERANCE: weighing what
+it pours with a load cell (WeighingLQG, ``lqg_weighing``), or reading the width off the start tilt (StartTiltLQG,
+``lqg_start_tilt``).
 
 The width scales the liquid's mass per metre of level and moves the rim (eq. (5)), so the angle that pours a mass
 is the plant's: the nominal q_dt pours 1.26-1.93 times the target from a 10 % wider tank and 0.22-0.77 times it
@@ -14,7 +15,8 @@ pours in moves it weighs:
    (eqs. (1), (4), (5): the liquid at rest, its surface at the rim) pours that much at the held tilt: that is the
    widest tank still possible, and it moves on as in 1;
 4. otherwise the width is the one whose static model pours the weighed mass at the held tilt, and the next move
-   goes to the angle that pours the target from that tank;
+   goes to the angle that pours the target from that tank (what the start's slosh poured beyond the static model
+   biases this estimate wide, so the move falls short, and the next weighing corrects it);
 5. it is done at the first sample where the load cell reads within TOP_UP_GAP of the target, or when too little of
    the episode is left for another move (LAST_MOVE), and then turns back by BACK_OFF. The moves before only tilt
    further: the outflow is a ratchet, so a move that pours too little can be topped up and one that pours too much
@@ -31,6 +33,11 @@ sensor_noise families, which no evaluation uses. BACK_OFF 0, 0.005, 0.01, 0.02 r
 weighed): success at the end 1 in the default and tank_width families; robot_sensors and hard 0.84 without the
 back-off and 1 with it; sensor_noise 0.41, 0.78, 0.81, 0.81. Then TOP_UP_GAP 0, 1, 2.5 g, done at the first sample:
 1 in all five families at 1 and 2.5 g (1 g kept: the nearer the target), 0.97 under sensor noise at 0 g.
+
+The outpouring task starts with the surface at the rim (q_t(0) = -eta_c0 of the plant, eq. (4)), so the start tilt
+at the known initial level fixes the width too (StartTiltLQG), from one sample of the tank's encoder, without a load
+cell: exact on clean encoders, but one sample of a noisy encoder is all it has (the tank is turning from the start).
+WeighingLQG does not use it: its first move assumes only the tolerance.
 
 Each move after the first is the reference's shaper (the same kind, ramp and mode) on an offset of the LQG's
 tank reference (``LQGPolicy.act``), which its reference model follows.
@@ -52,7 +59,9 @@ WIDTH_TOLERANCE = 0.1
 FIRST_SHARE = 0.8
 """The share of the target a move pours from the widest tank still possible."""
 MIN_SHARE = 0.1
-"""The weighed share of the target below which a move only bounds the width (step 3 of the module docstring)."""
+"""The weighed share of the target below which a move only bounds the width (step 3 of the module docstring). Not
+picked on a grid: in the evaluated episodes the start's transient pours more than this before the first weighing (even
+from rest), so step 3 is a guard, held to its rule by ``tests/test_weighing.py``."""
 HOLD_TIME = 1.0
 """How long [s] a move's angle is held before it is weighed, from the move's end."""
 WEIGH_TIME = 0.25
@@ -63,8 +72,8 @@ below the rim (the outflow is a ratchet: turning back pours nothing and undoes n
 TOP_UP_GAP = 0.001
 """How far [kg] below the target the load cell may read for the pour to be done."""
 LAST_MOVE = 3.0
-"""No move starts later than this [s] before the episode's end: a move takes about 1.5 s (the ramp and the shaper),
-and success asks 1 s settled after it."""
+"""This long [s] before the episode's end every pour still going is done (turned back): a move takes about 1.5 s
+(the ramp and the shaper), and success asks 1 s settled after it."""
 
 
 def static_pour(eta: float, nominal: PourParams, scale: float) -> float:
@@ -85,10 +94,26 @@ def width_for_pour(eta: float, poured: float, nominal: PourParams, lo: float, hi
     return float(brentq(excess, lo, hi, xtol=1e-9))
 
 
+def width_at_rim(eta: float, nominal: PourParams) -> float:
+    """The width scale (plant / nominal) whose eq. (4) angle at the nominal initial level is eta [rad]: the width a
+    tank shows by the tilt at which its surface reaches the rim (eq. (4) falls as the tank widens)."""
+    excess = lambda scale: nominal.widened(scale).critical_angle(nominal.h_s0) - eta  # noqa: E731
+    return float(brentq(excess, 0.5, 2.0, xtol=1e-12))
+
+
+class StartTiltLQG(LQGPolicy):
+    """The scheduled LQG aimed at the angle that pours the target from the tank its start tilt shows (module
+    docstring), as a PolicyPredictor of Pour-v0's w3 mode on the joints (``observation`` as LQGPolicy's)."""
+
+    def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
+        widths = [width_at_rim(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
+        return np.array([tank_angle_for_mass(s.target_mass, s.nominal.widened(w)) for w, s in zip(widths, scenarios)])
+
+
 class WeighingLQG(LQGPolicy):
     """The scheduled LQG pouring in weighed moves (module docstring), as a PolicyPredictor of Pour-v0's w3 mode with
-    ``observation="load_cell"``. ``width_estimate`` holds each env's width scale (plant / nominal) once weighed
-    (nan before)."""
+    ``observation="load_cell"``. ``width_estimate`` holds each env's width scale (plant / nominal) from its last
+    weighing that estimated one (step 4; nan before)."""
 
     def __init__(
         self,
@@ -120,13 +145,19 @@ class WeighingLQG(LQGPolicy):
 
     def begin(self, venv) -> None:
         super().begin(venv)
+        if self.weigh_time < self.period:
+            raise ValueError(f"weigh_time = {self.weigh_time!r}: must be at least the control period {self.period} s")
         self._last_move = venv.config.episode_time - LAST_MOVE
+        self._target = np.array([s.target_mass for s in self.scenarios])
+        self._m_p0 = np.array([s.nominal.m_p0 for s in self.scenarios])
+        widest = 1.0 + self.width_tolerance
+        self._first = np.array(
+            [tank_angle_for_mass(self.first_share * s.target_mass, s.nominal.widened(widest)) for s in self.scenarios]
+        )
+        """The first move's angle per env [rad]: FIRST_SHARE of the target from the widest tank in the tolerance."""
 
     def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
-        """The first move's angle [rad]: FIRST_SHARE of the target from the widest tank in the tolerance."""
-        widest = 1.0 + self.width_tolerance
-        angles = [tank_angle_for_mass(self.first_share * s.target_mass, s.nominal.widened(widest)) for s in scenarios]
-        return np.array(angles)
+        return self._first.copy()
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         d, y, start = self._observe(observation, episode_start)
@@ -136,10 +167,13 @@ class WeighingLQG(LQGPolicy):
         self.update(y)
         self._weigh(d)
         omega, zeta = self.reference.current_mode()
-        self._offset = self._moves.step(self.period, omega, zeta, active=self._moving)
+        self._offset = self._moves.step(self.period, omega, zeta, active=self._moved)
         w3 = self.act(self._offset)
         self._t += self.period
         return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
+
+    def start(self, observation) -> None:
+        raise NotImplementedError("WeighingLQG weighs in predict: it has no start, update, act path for an agent")
 
     def restart(self, rows, scenarios, observation) -> None:
         raise NotImplementedError("WeighingLQG starts all its envs together (no residual agent corrects it)")
@@ -148,31 +182,28 @@ class WeighingLQG(LQGPolicy):
         """The weighing's state at the start of the episodes."""
         n = len(self.scenarios)
         self._t, self._move_start, self._offset = np.zeros(n), np.zeros(n), np.zeros(n)
-        self._first = self._move_target({}, self.scenarios)
         self._widest, self.width_estimate = np.full(n, 1.0 + self.width_tolerance), np.full(n, np.nan)
         self._weighed = np.zeros((n, 3))  # per env: the sums of the load cell [kg], the tilt [rad] and the samples
-        self._n_moves, self._moving, self._done = np.zeros(n, dtype=np.int64), np.zeros(n, bool), np.zeros(n, bool)
+        self._moved, self._done = np.zeros(n, bool), np.zeros(n, bool)
         self._moves = TimeVaryingShaper(self.reference.shaper, np.zeros(n), np.zeros(n), self.reference.ramp_time)
 
     def _weigh(self, d: dict) -> None:
         """Weigh the envs at the end of a hold, and start their next move (module docstring, steps 2-5)."""
-        moved = np.where(self._n_moves == 0, self.reference.end_time(), self._move_start + self._moves.end_time())
+        moved = np.where(self._moved, self._move_start + self._moves.end_time(), self.reference.end_time())
         end = moved + self.hold_time
         weighing = ~self._done & (self._t >= end - self.weigh_time) & (self._t < end)
-        m_p0 = np.array([s.nominal.m_p0 for s in self.scenarios])
-        reading = np.column_stack([d["poured_fraction"] * m_p0, -d["q_t"], np.ones(len(m_p0))])
+        reading = np.column_stack([d["poured_fraction"] * self._m_p0, -d["q_t"], np.ones(len(self._m_p0))])
         self._weighed[weighing] += reading[weighing]
-        target = np.array([s.target_mass for s in self.scenarios])
-        full = ~self._done & ((reading[:, 0] >= target - self.top_up_gap) | (self._t > self._last_move))
+        full = ~self._done & ((reading[:, 0] >= self._target - self.top_up_gap) | (self._t > self._last_move))
         for i in np.flatnonzero(full):  # done: back below the rim, from where the reference model has the tank now
             self._move(i, self.reference.m[i] + self.back_off)
             self._done[i] = True
         due = ~self._done & (self._t >= end) & (self._weighed[:, 2] > 0)
+        lo = 1.0 - self.width_tolerance
         for i in np.flatnonzero(due):
             s = self.scenarios[i]
             poured, eta = self._weighed[i, :2] / self._weighed[i, 2]
             self._weighed[i] = 0.0
-            lo = 1.0 - 2.0 * self.width_tolerance
             held = self._held(i)
             if poured < self.min_share * s.target_mass:  # the width is at most the one that pours that much
                 self._widest[i] = width_for_pour(eta, self.min_share * s.target_mass, s.nominal, lo, self._widest[i])
@@ -191,5 +222,4 @@ class WeighingLQG(LQGPolicy):
     def _move(self, i: int, angle: float) -> None:
         """Start env i's next move, to the tank angle ``angle`` [rad]."""
         self._moves.restart([i], self._offset[i], angle - self._first[i])
-        self._move_start[i], self._moving[i] = self._t[i], True
-        self._n_moves[i] += 1
+        self._move_start[i], self._moved[i] = self._t[i], True

@@ -118,6 +118,13 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
         {"observation": "load_cell"},
         "the scheduled LQG with a load cell, pouring in weighed moves (the tank width within +-10 %)",
     ),
+    "lqg_start_tilt": _model_based(
+        "lqg_start_tilt",
+        "weighing:StartTiltLQG",
+        (),
+        {},
+        "the scheduled LQG aimed by the tank width its start tilt shows (the surface starts at the rim)",
+    ),
     "mpc": _model_based(
         "mpc", "mpc:LinearMPC", (), {"frame_skip": 5}, "constrained linear MPC on a joints-only Kalman estimate"
     ),
@@ -151,9 +158,12 @@ CYCLE_ONLY = ("cycle_pid", "cycle_pid_paper_gains", "ppo_cycle")
 """The whole pour's controllers, which the outpouring comparison leaves out."""
 CYCLE_DEFAULT = [*CYCLE_ONLY, "paper_pid"]
 """The controllers ``pour compare --task cycle`` runs (paper_pid: the outpouring controller, which never returns)."""
-DEFAULT = [name for name in REGISTRY if name not in ("shaped_pid_zv", "lqg_50ms", "nmpc", *CYCLE_ONLY)]
+DEFAULT = [
+    name for name in REGISTRY if name not in ("shaped_pid_zv", "lqg_50ms", "lqg_start_tilt", "nmpc", *CYCLE_ONLY)
+]
 """The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling;
-lqg_50ms: the LQG that ppo_lqg_residual corrects, slower than lqg's 10 ms; nmpc: about 0.5 s per decision and env
+lqg_50ms: the LQG that ppo_lqg_residual corrects, slower than lqg's 10 ms; lqg_start_tilt: reads the width off a
+start convention of the task (docs/BENCHMARK.md §6); nmpc: about 0.5 s per decision and env
 on the paper's scenario, days for the whole suite on one machine)."""
 
 

@@ -11,6 +11,7 @@ from baselines.lqg import LQGPolicy  # noqa: E402
 from pour_env import evaluation, scenarios  # noqa: E402
 from pour_env.config import PourConfig  # noqa: E402
 from pour_env.control import tank_angle_for_mass  # noqa: E402
+from pour_env.vector import PourVectorEnv  # noqa: E402
 
 
 @pytest.mark.parametrize("scale", [0.9, 0.97, 1.04, 1.1])
@@ -77,3 +78,48 @@ def test_bad_settings_are_one_line_naming_the_field(kwargs, field):
     with pytest.raises(ValueError, match=rf"^{field} = .*: must be in [\[(]") as e:
         weighing.WeighingLQG(**kwargs)
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("scale", [0.9, 1.0, 1.07])
+def test_the_start_tilt_shows_the_width(scale):
+    """The outpouring starts with the surface at the rim, so the start tilt at the initial level is the plant's eq. (4)
+    angle, and width_at_rim reads the plant's width back from it."""
+    s = scenarios.build({"R_scale": scale, "h_s0": 0.13})
+    assert weighing.width_at_rim(-s.x0[2], s.nominal) == pytest.approx(scale, abs=1e-9)
+
+
+def test_a_weighing_that_reads_almost_nothing_only_bounds_the_width():
+    """Step 3: a held tilt that poured less than MIN_SHARE of the target leaves the width unestimated, lowers the widest
+    width still possible to the one whose static model pours MIN_SHARE there, and moves further, to the angle that pours
+    FIRST_SHARE from that tank."""
+    venv = PourVectorEnv(1, observation="load_cell", randomize="hard")
+    obs, _ = venv.reset(seed=[3])
+    pol = weighing.WeighingLQG()
+    pol.begin(venv)
+    action, _ = pol.predict(obs, episode_start=np.ones(1, bool))
+    while not np.isfinite(pol.reference.end_time()[0]):  # until the first move's last impulse has fired
+        obs, *_ = venv.step(action)
+        action, _ = pol.predict(obs, episode_start=np.zeros(1, bool))
+    s, held = pol.scenarios[0], pol._held(0)
+    pol._t[0] = pol.reference.end_time()[0] + pol.hold_time  # the hold is over, one sample weighed: nothing poured
+    pol._weighed[0] = [0.0, -held, 1.0]
+    pol._weigh({"poured_fraction": np.zeros(1), "q_t": np.array([held])})
+    widest = pol._widest[0]
+    assert np.isnan(pol.width_estimate[0]) and widest < 1.0 + weighing.WIDTH_TOLERANCE
+    assert weighing.static_pour(-held, s.nominal, widest) == pytest.approx(weighing.MIN_SHARE * s.target_mass, rel=1e-6)
+    angle = pol._first[0] + pol._moves.r1[0]
+    assert angle < held  # further
+    expected = tank_angle_for_mass(weighing.FIRST_SHARE * s.target_mass, s.nominal.widened(widest))
+    assert angle == pytest.approx(expected, abs=1e-12)
+
+
+def test_weighing_runs_through_predict_and_needs_a_window_of_samples():
+    venv = PourVectorEnv(2, observation="load_cell")
+    venv.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match=r"^weigh_time = 0.005: must be at least the control period"):
+        weighing.WeighingLQG(hold_time=0.5, weigh_time=0.005).begin(venv)
+    pol = weighing.WeighingLQG()
+    pol.begin(venv)
+    for call in (lambda: pol.start(venv.core.obs), lambda: pol.restart([0], venv.scenarios[:1], venv.core.obs[:1])):
+        with pytest.raises(NotImplementedError):
+            call()
