@@ -264,6 +264,8 @@ class PourEnv(gym.Env):
       (``baselines.shaping.LEAD_TIME``), and the default controllers add ``ppo_w3_noise``.
       Since 0.7: the env is unchanged; the default controllers add ``ppo_lqg_residual`` (PPO correcting the LQG,
       agents/residual.py).
+      Since 0.8: the env is unchanged; the default controllers add ``lqg_weighing`` (the LQG that weighs with a
+      load cell, baselines/weighing.py), the opt-in ones ``lqg_start_tilt``.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for
