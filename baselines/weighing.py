@@ -83,6 +83,11 @@ def static_pour(eta: float, nominal: PourParams, scale: float) -> float:
     return p.poured_mass(p.rim_level(eta))
 
 
+def pouring_angle(mass: float, nominal: PourParams, scale: float) -> float:
+    """The tank angle [rad] that pours ``mass`` [kg] at rest from a tank ``scale`` times as wide as ``nominal``."""
+    return tank_angle_for_mass(mass, nominal.widened(scale))
+
+
 def width_for_pour(eta: float, poured: float, nominal: PourParams, lo: float, hi: float) -> float:
     """The width scale in [lo, hi] whose static model pours ``poured`` [kg] at the tilt eta [rad] (an end of the
     range if none does): the static pour grows with the width at a fixed tilt."""
@@ -107,7 +112,7 @@ class StartTiltLQG(LQGPolicy):
 
     def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
         widths = [width_at_rim(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
-        return np.array([tank_angle_for_mass(s.target_mass, s.nominal.widened(w)) for w, s in zip(widths, scenarios)])
+        return np.array([pouring_angle(s.target_mass, s.nominal, w) for w, s in zip(widths, scenarios)])
 
 
 class WeighingLQG(LQGPolicy):
@@ -152,7 +157,7 @@ class WeighingLQG(LQGPolicy):
         self._m_p0 = np.array([s.nominal.m_p0 for s in self.scenarios])
         widest = 1.0 + self.width_tolerance
         self._first = np.array(
-            [tank_angle_for_mass(self.first_share * s.target_mass, s.nominal.widened(widest)) for s in self.scenarios]
+            [pouring_angle(self.first_share * s.target_mass, s.nominal, widest) for s in self.scenarios]
         )
         """The first move's angle per env [rad]: FIRST_SHARE of the target from the widest tank in the tolerance."""
 
@@ -207,12 +212,10 @@ class WeighingLQG(LQGPolicy):
             held = self._held(i)
             if poured < self.min_share * s.target_mass:  # the width is at most the one that pours that much
                 self._widest[i] = width_for_pour(eta, self.min_share * s.target_mass, s.nominal, lo, self._widest[i])
-                angle = min(
-                    held, tank_angle_for_mass(self.first_share * s.target_mass, s.nominal.widened(self._widest[i]))
-                )
+                angle = min(held, pouring_angle(self.first_share * s.target_mass, s.nominal, self._widest[i]))
             else:
                 self.width_estimate[i] = width_for_pour(eta, poured, s.nominal, lo, self._widest[i])
-                angle = min(held, tank_angle_for_mass(s.target_mass, s.nominal.widened(self.width_estimate[i])))
+                angle = min(held, pouring_angle(s.target_mass, s.nominal, self.width_estimate[i]))
             self._move(i, angle)
 
     def _held(self, i: int) -> float:

@@ -109,7 +109,7 @@ def test_a_weighing_that_reads_almost_nothing_only_bounds_the_width():
     assert weighing.static_pour(-held, s.nominal, widest) == pytest.approx(weighing.MIN_SHARE * s.target_mass, rel=1e-6)
     angle = pol._first[0] + pol._moves.r1[0]
     assert angle < held  # further
-    expected = tank_angle_for_mass(weighing.FIRST_SHARE * s.target_mass, s.nominal.widened(widest))
+    expected = tank_angle_for_mass(weighing.FIRST_SHARE * s.target_mass, s.nominal.widened(widest))  # eq. (4), (5)
     assert angle == pytest.approx(expected, abs=1e-12)
 
 
