@@ -63,7 +63,10 @@ MIN_SHARE = 0.1
 picked on a grid: in the evaluated episodes the start's transient pours more than this before the first weighing (even
 from rest), so step 3 is a guard, held to its rule by ``tests/test_weighing.py``."""
 HOLD_TIME = 1.0
-"""How long [s] a move's angle is held before it is weighed, from the move's end."""
+"""How long [s] a move's angle is held before it is weighed, from the move's end. On the design seeds (module
+docstring) 0.5, 0.75 and 1 s scored 1 each in the default and tank_width families, 0.34, 0.84, 1 through a robot's
+sensors and 0.47, 0.88, 1 on the hard level (the load cell's 100 ms lag and its noise), for mean pouring times on the
+default family of 4.85, 5.39 and 5.79 s."""
 WEIGH_TIME = 0.25
 """The end of the hold [s] over which the load cell and the tank angle are averaged."""
 BACK_OFF = 0.01
