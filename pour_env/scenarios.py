@@ -61,8 +61,9 @@ DEFAULT_RANGES = {
     "dq_l0": (-math.pi / 8, math.pi / 8),
 }
 """The default randomisation. The tank width is left out: it changes the rim geometry, hence the
-angle that pours a given mass, and without a load cell no controller can tell (the width
-mismatch scenarios of the comparison measure that on purpose)."""
+angle that pours a given mass, and the controllers' nominal model does not know it; only the start
+tilt (the surface starts at the rim) and a load cell show it (the width mismatch scenarios of the
+comparison measure that on purpose; docs/BENCHMARK.md §6)."""
 KEYS = ("target_mass", "h_s0", "c_scale", "m_t_scale", "R_scale", "dq_t0", "dq_l0")
 VALID = {
     "target_mass": (1e-3, math.inf),
