@@ -309,7 +309,9 @@ class NormalizedPolicy:
             check_residual_task({"action_mode": self.mode, **self.env_kwargs}, run / "config.yml")
             residual.require_control()
         normalize = normalize_kwargs(config, run / "config.yml") is not None
-        seen = residual.observation_space(cfg.observation_space) if self.residual else cfg.observation_space
+        seen = (
+            residual.observation_space(cfg.observation_space, self.residual) if self.residual else cfg.observation_space
+        )
         obs_space = stacked(seen, self.frame_stack)
         self.model = load_model(
             model_path, obs_space, cfg.action_space, trust_pickle=trust, algo=self.algo,
@@ -376,8 +378,8 @@ def ppo_controller(run, name: str | None = None, best: bool = False, trust_pickl
     again = lambda: NormalizedPolicy(run, best=best, trust_pickle=trust_pickle)
     if policy.mode == "w3" and policy.residual:
         return Controller(
-            name or run.name, lambda: residual.ResidualPolicy(again()), kwargs,
-            f"{ALGOS[policy.algo].cls} correcting the {policy.residual.upper()}'s tank reference ({how})",
+            name or run.name, lambda: residual.ResidualPolicy(again(), policy.residual), kwargs,
+            f"{ALGOS[policy.algo].cls} correcting {residual.BASES[policy.residual]}'s tank reference ({how})",
             task=policy.env_kwargs.get("task", "pour"),
         )  # fmt: skip
     if policy.mode == "w3":

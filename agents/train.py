@@ -173,7 +173,7 @@ def make_envs(
     venv = PourSB3VecEnv(n_envs, **kwargs)
     venv.seed(seed)
     if residual is not None:
-        venv = residual_env(venv)
+        venv = residual_env(venv, residual)
     venv = VecMonitor(venv, info_keywords=("is_success",))
     if normalize and stats is not None:
         venv = normalized(venv, stats, training)

@@ -30,7 +30,7 @@ def export_run(run: str | pathlib.Path, folder: str | pathlib.Path) -> pathlib.P
     config = read_yaml(run / "config.yml") if (run / "config.yml").is_file() else {}
     if config.get("residual"):
         raise UserError(f"{run}: a residual agent (residual: {config['residual']}) acts through the "
-                        f"{str(config['residual']).upper()} beside it, which rl-zoo3 does not run; pour evaluate and "
+                        "controller it corrects beside it, which rl-zoo3 does not run; pour evaluate and "
                         "pour compare do")  # fmt: skip
     policy = NormalizedPolicy(run)  # refuses what a run folder must not hold
     saved = read_yaml(run / "args.yml", "a mapping of arguments") if (run / "args.yml").exists() else {}

@@ -221,6 +221,10 @@ class LQGPolicy(JointsObserver):
             self._x[i] += M @ (y[i] - self._x[i, list(self.measured)])
         self._y = np.array(y, dtype=np.float64)
 
+    def observe(self, observation) -> None:
+        """The measurement update from a batch of observations (:meth:`measure`, :meth:`update`)."""
+        self.update(self.measure(observation))
+
     def estimate(self) -> np.ndarray:
         """The filter's estimate of the 8 states and the w3 disturbance [rad, rad/s] (envs x 9), after the last
         :meth:`update`."""

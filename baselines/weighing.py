@@ -40,7 +40,9 @@ cell: exact on clean encoders, but one sample of a noisy encoder is all it has (
 WeighingLQG does not use it: its first move assumes only the tolerance.
 
 Each move after the first is the reference's shaper (the same kind, ramp and mode) on an offset of the LQG's
-tank reference (``LQGPolicy.act``), which its reference model follows.
+tank reference (``LQGPolicy.act``), which its reference model follows. A residual agent (agents/residual.py) drives
+it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset, ``restart`` for the
+envs that reset on their own); ``predict`` is the same path with no correction.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from baselines.lqg import LQGPolicy
 from baselines.shaping import TimeVaryingShaper
 from pour_env.control import tank_angle_for_mass
 from pour_env.env import PourEnv
+from pour_env.observations import decode_observation
 from pour_env.params import PourParams
 
 WIDTH_TOLERANCE = 0.1
@@ -121,7 +124,8 @@ class StartTiltLQG(LQGPolicy):
 class WeighingLQG(LQGPolicy):
     """The scheduled LQG pouring in weighed moves (module docstring), as a PolicyPredictor of Pour-v0's w3 mode with
     ``observation="load_cell"``. ``width_estimate`` holds each env's width scale (plant / nominal) from its last
-    weighing that estimated one (step 4; nan before)."""
+    weighing that estimated one (step 4; nan before), ``start_width`` the one its start tilt shows
+    (:func:`width_at_rim` of the episode's first tank angle), which it does not use (a residual agent observes it)."""
 
     def __init__(
         self,
@@ -156,55 +160,91 @@ class WeighingLQG(LQGPolicy):
         if self.weigh_time < self.period:
             raise ValueError(f"weigh_time = {self.weigh_time!r}: must be at least the control period {self.period} s")
         self._last_move = venv.config.episode_time - LAST_MOVE
-        self._target = np.array([s.target_mass for s in self.scenarios])
-        self._m_p0 = np.array([s.nominal.m_p0 for s in self.scenarios])
-        widest = 1.0 + self.width_tolerance
-        self._first = np.array(
-            [pouring_angle(self.first_share * s.target_mass, s.nominal, widest) for s in self.scenarios]
-        )
-        """The first move's angle per env [rad]: FIRST_SHARE of the target from the widest tank in the tolerance."""
+        n = len(self.scenarios)
+        self._target, self._m_p0, self._first = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._t, self._move_start, self._offset = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._widest, self.width_estimate, self.start_width = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._weighed = np.zeros((n, 3))  # per env: the sums of the load cell [kg], the tilt [rad] and the samples
+        self._reading = np.zeros((n, 3))  # per env: the last observation's load cell [kg], tilt [rad] and 1
+        self._moved, self._done = np.zeros(n, bool), np.zeros(n, bool)
+        self._moves = TimeVaryingShaper(self.reference.shaper, np.zeros(n), np.zeros(n), self.reference.ramp_time)
 
     def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
-        return self._first.copy()
+        """The first move's angle [rad] per scenario: FIRST_SHARE of the target from the widest tank in the
+        tolerance."""
+        widest = 1.0 + self.width_tolerance
+        return np.array([pouring_angle(self.first_share * s.target_mass, s.nominal, widest) for s in scenarios])
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         d, y, start = self._observe(observation, episode_start)
         if start:
             self._z = np.zeros(len(y))
-            self._start_weighing()
+            self._start_weighing(np.arange(len(y)), d)
         self.update(y)
-        self._weigh(d)
-        omega, zeta = self.reference.current_mode()
-        self._offset = self._moves.step(self.period, omega, zeta, active=self._moved)
-        w3 = self.act(self._offset)
-        self._t += self.period
-        return PourEnv.w3_to_action(w3).astype(np.float32)[:, None], None
+        self._read(d)
+        return PourEnv.w3_to_action(self.act()).astype(np.float32)[:, None], None
 
     def start(self, observation) -> None:
-        raise NotImplementedError("WeighingLQG weighs in predict: it has no start, update, act path for an agent")
+        super().start(observation)
+        d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
+        self._start_weighing(np.arange(len(observation)), d)
 
     def restart(self, rows, scenarios, observation) -> None:
-        raise NotImplementedError("WeighingLQG starts all its envs together (no residual agent corrects it)")
+        super().restart(rows, scenarios, observation)
+        rows = np.asarray(rows, dtype=np.int64)
+        d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
+        self._start_weighing(rows, d)
+        self._reading[rows] = self._readings(d, rows)
 
-    def _start_weighing(self) -> None:
-        """The weighing's state at the start of the episodes."""
-        n = len(self.scenarios)
-        self._t, self._move_start, self._offset = np.zeros(n), np.zeros(n), np.zeros(n)
-        self._widest, self.width_estimate = np.full(n, 1.0 + self.width_tolerance), np.full(n, np.nan)
-        self._weighed = np.zeros((n, 3))  # per env: the sums of the load cell [kg], the tilt [rad] and the samples
-        self._moved, self._done = np.zeros(n, bool), np.zeros(n, bool)
-        self._moves = TimeVaryingShaper(self.reference.shaper, np.zeros(n), np.zeros(n), self.reference.ramp_time)
+    def observe(self, observation) -> None:
+        super().observe(observation)
+        self._read(decode_observation(np.asarray(observation, dtype=np.float64), self.observation))
 
-    def _weigh(self, d: dict) -> None:
-        """Weigh the envs at the end of a hold, and start their next move (module docstring, steps 2-5)."""
+    def act(self, offset=None) -> np.ndarray:
+        """w3 [rad] per env (``LQGPolicy.act``) after the weighing of the last observed sample (module docstring,
+        steps 2-5), on the weighed moves' offset of the tank reference; ``offset`` [rad] per env (a residual agent's
+        correction), if given, is added to it."""
+        correction = np.zeros(len(self._t)) if offset is None else np.asarray(offset, dtype=np.float64)
+        self._weigh(correction)
+        omega, zeta = self.reference.current_mode()
+        self._offset = self._moves.step(self.period, omega, zeta, active=self._moved)
+        w3 = super().act(self._offset if offset is None else self._offset + correction)
+        self._t += self.period
+        return w3
+
+    def _start_weighing(self, rows: np.ndarray, d: dict) -> None:
+        """The weighing's state of the envs ``rows`` (indices) at the start of their episodes, from their first
+        decoded observations ``d`` (one row each)."""
+        scenarios = [self.scenarios[i] for i in rows]
+        self._target[rows] = [s.target_mass for s in scenarios]
+        self._m_p0[rows] = [s.nominal.m_p0 for s in scenarios]
+        self._first[rows] = self._move_target(d, scenarios)
+        self._t[rows], self._move_start[rows], self._offset[rows] = 0.0, 0.0, 0.0
+        self._widest[rows], self.width_estimate[rows] = 1.0 + self.width_tolerance, np.nan
+        self.start_width[rows] = [width_at_rim(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
+        self._weighed[rows] = 0.0
+        self._moved[rows], self._done[rows] = False, False
+        self._moves.restart(rows, 0.0, 0.0)
+
+    def _readings(self, d: dict, rows) -> np.ndarray:
+        """(the load cell [kg], the tilt -q_t [rad], 1) per env ``rows`` from their decoded observations ``d``."""
+        return np.column_stack([d["poured_fraction"] * self._m_p0[rows], -d["q_t"], np.ones(len(d["q_t"]))])
+
+    def _read(self, d: dict) -> None:
+        """Keep every env's reading of the decoded observations ``d`` for the next weighing."""
+        self._reading = self._readings(d, slice(None))
+
+    def _weigh(self, correction: np.ndarray) -> None:
+        """Weigh the envs at the end of a hold, and start their next move (module docstring, steps 2-5); correction
+        [rad] per env: what a residual agent adds to the tank reference now."""
         moved = np.where(self._moved, self._move_start + self._moves.end_time(), self.reference.end_time())
         end = moved + self.hold_time
         weighing = ~self._done & (self._t >= end - self.weigh_time) & (self._t < end)
-        reading = np.column_stack([d["poured_fraction"] * self._m_p0, -d["q_t"], np.ones(len(self._m_p0))])
+        reading = self._reading
         self._weighed[weighing] += reading[weighing]
         full = ~self._done & ((reading[:, 0] >= self._target - self.top_up_gap) | (self._t > self._last_move))
         for i in np.flatnonzero(full):  # done: back below the rim, from where the reference model has the tank now
-            self._move(i, self.reference.m[i] + self.back_off)
+            self._move(i, self.reference.m[i] - correction[i] + self.back_off)
             self._done[i] = True
         due = ~self._done & (self._t >= end) & (self._weighed[:, 2] > 0)
         lo = 1.0 - self.width_tolerance

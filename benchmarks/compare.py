@@ -118,6 +118,13 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
         {"observation": "load_cell"},
         "the scheduled LQG with a load cell, pouring in weighed moves (the tank width within +-10 %)",
     ),
+    "lqg_weighing_20ms": _model_based(
+        "lqg_weighing_20ms",
+        "weighing:WeighingLQG",
+        (),
+        {"observation": "load_cell", "frame_skip": 2},
+        "the weighing LQG deciding every 20 ms (the one ppo_weighing_residual corrects)",
+    ),
     "lqg_start_tilt": _model_based(
         "lqg_start_tilt",
         "weighing:StartTiltLQG",
@@ -159,10 +166,13 @@ CYCLE_ONLY = ("cycle_pid", "cycle_pid_paper_gains", "ppo_cycle")
 CYCLE_DEFAULT = [*CYCLE_ONLY, "paper_pid"]
 """The controllers ``pour compare --task cycle`` runs (paper_pid: the outpouring controller, which never returns)."""
 DEFAULT = [
-    name for name in REGISTRY if name not in ("shaped_pid_zv", "lqg_50ms", "lqg_start_tilt", "nmpc", *CYCLE_ONLY)
+    name
+    for name in REGISTRY
+    if name not in ("shaped_pid_zv", "lqg_50ms", "lqg_weighing_20ms", "lqg_start_tilt", "nmpc", *CYCLE_ONLY)
 ]
 """The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling;
-lqg_50ms: the LQG that ppo_lqg_residual corrects, slower than lqg's 10 ms; lqg_start_tilt: reads the width off a
+lqg_50ms and lqg_weighing_20ms: the LQG and the weighing LQG that ppo_lqg_residual and ppo_weighing_residual
+correct, slower than the 10 ms of lqg and lqg_weighing; lqg_start_tilt: reads the width off a
 start convention of the task (docs/BENCHMARK.md §6); nmpc: about 0.5 s per decision and env
 on the paper's scenario, days for the whole suite on one machine)."""
 

@@ -16,8 +16,9 @@ from agents import residual  # noqa: E402
 from agents.evaluate import evaluate_run  # noqa: E402
 from agents.train import TrainArgs, train  # noqa: E402
 from baselines.lqg import LQGPolicy  # noqa: E402
+from baselines.weighing import WeighingLQG, width_at_rim  # noqa: E402
 from pour_env.config import PourConfig  # noqa: E402
-from pour_env.observations import LAYOUTS  # noqa: E402
+from pour_env.observations import LAYOUTS, decode_observation  # noqa: E402
 from pour_env.sb3 import PourSB3VecEnv  # noqa: E402
 
 CONFIG = dict(randomize="default", frame_skip=5, observation="load_cell", sensor_noise="robot")
@@ -27,53 +28,66 @@ CONFIG = dict(randomize="default", frame_skip=5, observation="load_cell", sensor
 FULL = {e.key: e for e in LAYOUTS["full"]}
 
 
-def _expected_features(lqg) -> np.ndarray:
-    """What the agent should see of a one-env LQG: its estimated q_l, dq_l and level h_s / h_s0, scaled as the full
-    observation scales the measured ones."""
-    x, h_s0 = lqg.estimate()[0], lqg.scenarios[0].nominal.h_s0
-    return np.array(
-        [x[3] / FULL["q_l"].scale, x[7] / FULL["dq_l"].scale, lqg.reference.h[0] / h_s0 / FULL["level_fraction"].scale],
-        dtype=np.float32,
-    )
+BASES = {"lqg": lambda config: LQGPolicy(config.observation), "lqg_weighing": lambda config: WeighingLQG()}
+"""Each base an agent may correct, built alone as the comparison builds it."""
 
 
-def _lqg_alone(seed: int, steps: int, config: PourConfig):
-    """One env seeded ``seed`` run ``steps`` steps by the LQG alone, designed afresh by ``begin`` at each of its
-    episodes (its all-envs path): its actions, the features after each step and those of each terminal
+def _expected_features(lqg, first_q_t: float | None) -> np.ndarray:
+    """What the agent should see of a one-env base: its estimated q_l, dq_l and level h_s / h_s0, scaled as the full
+    observation scales the measured ones, and (correcting the weighing LQG: ``first_q_t``, the episode's first
+    measured tank angle [rad]) the width that the start tilt shows."""
+    x, nominal = lqg.estimate()[0], lqg.scenarios[0].nominal
+    seen = [
+        x[3] / FULL["q_l"].scale,
+        x[7] / FULL["dq_l"].scale,
+        lqg.reference.h[0] / nominal.h_s0 / FULL["level_fraction"].scale,
+    ]
+    if first_q_t is not None:
+        seen.append(width_at_rim(-first_q_t, nominal))
+    return np.array(seen, dtype=np.float32)
+
+
+def _alone(name: str, seed: int, steps: int, config: PourConfig):
+    """One env seeded ``seed`` run ``steps`` steps by the base ``name`` alone, designed afresh by ``begin`` at each
+    of its episodes (its all-envs path): its actions, the features after each step and those of each terminal
     observation."""
     venv = PourSB3VecEnv(1, config=config)
     venv.seed(seed)
     obs, done = venv.reset(), np.array([True])
     actions, seen, terminal = [], [], []
+    start_tilt = lambda o: float(decode_observation(o.astype(np.float64), config.observation)["q_t"][0])  # noqa: E731
+    first = start_tilt(obs) if name == "lqg_weighing" else None
     for _ in range(steps):
         if done[0]:
-            lqg = LQGPolicy(config.observation)
+            lqg = BASES[name](config)
             lqg.begin(types.SimpleNamespace(config=config, scenarios=venv.get_attr("scenario")))
         action, _ = lqg.predict(obs, episode_start=done)
         actions.append(action[0, 0])
         obs, _, done, infos = venv.step(action)
-        twin = copy.deepcopy(lqg)  # the features the agent sees now: the LQG's estimate after this observation
+        twin = copy.deepcopy(lqg)  # the features the agent sees now: the base's estimate after this observation
         if done[0]:
             twin.update(twin.measure(infos[0]["terminal_observation"][None]))
-            terminal.append(_expected_features(twin))
-            twin = LQGPolicy(config.observation)
+            terminal.append(_expected_features(twin, first))
+            twin = BASES[name](config)
             twin.begin(types.SimpleNamespace(config=config, scenarios=venv.get_attr("scenario")))
             twin.start(obs)
+            first = start_tilt(obs) if name == "lqg_weighing" else None
         twin.update(twin.measure(obs))
-        seen.append(_expected_features(twin))
+        seen.append(_expected_features(twin, first))
     return np.array(actions), np.array(seen), np.array(terminal)
 
 
-def test_a_zero_residual_is_the_lqg_bit_for_bit_across_resets():
-    """Three envs that end at different steps (and restart the LQG's rows on their next scenarios) take, under a
-    zero action, exactly the actions the LQG takes in each env alone, designed afresh at each episode, and observe
-    exactly its estimates (after each step, and in each terminal observation)."""
+@pytest.mark.parametrize("name", list(BASES))
+def test_a_zero_residual_is_its_base_bit_for_bit_across_resets(name):
+    """Three envs that end at different steps (and restart the base's rows on their next scenarios) take, under a
+    zero action, exactly the actions the base (the LQG, the weighing LQG) takes in each env alone, designed afresh
+    at each episode, and observe exactly its estimates (after each step, and in each terminal observation)."""
     config = PourConfig(**CONFIG)
     steps, seed, width = 260, 7, config.observation_space.shape[0]
-    venv = residual.residual_env(PourSB3VecEnv(3, config=config))
+    venv = residual.residual_env(PourSB3VecEnv(3, config=config), name)
     venv.seed(seed)
     obs = venv.reset()
-    assert obs.shape == (3, width + len(residual.FEATURES)) and obs.dtype == np.float32
+    assert obs.shape == (3, width + len(residual.base_features(name))) and obs.dtype == np.float32
     assert venv.observation_space.contains(obs[0])
     actions, seen, terminal, ends = [], [], [[] for _ in range(3)], [[] for _ in range(3)]
     inner_step = venv.venv.step_async
@@ -88,7 +102,7 @@ def test_a_zero_residual_is_the_lqg_bit_for_bit_across_resets():
     actions, seen = np.array(actions), np.array(seen)
     assert np.abs(seen[:, :, 0]).max() * residual.FEATURES[0].scale > 1e-3  # the estimated slosh moves (rad)
     for i in range(3):
-        alone = _lqg_alone(seed + i, steps, config)
+        alone = _alone(name, seed + i, steps, config)
         np.testing.assert_array_equal(actions[:, i], alone[0])
         np.testing.assert_array_equal(seen[:, i], alone[1])
         np.testing.assert_array_equal(np.array(terminal[i]), alone[2])
@@ -181,7 +195,8 @@ def test_a_residual_run_trains_loads_and_is_scored(tmp_path):
 @pytest.mark.parametrize(
     "entry, message",
     [
-        ({"residual": "pid"}, "residual = 'pid' must be one of ['lqg']"),
+        ({"residual": "pid"}, "residual = 'pid' must be one of ['lqg', 'lqg_weighing']"),
+        ({"residual": "lqg_weighing"}, "observation = 'measured': residual lqg_weighing weighs with the load cell"),
         ({"residual": "lqg", "env_kwargs": {"action_mode": "pid_gains"}}, "action_mode 'pid_gains', task 'pour'"),
         ({"residual": "lqg", "env_kwargs": {"task": "cycle"}}, "action_mode 'w3', task 'cycle': a residual agent"),
     ],

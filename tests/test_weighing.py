@@ -102,8 +102,8 @@ def test_a_weighing_that_reads_almost_nothing_only_bounds_the_width():
         action, _ = pol.predict(obs, episode_start=np.zeros(1, bool))
     s, held = pol.scenarios[0], pol._held(0)
     pol._t[0] = pol.reference.end_time()[0] + pol.hold_time  # the hold is over, one sample weighed: nothing poured
-    pol._weighed[0] = [0.0, -held, 1.0]
-    pol._weigh({"poured_fraction": np.zeros(1), "q_t": np.array([held])})
+    pol._weighed[0] = pol._reading[0] = [0.0, -held, 1.0]
+    pol._weigh(np.zeros(1))
     widest = pol._widest[0]
     assert np.isnan(pol.width_estimate[0]) and widest < 1.0 + weighing.WIDTH_TOLERANCE
     assert weighing.static_pour(-held, s.nominal, widest) == pytest.approx(weighing.MIN_SHARE * s.target_mass, rel=1e-6)
@@ -113,13 +113,10 @@ def test_a_weighing_that_reads_almost_nothing_only_bounds_the_width():
     assert angle == pytest.approx(expected, abs=1e-12)
 
 
-def test_weighing_runs_through_predict_and_needs_a_window_of_samples():
+def test_weighing_needs_a_window_of_samples():
+    """A weigh window shorter than a control period would never weigh. (Its start, restart and act path, a residual
+    agent's, is its predict path: tests/test_residual.py.)"""
     venv = PourVectorEnv(2, observation="load_cell")
     venv.reset(seed=[1, 2])
     with pytest.raises(ValueError, match=r"^weigh_time = 0.005: must be at least the control period"):
         weighing.WeighingLQG(hold_time=0.5, weigh_time=0.005).begin(venv)
-    pol = weighing.WeighingLQG()
-    pol.begin(venv)
-    for call in (lambda: pol.start(venv.core.obs), lambda: pol.restart([0], venv.scenarios[:1], venv.core.obs[:1])):
-        with pytest.raises(NotImplementedError):
-            call()
