@@ -41,8 +41,8 @@ WeighingLQG does not use it: its first move assumes only the tolerance.
 
 Each move after the first is the reference's shaper (the same kind, ramp and mode) on an offset of the LQG's
 tank reference (``LQGPolicy.act``), which its reference model follows. A residual agent (agents/residual.py) drives
-it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset, ``restart`` for the
-envs that reset on their own); ``predict`` is the same path with no correction.
+it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset until the pour is
+done, ``restart`` for the envs that reset on their own); ``predict`` is the same path with no correction.
 """
 
 from __future__ import annotations
@@ -167,6 +167,7 @@ class WeighingLQG(LQGPolicy):
         self._weighed = np.zeros((n, 3))  # per env: the sums of the load cell [kg], the tilt [rad] and the samples
         self._reading = np.zeros((n, 3))  # per env: the last observation's load cell [kg], tilt [rad] and 1
         self._moved, self._done = np.zeros(n, bool), np.zeros(n, bool)
+        self._held_correction = np.zeros(n)  # per env: a residual agent's correction [rad] when its pour was done
         self._moves = TimeVaryingShaper(self.reference.shaper, np.zeros(n), np.zeros(n), self.reference.ramp_time)
 
     def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
@@ -203,9 +204,12 @@ class WeighingLQG(LQGPolicy):
     def act(self, offset=None) -> np.ndarray:
         """w3 [rad] per env (``LQGPolicy.act``) after the weighing of the last observed sample (module docstring,
         steps 2-5), on the weighed moves' offset of the tank reference; ``offset`` [rad] per env (a residual agent's
-        correction), if given, is added to it."""
+        correction), if given, is added to it until the env's pour is done, and held at its value then: the stop is
+        the weighing's. (Going on after it, a trained correction left 8 of its 30 task successes on the targets family
+        no success at the horizon's end, and poured 2.2 g more on average after them: a seed trained so.)"""
         correction = np.zeros(len(self._t)) if offset is None else np.asarray(offset, dtype=np.float64)
         self._weigh(correction)
+        correction = np.where(self._done, self._held_correction, correction)
         omega, zeta = self.reference.current_mode()
         self._offset = self._moves.step(self.period, omega, zeta, active=self._moved)
         w3 = super().act(self._offset if offset is None else self._offset + correction)
@@ -223,7 +227,7 @@ class WeighingLQG(LQGPolicy):
         self._widest[rows], self.width_estimate[rows] = 1.0 + self.width_tolerance, np.nan
         self.start_width[rows] = [width_at_rim(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
         self._weighed[rows] = 0.0
-        self._moved[rows], self._done[rows] = False, False
+        self._moved[rows], self._done[rows], self._held_correction[rows] = False, False, 0.0
         self._moves.restart(rows, 0.0, 0.0)
 
     def _readings(self, d: dict, rows) -> np.ndarray:
@@ -245,7 +249,7 @@ class WeighingLQG(LQGPolicy):
         full = ~self._done & ((reading[:, 0] >= self._target - self.top_up_gap) | (self._t > self._last_move))
         for i in np.flatnonzero(full):  # done: back below the rim, from where the reference model has the tank now
             self._move(i, self.reference.m[i] - correction[i] + self.back_off)
-            self._done[i] = True
+            self._done[i], self._held_correction[i] = True, correction[i]
         due = ~self._done & (self._t >= end) & (self._weighed[:, 2] > 0)
         lo = 1.0 - self.width_tolerance
         for i in np.flatnonzero(due):

@@ -30,3 +30,34 @@ PourRandom-v0:
   env_kwargs:
     w_slosh: 20.0
     settle_time: 2.0  # trained to hold the settled window twice as long as a success needs (1 s)
+
+# PPO correcting the LQG that weighs with a load cell (baselines/weighing.py, `lqg_weighing`), on the hard level
+# (PourHard-v0: the tank width +-10 %, a robot's sensors, the load cell observed) at 20 ms: the weighing LQG
+# scores 1 / 0.94 / 0.53 on the hard / sensor-noise families' design seeds at 10 / 20 / 50 ms under the noise
+# family's 0.005 rad (1 on the hard level at 10 and 20 ms). Besides the LQG's estimates the agent observes the
+# width that the start tilt shows (agents/residual.py START_WIDTH), which the weighing LQG ignores: aimed by it,
+# the first move could pour the target without a top-up.
+PourHard-v0:
+  residual: lqg_weighing
+  n_envs: 32
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  normalize: true
+  n_steps: 256
+  batch_size: 512
+  gamma: 0.995
+  gae_lambda: 0.95
+  n_epochs: 10
+  ent_coef: 0.0
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  max_grad_norm: 0.5
+  use_sde: true
+  sde_sample_freq: 8
+  policy_kwargs:
+    net_arch: {pi: [64, 64], vf: [64, 64]}
+    log_std_init: -4.0
+  env_kwargs:
+    frame_skip: 2
+    w_slosh: 20.0
+    settle_time: 2.0
