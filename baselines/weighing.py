@@ -41,8 +41,10 @@ WeighingLQG does not use it: its first move assumes only the tolerance.
 
 Each move after the first is the reference's shaper (the same kind, ramp and mode) on an offset of the LQG's
 tank reference (``LQGPolicy.act``), which its reference model follows. A residual agent (agents/residual.py) drives
-it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset until the pour is
-done, ``restart`` for the envs that reset on their own); ``predict`` is the same path with no correction.
+it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset, ``restart`` for the
+envs that reset on their own) until the weighing's first decision (its first weighing, or the pour's end), which takes
+the corrected reference over: the agent aims the first move, the weighing finishes the pour. ``predict`` is the same
+path with no correction.
 """
 
 from __future__ import annotations
@@ -167,7 +169,7 @@ class WeighingLQG(LQGPolicy):
         self._weighed = np.zeros((n, 3))  # per env: the sums of the load cell [kg], the tilt [rad] and the samples
         self._reading = np.zeros((n, 3))  # per env: the last observation's load cell [kg], tilt [rad] and 1
         self._moved, self._done = np.zeros(n, bool), np.zeros(n, bool)
-        self._held_correction = np.zeros(n)  # per env: a residual agent's correction [rad] when its pour was done
+        self._corrected = np.zeros(n, bool)  # per env: whether a residual agent's correction still applies
         self._moves = TimeVaryingShaper(self.reference.shaper, np.zeros(n), np.zeros(n), self.reference.ramp_time)
 
     def _move_target(self, d: dict, scenarios: list) -> np.ndarray:
@@ -204,12 +206,11 @@ class WeighingLQG(LQGPolicy):
     def act(self, offset=None) -> np.ndarray:
         """w3 [rad] per env (``LQGPolicy.act``) after the weighing of the last observed sample (module docstring,
         steps 2-5), on the weighed moves' offset of the tank reference; ``offset`` [rad] per env (a residual agent's
-        correction), if given, is added to it until the env's pour is done, and held at its value then: the stop is
-        the weighing's. (Going on after it, a trained correction left 8 of its 30 task successes on the targets family
-        no success at the horizon's end, and poured 2.2 g more on average after them: a seed trained so.)"""
+        correction), if given, is added to it until the weighing's first decision (module docstring), whose move
+        starts from the corrected reference."""
         correction = np.zeros(len(self._t)) if offset is None else np.asarray(offset, dtype=np.float64)
         self._weigh(correction)
-        correction = np.where(self._done, self._held_correction, correction)
+        correction = np.where(self._corrected, correction, 0.0)
         omega, zeta = self.reference.current_mode()
         self._offset = self._moves.step(self.period, omega, zeta, active=self._moved)
         w3 = super().act(self._offset if offset is None else self._offset + correction)
@@ -227,7 +228,7 @@ class WeighingLQG(LQGPolicy):
         self._widest[rows], self.width_estimate[rows] = 1.0 + self.width_tolerance, np.nan
         self.start_width[rows] = [width_at_rim(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
         self._weighed[rows] = 0.0
-        self._moved[rows], self._done[rows], self._held_correction[rows] = False, False, 0.0
+        self._moved[rows], self._done[rows], self._corrected[rows] = False, False, True
         self._moves.restart(rows, 0.0, 0.0)
 
     def _readings(self, d: dict, rows) -> np.ndarray:
@@ -248,28 +249,31 @@ class WeighingLQG(LQGPolicy):
         self._weighed[weighing] += reading[weighing]
         full = ~self._done & ((reading[:, 0] >= self._target - self.top_up_gap) | (self._t > self._last_move))
         for i in np.flatnonzero(full):  # done: back below the rim, from where the reference model has the tank now
-            self._move(i, self.reference.m[i] - correction[i] + self.back_off)
-            self._done[i], self._held_correction[i] = True, correction[i]
+            self._move(i, self.reference.m[i] + self.back_off, correction[i])
+            self._done[i] = True
         due = ~self._done & (self._t >= end) & (self._weighed[:, 2] > 0)
         lo = 1.0 - self.width_tolerance
         for i in np.flatnonzero(due):
             s = self.scenarios[i]
             poured, eta = self._weighed[i, :2] / self._weighed[i, 2]
             self._weighed[i] = 0.0
-            held = self._held(i)
+            held = self._held(i) + (correction[i] if self._corrected[i] else 0.0)
             if poured < self.min_share * s.target_mass:  # the width is at most the one that pours that much
                 self._widest[i] = width_for_pour(eta, self.min_share * s.target_mass, s.nominal, lo, self._widest[i])
                 angle = min(held, pouring_angle(self.first_share * s.target_mass, s.nominal, self._widest[i]))
             else:
                 self.width_estimate[i] = width_for_pour(eta, poured, s.nominal, lo, self._widest[i])
                 angle = min(held, pouring_angle(s.target_mass, s.nominal, self.width_estimate[i]))
-            self._move(i, angle)
+            self._move(i, angle, correction[i])
 
     def _held(self, i: int) -> float:
-        """The tank angle [rad] env i's moves end at: the first move's and the offset's."""
+        """The tank angle [rad] env i's moves end at: the first move's and the offset's (a residual agent's correction
+        aside)."""
         return self._first[i] + self._moves.r1[i]
 
-    def _move(self, i: int, angle: float) -> None:
-        """Start env i's next move, to the tank angle ``angle`` [rad]."""
-        self._moves.restart([i], self._offset[i], angle - self._first[i])
-        self._move_start[i], self._moved[i] = self._t[i], True
+    def _move(self, i: int, angle: float, correction: float = 0.0) -> None:
+        """Start env i's next move, to the tank angle ``angle`` [rad], from its tank reference as a residual agent's
+        ``correction`` [rad] shifts it while it applies (the move takes it over: it applies no more)."""
+        start = self._offset[i] + (correction if self._corrected[i] else 0.0)
+        self._moves.restart([i], start, angle - self._first[i])
+        self._move_start[i], self._moved[i], self._corrected[i] = self._t[i], True, False

@@ -142,9 +142,9 @@ def test_the_scored_agent_observes_and_acts_as_in_training():
     np.testing.assert_array_equal(seen, np.array(scored.seen[: len(seen)]))
 
 
-def test_once_the_weighing_lqg_is_done_the_correction_is_held():
-    """After the weighing LQG's pour is done, what the agent asks no longer moves the tank: two agents that act
-    alike up to then and differently after it get the same w3, to the horizon."""
+def test_the_weighing_lqg_takes_the_correction_over_at_its_first_decision():
+    """After the weighing LQG's first decision (its first weighing or the pour's end), what the agent asks no longer
+    moves the tank: two agents that act alike up to then and differently after it get the same w3, to the horizon."""
     config = PourConfig(randomize="default", frame_skip=5, observation="load_cell", terminate_on_success=False)
     runs = []
     for later in (0.3, -0.8):
@@ -155,7 +155,7 @@ def test_once_the_weighing_lqg_is_done_the_correction_is_held():
         inner = venv.venv.step_async
         venv.venv.step_async = lambda a: (w3.append(float(np.array(a)[0, 0])), inner(a))
         for k in range(config.episode_steps - 1):
-            if done_at is None and venv.base._done[0]:
+            if done_at is None and not venv.base._corrected[0]:
                 done_at = k
             _, _, dones, _ = venv.step(np.array([[-0.01 if done_at is None else later]], dtype=np.float32))
             assert not dones[0], k  # one episode
