@@ -94,6 +94,7 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "ppo_w3_noise": _ppo("ppo_w3_noise"),
     "ppo_pid_gains": _ppo("ppo_pid_gains"),
     "ppo_lqg_residual": _ppo("ppo_lqg_residual"),
+    "ppo_weighing_residual": _ppo("ppo_weighing_residual"),
     "shaped_pid": _model_based(
         "shaped_pid", "shaping:ShapedPID", ("zvd",), {}, "ID+PID on a time-varying ZVD-shaped reference"
     ),

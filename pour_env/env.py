@@ -266,6 +266,8 @@ class PourEnv(gym.Env):
       agents/residual.py).
       Since 0.8: the env is unchanged; the default controllers add ``lqg_weighing`` (the LQG that weighs with a
       load cell, baselines/weighing.py), the opt-in ones ``lqg_start_tilt``.
+      Since 0.9: the env is unchanged; the default controllers add ``ppo_weighing_residual`` (PPO aiming the
+      weighing LQG's first move, agents/residual.py), the opt-in ones ``lqg_weighing_20ms``.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

@@ -195,6 +195,7 @@ def test_rl_zoo3_enjoys_a_shipped_agent(tmp_path, run_python):
         ("ppo_cycle", "w3"),
         ("ppo_w3_noise", "w3"),
         ("ppo_lqg_residual", "w3"),
+        ("ppo_weighing_residual", "w3"),
     ],
 )
 def test_shipped_checkpoint_loads_and_evaluates(name, mode):

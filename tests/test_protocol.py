@@ -113,7 +113,7 @@ def test_the_default_settle_time_covers_two_periods_of_the_slowest_slosh_mode():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_pid", "metaheuristic_pid", "cmaes_pid", "ppo_w3", "ppo_w3_measured",
-                                  "ppo_pid_gains", "ppo_lqg_residual", pytest.param("ppo_w3_noise", marks=pytest.mark.xfail(
+                                  "ppo_pid_gains", "ppo_lqg_residual", "ppo_weighing_residual", pytest.param("ppo_w3_noise", marks=pytest.mark.xfail(
                                       strict=True, reason="27 of its 30 successes are still within the tolerance at the horizon's end "
                                       "(90 %; agents/pretrained/README.md)"))])  # fmt: skip
 def test_every_shipped_controllers_successes_end_the_horizon_within_the_tolerance(name):

@@ -1,0 +1,14 @@
+algo: ppo
+checkpoint_freq: 100000
+config: agents/hyperparams/ppo_residual.yml
+env: PourHard-v0
+eval_episodes: 16
+eval_freq: 20000
+mode: w3
+n_envs: null
+out: /work/runs/wres/ho_0
+progress: false
+resume: null
+seed: 0
+timesteps: null
+trust_pickle: false
