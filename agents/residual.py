@@ -6,11 +6,13 @@ agent's action a correction to that controller (the base), which runs beside it 
 (residual policy learning: Silver et al. 2018, Johannink et al. 2019):
 
 - **Action.** a in [-1, 1] shifts the LQG's tank reference r by OFFSET_RANGE * a [rad]
-  (``LQGPolicy.act``; the weighing LQG's moves are offsets of the same reference, and the agent's adds to them).
-  The LQG's reference model follows the shifted reference, so its integrator does not
+  (``LQGPolicy.act``). The LQG's reference model follows the shifted reference, so its integrator does not
   fight a held offset: a constant offset moves the angle the tank settles at (what a tank of another width
-  needs), a fast one passes to w3. The Kalman filter's time update uses the w3 applied. With a = 0 the agent
-  is its base, bit for bit.
+  needs), a fast one passes to w3. The Kalman filter's time update uses the w3 applied. The weighing LQG's
+  moves are offsets of the same reference; the agent's adds to them only until the weighing's first decision
+  (the end of its first weighing, or the pour's end), whose move takes the corrected reference over
+  (``WeighingLQG.act``): the agent aims the first move and its hold. With a = 0 the agent is its base, bit for
+  bit.
 - **Observation.** The env's observation and :data:`FEATURES`, the LQG's own estimates: the liquid's tilt and
   rate from the joints (its Kalman filter) and the level (its ratchet), scaled as the ``"full"`` layout scales
   the measured ones (pour_env/observations.py). Correcting the weighing LQG, it also observes
@@ -79,21 +81,27 @@ def require_control() -> None:
     """UserError unless the LQG's extra (python-control) is installed."""
     from pour_env.cli import require_modules
 
-    require_modules("residual: lqg", "control", "control")
+    require_modules("a residual agent", "control", "control")
+
+
+def check_base(name: str, observation: str) -> None:
+    """ValueError unless the base ``name`` can run on the env observation ``observation``: the weighing LQG needs
+    the load cell."""
+    if name == "lqg_weighing" and observation != "load_cell":
+        raise ValueError(
+            f"observation = {observation!r}: residual lqg_weighing weighs with the load cell, so the observation "
+            "must be 'load_cell'"
+        )
 
 
 def new_base(config, name: str = "lqg"):
     """The base ``name`` (one of :data:`BASES`) for an env of ``config``: the LQG on its observation (the joints,
     with or without the load cell or the liquid), or the weighing LQG (the load cell's observation only)."""
     require_control()
+    check_base(name, config.observation)
     if name == "lqg_weighing":
         from baselines.weighing import WeighingLQG
 
-        if config.observation != "load_cell":
-            raise ValueError(
-                f"observation = {config.observation!r}: residual lqg_weighing weighs with the load cell, so the "
-                "observation must be 'load_cell'"
-            )
         return WeighingLQG()
     from baselines.lqg import LQGPolicy
 

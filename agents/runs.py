@@ -307,6 +307,10 @@ class NormalizedPolicy:
                     f"{run / 'config.yml'}: residual = {self.residual!r} must be one of {list(residual.BASES)}"
                 )
             check_residual_task({"action_mode": self.mode, **self.env_kwargs}, run / "config.yml")
+            try:
+                residual.check_base(self.residual, cfg.observation)
+            except ValueError as e:
+                raise UserError(f"{run / 'config.yml'}: {e}") from None
             residual.require_control()
         normalize = normalize_kwargs(config, run / "config.yml") is not None
         seen = (

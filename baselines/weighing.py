@@ -43,11 +43,14 @@ Each move after the first is the reference's shaper (the same kind, ramp and mod
 tank reference (``LQGPolicy.act``), which its reference model follows. A residual agent (agents/residual.py) drives
 it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset, ``restart`` for the
 envs that reset on their own) until the weighing's first decision (its first weighing, or the pour's end), which takes
-the corrected reference over: the agent aims the first move, the weighing finishes the pour. ``predict`` is the same
+the corrected reference over: the agent aims the first move and its hold (the first decision comes at the end of the
+first weighing), the weighing finishes the pour. ``predict`` is the same
 path with no correction.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from scipy.optimize import brentq
@@ -114,6 +117,14 @@ def width_at_rim(eta: float, nominal: PourParams) -> float:
     return float(brentq(excess, 0.5, 2.0, xtol=1e-12))
 
 
+def _width_shown(eta: float, nominal: PourParams) -> float:
+    """:func:`width_at_rim`, nan where no width scale in [0.5, 2] has its rim at eta [rad] (an upright start)."""
+    try:
+        return width_at_rim(eta, nominal)
+    except ValueError:
+        return math.nan
+
+
 class StartTiltLQG(LQGPolicy):
     """The scheduled LQG aimed at the angle that pours the target from the tank its start tilt shows (module
     docstring), as a PolicyPredictor of Pour-v0's w3 mode on the joints (``observation`` as LQGPolicy's)."""
@@ -127,7 +138,8 @@ class WeighingLQG(LQGPolicy):
     """The scheduled LQG pouring in weighed moves (module docstring), as a PolicyPredictor of Pour-v0's w3 mode with
     ``observation="load_cell"``. ``width_estimate`` holds each env's width scale (plant / nominal) from its last
     weighing that estimated one (step 4; nan before), ``start_width`` the one its start tilt shows
-    (:func:`width_at_rim` of the episode's first tank angle), which it does not use (a residual agent observes it)."""
+    (:func:`width_at_rim` of the episode's first tank angle; nan if none does), which it does not use (a residual
+    agent observes it)."""
 
     def __init__(
         self,
@@ -188,11 +200,13 @@ class WeighingLQG(LQGPolicy):
         return PourEnv.w3_to_action(self.act()).astype(np.float32)[:, None], None
 
     def start(self, observation) -> None:
+        """Every env starts an episode from ``observation``, its weighing too (``LQGPolicy.start``)."""
         super().start(observation)
         d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
         self._start_weighing(np.arange(len(observation)), d)
 
     def restart(self, rows, scenarios, observation) -> None:
+        """The envs ``rows`` start new episodes on ``scenarios``, their weighing too (``LQGPolicy.restart``)."""
         super().restart(rows, scenarios, observation)
         rows = np.asarray(rows, dtype=np.int64)
         d = decode_observation(np.asarray(observation, dtype=np.float64), self.observation)
@@ -200,6 +214,7 @@ class WeighingLQG(LQGPolicy):
         self._reading[rows] = self._readings(d, rows)
 
     def observe(self, observation) -> None:
+        """The measurement update (``LQGPolicy.observe``), and the load cell and the tilt kept for the weighing."""
         super().observe(observation)
         self._read(decode_observation(np.asarray(observation, dtype=np.float64), self.observation))
 
@@ -226,7 +241,7 @@ class WeighingLQG(LQGPolicy):
         self._first[rows] = self._move_target(d, scenarios)
         self._t[rows], self._move_start[rows], self._offset[rows] = 0.0, 0.0, 0.0
         self._widest[rows], self.width_estimate[rows] = 1.0 + self.width_tolerance, np.nan
-        self.start_width[rows] = [width_at_rim(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
+        self.start_width[rows] = [_width_shown(-q_t, s.nominal) for q_t, s in zip(d["q_t"], scenarios)]
         self._weighed[rows] = 0.0
         self._moved[rows], self._done[rows], self._corrected[rows] = False, False, True
         self._moves.restart(rows, 0.0, 0.0)

@@ -120,17 +120,18 @@ class _FixedAgent:
         return np.tanh(np.asarray(obs) @ self.w)[:, None].astype(np.float32), state
 
 
-def test_the_scored_agent_observes_and_acts_as_in_training():
+@pytest.mark.parametrize("name", list(BASES))
+def test_the_scored_agent_observes_and_acts_as_in_training(name):
     """ResidualPolicy (pour evaluate, pour compare) and ResidualVecEnv (pour train) give a fixed agent the same
     observations, step for step, over the same scenarios: it is scored on what it was trained on."""
     from pour_env import evaluation
 
     task = PourConfig(**CONFIG)
-    width = task.observation_space.shape[0] + len(residual.FEATURES)
+    width = task.observation_space.shape[0] + len(residual.base_features(name))
     scored = _FixedAgent(width)
-    evaluation.run_episodes(residual.ResidualPolicy(scored), [100, 101, 102], task)
+    evaluation.run_episodes(residual.ResidualPolicy(scored, name), [100, 101, 102], task)
     scoring = task.replace(terminate_on_success=False, mass_tolerance=evaluation.EVAL_OVERPOUR_LIMIT)
-    venv = residual.residual_env(PourSB3VecEnv(3, config=scoring))
+    venv = residual.residual_env(PourSB3VecEnv(3, config=scoring), name)
     venv.seed(100)
     trained, obs = _FixedAgent(width), venv.reset()
     for _ in range(120):
@@ -138,8 +139,73 @@ def test_the_scored_agent_observes_and_acts_as_in_training():
         obs, _, dones, _ = venv.step(action)
         assert not dones.any()
     seen = np.array(trained.seen)
-    assert np.abs(seen[:, :, -3]).max() > 0.01  # a slosh estimate, not zeros
+    slosh = seen[:, :, task.observation_space.shape[0]]  # the first feature: the estimated q_l
+    assert np.abs(slosh).max() > 0.01  # a slosh estimate, not zeros
     np.testing.assert_array_equal(seen, np.array(scored.seen[: len(seen)]))
+
+
+def _correction(k: int, i: int) -> float:
+    """A time-varying action for env i at step k of its episode (0.04 rad at most)."""
+    return 0.4 * np.sin(0.1 * k + i)
+
+
+def test_a_corrected_weighing_lqg_restarts_its_rows_as_a_fresh_one():
+    """Under a time-varying correction, three envs that end at different steps (and restart the weighing LQG's rows)
+    take exactly the actions of the weighing LQG alone in each env, built afresh at each episode and corrected
+    alike (its start, observe, act path)."""
+    from pour_env.env import PourEnv
+
+    config, steps, seed = PourConfig(**CONFIG), 260, 7
+    venv = residual.residual_env(PourSB3VecEnv(3, config=config), "lqg_weighing")
+    venv.seed(seed)
+    venv.reset()
+    actions, age, ends = [], np.zeros(3, dtype=int), [[] for _ in range(3)]
+    inner = venv.venv.step_async
+    venv.venv.step_async = lambda a: (actions.append(np.array(a)[:, 0]), inner(a))
+    for k in range(steps):
+        _, _, dones, _ = venv.step(np.array([[_correction(age[i], i)] for i in range(3)], dtype=np.float32))
+        age += 1
+        for i in np.flatnonzero(dones):
+            ends[i].append(k)
+            age[i] = 0
+    assert all(ends) and len({tuple(e) for e in ends}) == 3, ends
+    for i in range(3):
+        alone = PourSB3VecEnv(1, config=config)
+        alone.seed(seed + i)
+        obs, done, taken = alone.reset(), True, []
+        for _ in range(steps):
+            if done:
+                base, k = WeighingLQG(), 0
+                base.begin(types.SimpleNamespace(config=config, scenarios=alone.get_attr("scenario")))
+                base.start(obs)
+                base.observe(obs)
+            a = np.array([[_correction(k, i)]], dtype=np.float32)
+            action = PourEnv.w3_to_action(base.act(residual.offsets(a))).astype(np.float32)[:, None]
+            taken.append(action[0, 0])
+            obs, _, dones, _ = alone.step(action)
+            done, k = bool(dones[0]), k + 1
+            if not done:
+                base.observe(obs)
+        np.testing.assert_array_equal(np.array(actions)[:, i], np.array(taken))
+
+
+def test_the_weighing_lqg_takes_the_corrected_reference_over():
+    """At the weighing's first decision the tank reference goes on from where the correction had it: no jump of the
+    correction's size (0.05 rad) at the handover."""
+    config = PourConfig(randomize="default", frame_skip=5, observation="load_cell", terminate_on_success=False)
+    venv = residual.residual_env(PourSB3VecEnv(1, config=config), "lqg_weighing")
+    venv.seed(5)
+    venv.reset()
+    references, inner = [], venv.base.reference.step
+    venv.base.reference.step = lambda *a, **kw: (lambda out: (references.append(out[0][0]), out)[1])(inner(*a, **kw))
+    handover = None
+    for k in range(150):
+        venv.step(np.array([[0.5]], dtype=np.float32))
+        if handover is None and not venv.base._corrected[0]:
+            handover = k
+    assert handover is not None and handover > 10
+    steps = np.abs(np.diff(references[handover - 3 : handover + 3]))
+    assert steps.max() < 0.01, steps
 
 
 def test_the_weighing_lqg_takes_the_correction_over_at_its_first_decision():
@@ -230,3 +296,18 @@ def test_a_bad_residual_is_one_line(pour, tmp_path, entry, message):
     path.write_text(yaml.safe_dump(data))
     r = pour("train", "--config", str(path), "--env", "Pour-v0", "--out", str(tmp_path / "runs"))
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_weighing_run_without_the_load_cell_is_one_line(pour, tmp_path):
+    """A run folder whose config gives the weighing base no load cell is refused when it loads, in one line."""
+    import shutil
+    from importlib.resources import files
+
+    run = tmp_path / "run"
+    shutil.copytree(files("agents") / "pretrained" / "ppo_weighing_residual", run)
+    config = yaml.safe_load((run / "config.yml").read_text())
+    config["env_kwargs"]["observation"] = "measured"
+    (run / "config.yml").write_text(yaml.safe_dump(config))
+    r = pour("evaluate", "--model", str(run), "--episodes", "1")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "observation = 'measured': residual lqg_weighing weighs with the load cell" in r.stderr

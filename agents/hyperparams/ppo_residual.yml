@@ -33,10 +33,11 @@ PourRandom-v0:
 
 # PPO aiming the first move of the LQG that weighs with a load cell (baselines/weighing.py, `lqg_weighing`), the
 # agent that holds up in every family (`ppo_weighing_residual`): PourHard-v0 (the tank width +-10 %, a robot's
-# sensors, the load cell observed) at 20 ms; the weighing LQG scores 1 / 0.94 / 0.53 on the sensor-noise family's
-# design seeds at 10 / 20 / 50 ms (1 on the hard level at 10 and 20 ms). Besides the LQG's estimates the agent
+# sensors, the load cell observed) at 20 ms; the weighing LQG keeps 32 / 30 / 17 of the sensor-noise family's 32
+# design seeds at 10 / 20 / 50 ms (README's Agents section has the command). Besides the LQG's estimates the agent
 # observes the width that the start tilt shows (agents/residual.py START_WIDTH), which the weighing LQG ignores.
-# Its correction applies until the weighing's first decision, which takes it over: a correction that went on
+# Its correction applies until the weighing's first decision (the end of its first weighing, or the pour's end),
+# which takes it over: a correction that went on
 # through the weighings made every trained seed pour slower or less surely than the weighing LQG alone (README).
 PourHard-v0:
   residual: lqg_weighing
