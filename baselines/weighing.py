@@ -40,12 +40,13 @@ cell: exact on clean encoders, but one sample of a noisy encoder is all it has (
 WeighingLQG does not use it: its first move assumes only the tolerance.
 
 Each move after the first is the reference's shaper (the same kind, ramp and mode) on an offset of the LQG's
-tank reference (``LQGPolicy.act``), which its reference model follows. A residual agent (agents/residual.py) drives
-it as it drives the LQG (``start``, ``observe``, ``act`` with its correction added to that offset, ``restart`` for the
-envs that reset on their own) until the weighing's first decision (its first weighing, or the pour's end), which takes
-the corrected reference over: the agent aims the first move and its hold (the first decision comes at the end of the
-first weighing), the weighing finishes the pour. ``predict`` is the same
-path with no correction.
+tank reference (``LQGPolicy.act``), which its reference model follows.
+
+A residual agent (agents/residual.py) drives it as it drives the LQG: ``start``, ``observe``, ``act`` with its
+correction added to that offset, and ``restart`` for the envs that reset on their own. The correction applies until
+the weighing's first decision (the end of its first weighing, or the pour's end), whose move starts from the corrected
+reference: the agent aims the first move and its hold, the weighing finishes the pour. ``predict`` is the same path
+with no correction.
 """
 
 from __future__ import annotations
