@@ -4,7 +4,10 @@ Several runs (e.g. training seeds) are scored on the same scenarios; ``across_ru
 episodes, with a 95 % bootstrap interval that resamples runs, then episodes (so it widens with the
 spread between seeds), next to the paper's ID+PID on those scenarios. Metrics: pour_env/evaluation.py.
 ``--json`` writes one run's metrics as they are, or, for several runs or with ``--paper``,
-``{"runs": [...], "across_runs": {...}, "paper": {...}}`` (the keys that apply).
+``{"runs": [...], "across_runs": {...}, "paper": {...}, "against_paper": {...}}`` (the keys that apply).
+``--paper`` also pairs the runs' episodes with the paper's on the same scenarios (``against_paper``:
+evaluation.paired_differences on success at the end, pouring time, max |q_l| and over-pour) and says whether the
+runs beat the paper on all four: each difference's 95 % interval on the better side of 0.
 
 A run trained on the whole pour (``task="cycle"``) is scored on the cycle's randomisation (``randomize="cycle"``,
 its 20 s limit), and ``--paper`` then scores the paper's ID+PID there too (which never turns back); runs of the
@@ -69,7 +72,23 @@ def evaluate_paper(episodes: int = 32, randomize="default", task: dict | None = 
 
     kwargs = {**(family or {"randomize": randomize}), **(task or {})}
     batch = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(episodes), kwargs)
-    return {"run": "paper ID+PID", "mode": "w3", "episodes": episodes, **evaluation.summarize(batch.metrics)}
+    return {
+        "run": "paper ID+PID",
+        "mode": "w3",
+        "episodes": episodes,
+        **evaluation.summarize(batch.metrics),
+        "episodes_metrics": {k: v.tolist() for k, v in batch.metrics.items()},
+    }
+
+
+def against_paper(results: list[dict], paper: dict) -> dict:
+    """The runs' episodes paired with the paper's on the same scenarios (evaluation.paired_differences, run - paper)
+    and ``beats``: better on every one of the four measures."""
+    diffs = evaluation.paired_differences(
+        [{k: np.asarray(v) for k, v in r["episodes_metrics"].items()} for r in results],
+        {k: np.asarray(v) for k, v in paper["episodes_metrics"].items()},
+    )
+    return {"differences": diffs, "beats": all(d["better"] for d in diffs.values())}
 
 
 def across_runs(results: list[dict]) -> dict:
@@ -120,6 +139,15 @@ def _print(title: str, res: dict) -> None:
         print(f"  {k:24s} {m['mean']:10.4g}  [{m['ci_low']:.4g}, {m['ci_high']:.4g}]{count}")
 
 
+def _print_against(res: dict) -> None:
+    print("against the paper, paired on the same scenarios (run - paper; mean [95 % interval])")
+    for k, d in res["differences"].items():
+        verdict = "better" if d["better"] else "not better"
+        print(f"  {k:24s} {d['mean']:+10.4g}  [{d['ci_low']:.4g}, {d['ci_high']:.4g}]  (n={d['n']})  {verdict}")
+    worse = [k for k, d in res["differences"].items() if not d["better"]]
+    print("beats the paper on all four: " + ("yes" if res["beats"] else f"no (not on {', '.join(worse)})"))
+
+
 def main(args) -> int:
     from pour_env.files import write_json
 
@@ -157,6 +185,8 @@ def main(args) -> int:
     if args.paper:
         out["paper"] = evaluate_paper(args.episodes, task=task, family=runs[0]["family"])
         _print(f"paper ID+PID ({args.episodes} episodes, same scenarios)", out["paper"])
+        out["against_paper"] = against_paper(runs, out["paper"])
+        _print_against(out["against_paper"])
     if len(out) == 1:
         out = runs[0]  # one run: its metrics
     if args.json:

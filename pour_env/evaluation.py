@@ -282,6 +282,29 @@ def summarize(metrics: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> d
     return out
 
 
+BEAT_MEASURES = {"success_final": 1, "pouring_time_s": -1, "q_l_abs_max": -1, "overpour_kg": -1}
+"""The four measures on which one controller beats another (success at the end, pouring time, sloshing, over-pour),
+each with the sign of a better value: +1 higher, -1 lower."""
+
+
+def paired_differences(runs: list[dict[str, np.ndarray]], reference: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Per :data:`BEAT_MEASURES` measure, the mean of (run - reference) over the episodes of the same scenarios
+    (each run's episode i against the reference's i) where both are defined (``n`` pairs; pouring time: where both
+    succeeded) and its 95 % bootstrap interval (over runs, then pairs); ``better``: the interval lies entirely on
+    the better side of 0. Pairing takes out what the scenario itself decides (the drawn initial slosh, most of
+    max |q_l|), so it resolves differences that two unpaired intervals cannot."""
+    out = {}
+    for k, sign in BEAT_MEASURES.items():
+        diffs = [np.asarray(r[k], dtype=np.float64) - np.asarray(reference[k], dtype=np.float64) for r in runs]
+        pooled = np.concatenate(diffs)
+        pooled = pooled[np.isfinite(pooled)]
+        lo, hi = bootstrap_ci(diffs)
+        better = bool(pooled.size) and (lo > 0 if sign > 0 else hi < 0)
+        mean = float(np.mean(pooled)) if pooled.size else float("nan")
+        out[k] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(pooled.size), "better": better}
+    return out
+
+
 EVAL_SEED0 = 1000
 """Evaluation scenarios are drawn from seeds EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training's
 (``pour train --seed S`` seeds env i of its vector env with S + i, 0-31 for S = 0 and 32 envs, and its

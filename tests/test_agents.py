@@ -236,6 +236,11 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
 
     direct = evaluation.run_episodes(IDPIDPolicy(), evaluation.eval_seeds(3), {"randomize": "default"})
     assert res["paper"]["q_l_abs_max"]["mean"] == pytest.approx(direct.metrics["q_l_abs_max"].mean(), rel=1e-12)
+    # against the paper: each run's episode i paired with the paper's episode i (the same scenario)
+    diffs = res["against_paper"]["differences"]
+    paired = [np.subtract(r["episodes_metrics"]["q_l_abs_max"], direct.metrics["q_l_abs_max"]) for r in res["runs"]]
+    assert diffs["q_l_abs_max"]["mean"] == pytest.approx(np.mean(paired), rel=1e-9) and diffs["q_l_abs_max"]["n"] == 6
+    assert res["against_paper"]["beats"] == all(d["better"] for d in diffs.values())
 
 
 def test_every_algorithm_has_a_zoo_config_and_zoo_forms_are_read(tmp_path):

@@ -319,6 +319,34 @@ def test_bootstrap_interval_resamples_runs_then_episodes():
     assert np.isnan(evaluation.bootstrap_ci(np.full(5, np.nan))).all()
 
 
+def test_paired_differences_pair_episodes_and_judge_each_measure_by_its_better_side():
+    rng = np.random.default_rng(0)
+    drawn = rng.uniform(0.0, 0.03, 64)  # what each scenario decides: most of max |q_l|
+    ref = {
+        "success_final": np.r_[np.ones(16), np.zeros(48)],
+        "pouring_time_s": np.r_[np.full(16, 9.0), np.full(48, np.nan)],
+        "q_l_abs_max": drawn,
+        "overpour_kg": np.full(64, 0.003),
+    }
+    run = {
+        "success_final": np.ones(64),
+        "pouring_time_s": np.r_[np.full(8, 3.0), np.full(8, np.nan), np.full(48, 3.0)],
+        "q_l_abs_max": drawn - 0.0005,  # 0.0005 rad less in every scenario: unpaired intervals overlap
+        "overpour_kg": np.full(64, 0.003),
+    }
+    d = evaluation.paired_differences([run], ref)
+    assert d["success_final"]["mean"] == pytest.approx(0.75) and d["success_final"]["better"]
+    assert d["pouring_time_s"]["n"] == 8 and d["pouring_time_s"]["mean"] == pytest.approx(-6.0)  # both succeeded
+    assert d["pouring_time_s"]["better"]
+    assert d["q_l_abs_max"]["ci_high"] == pytest.approx(-0.0005) and d["q_l_abs_max"]["better"]
+    ci_run, ci_ref = evaluation.bootstrap_ci(run["q_l_abs_max"]), evaluation.bootstrap_ci(ref["q_l_abs_max"])
+    assert ci_run[1] > ci_ref[0]  # unpaired, the two intervals overlap
+    assert not d["overpour_kg"]["better"]  # a tie is not better
+    worse = {**run, "q_l_abs_max": drawn + 0.0005}
+    assert not evaluation.paired_differences([worse], ref)["q_l_abs_max"]["better"]
+    assert not evaluation.paired_differences([ref], run)["success_final"]["better"]  # the sign: higher is better
+
+
 def test_summarize_counts_only_the_episodes_where_a_metric_is_defined():
     s = evaluation.summarize({"pouring_time_s": np.array([1.0, np.nan, 3.0]), "success": np.array([1.0, 0, 1])})
     assert s["pouring_time_s"]["n"] == 2 and s["pouring_time_s"]["mean"] == 2.0
