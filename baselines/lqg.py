@@ -5,7 +5,8 @@ exact Jacobians and sampled at the control period) python-control designs
 
 - the LQR (``dlqr``) of the tank and the liquid (q_t, q_l and their rates; the arm is law (8)'s) and the
   integral z of q_t - m, input w3, with Bryson's weights
-  (``WEIGHTS``: the deviation of each state that costs as much as the others' at their scale), and
+  (``WEIGHTS``: the deviation of each state that costs as much as the others' at their scale; with the liquid
+  measured by noise-free sensors ``LIQUID_MEASURED_WEIGHTS``, its tilt as costly as the tank's), and
 - the steady-state Kalman filter (``dlqe``) of the 8 states and a constant disturbance on w3 (offset-free:
   ``LinearPoint.Ad9``) from the joint encoders (q1, q2, q_t and their
   rates; with ``observation="full"`` also q_l and dq_l), its sensor covariance the env's ``sensor_noise``
@@ -42,6 +43,14 @@ step into w3 (robot sensors), and every jitter above the target's tilt pours (th
 randomisation's seeds 20000-20015 (success at the end: default / robot sensors / 0.005 noise): q_l 0.005 rad
 0.81 / 0 / 0, 0.02 rad 0.94 / 0 / 0, 0.05 rad 0.94 / 0.88 / 0.25, 0.1 rad 0.94 / 0.94 / 0.62, 1 rad
 0.81 / 0.75 / 0.50 (dq_l ten times q_l each)."""
+LIQUID_MEASURED_WEIGHTS = {**WEIGHTS, "q_l": WEIGHTS["q_t"], "dq_l": 10 * WEIGHTS["q_t"]}
+"""Bryson's scales with the liquid measured by noise-free sensors (``observation="full"``, no ``sensor_noise`` on
+``liquid_angle`` or ``liquid_rate``): no estimate's noise to keep out of w3, so the liquid's tilt costs as much as
+the tank's (q_l the scale of q_t, dq_l ten times it, as in WEIGHTS). On the design seeds 20000-20031 (success at
+the end / max |q_l| [rad] / pouring time [s], the liquid measured): default 1.00 / 0.0120 / 3.2 against WEIGHTS'
+1.00 / 0.0148 / 2.9, and 1.00 in the tank-mass, viscosity, level and target families as with WEIGHTS; under the
+noise family's 0.005 rad (rad/s) on every sensor 0.75 against 0.56, through a robot's sensors 0 against 0.94
+(hence clean sensors only)."""
 PROCESS_STD = {"joints": 0.1, "liquid": 0.7, "disturbance": 0.02}
 """Standard deviations [rad/s^2] of the model error on the joints' accelerations (the tank mass differs from the
 nominal model's) and on the liquid's (its viscosity, and the pendulum itself a model): the Kalman filter's process
@@ -125,6 +134,14 @@ def sensor_std(config, n_measured: int) -> np.ndarray:
     return np.array([noise.get(k) or SENSOR_FLOOR[k] for k in kinds[:n_measured]])
 
 
+def default_weights(config, observation: str) -> dict:
+    """The LQR's scales for an env of ``config`` observed as ``observation``: LIQUID_MEASURED_WEIGHTS where the
+    liquid is measured by noise-free sensors, else WEIGHTS."""
+    noise = config.sensor_noise or {}
+    clean = not (noise.get("liquid_angle") or noise.get("liquid_rate"))
+    return LIQUID_MEASURED_WEIGHTS if observation == "full" and clean else WEIGHTS
+
+
 class JointsObserver:
     """What the LQG and the MPC share: ``begin``'s checks and the shaped reference (``_begin``), a batch's
     observations decoded into measurements, and at the episodes' start the Kalman estimate initialised and the
@@ -164,10 +181,15 @@ class JointsObserver:
 
 class LQGPolicy(JointsObserver):
     """The scheduled LQG as a PolicyPredictor of Pour-v0's w3 mode (``observation`` one of OBSERVATIONS: the
-    joints, or the joints and the liquid); ``begin(venv)`` designs it for each env's nominal model and target."""
+    joints, or the joints and the liquid); ``begin(venv)`` designs it for each env's nominal model and target, with
+    ``weights`` (Bryson's scales; default: :func:`default_weights` for the env)."""
 
     def __init__(
-        self, observation: str = "measured", weights: dict = WEIGHTS, shaper: str = "zvd", ramp_time: float = RAMP_TIME
+        self,
+        observation: str = "measured",
+        weights: dict | None = None,
+        shaper: str = "zvd",
+        ramp_time: float = RAMP_TIME,
     ):
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation = {observation!r}: must be one of {list(OBSERVATIONS)}")
@@ -175,11 +197,12 @@ class LQGPolicy(JointsObserver):
 
     def begin(self, venv) -> None:
         self._begin(venv)
+        self._weights = self.weights or default_weights(venv.config, self.observation)
         self.schedules = [(sched, self._designs(sched)) for sched in self.reference.schedules]
 
     def _designs(self, sched) -> list:
         """The LQR and Kalman gains at each level of ``sched``."""
-        return [design(p, self.period, self.measured, self._sensor_std, self.weights) for p in sched.points]
+        return [design(p, self.period, self.measured, self._sensor_std, self._weights) for p in sched.points]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         d, y, start = self._observe(observation, episode_start)

@@ -112,6 +112,13 @@ REGISTRY: dict[str, Callable[[], Controller]] = {
     "lqg_full": _model_based(
         "lqg_full", "lqg:LQGPolicy", ("full",), {"observation": "full"}, "scheduled LQG, the liquid measured"
     ),
+    "lqg_full_50ms": _model_based(
+        "lqg_full_50ms",
+        "lqg:LQGPolicy",
+        ("full",),
+        {"frame_skip": 5, "observation": "full"},
+        "the scheduled LQG, the liquid measured, deciding every 50 ms (the one a PourRandomFull-v0 residual corrects)",
+    ),
     "lqg_weighing": _model_based(
         "lqg_weighing",
         "weighing:WeighingLQG",
@@ -169,13 +176,14 @@ CYCLE_DEFAULT = [*CYCLE_ONLY, "paper_pid"]
 DEFAULT = [
     name
     for name in REGISTRY
-    if name not in ("shaped_pid_zv", "lqg_50ms", "lqg_weighing_20ms", "lqg_start_tilt", "nmpc", *CYCLE_ONLY)
+    if name
+    not in ("shaped_pid_zv", "lqg_50ms", "lqg_full_50ms", "lqg_weighing_20ms", "lqg_start_tilt", "nmpc", *CYCLE_ONLY)
 ]
 """The controllers ``pour compare`` runs without ``--controllers`` (shaped_pid_zv: ZVD's less robust sibling;
-lqg_50ms and lqg_weighing_20ms: the LQG and the weighing LQG that ppo_lqg_residual and ppo_weighing_residual
-correct, slower than the 10 ms of lqg and lqg_weighing; lqg_start_tilt: reads the width off a
-start convention of the task (docs/BENCHMARK.md §6); nmpc: about 0.5 s per decision and env
-on the paper's scenario, days for the whole suite on one machine)."""
+lqg_50ms, lqg_full_50ms and lqg_weighing_20ms: the LQGs that ppo_lqg_residual, a PourRandomFull-v0 residual and
+ppo_weighing_residual correct, slower than the 10 ms of lqg, lqg_full and lqg_weighing; lqg_start_tilt: reads the
+width off a start convention of the task (docs/BENCHMARK.md §6); nmpc: about 0.5 s per decision and env on the
+paper's scenario, days for the whole suite on one machine)."""
 
 
 def _cycle_pid(method: str) -> Controller:

@@ -165,14 +165,17 @@ def test_mpc_respects_its_constraints_on_the_nominal_scenario(observation):
 
 @pytest.fixture(scope="module")
 def default_scenarios():
-    """Per-episode metrics of the paper's PID and the joints-only classical controllers on 32 evaluation scenarios of
-    the default randomisation, and the name of the classical controller with the highest success."""
+    """Per-episode metrics of the paper's PID, the joints-only classical controllers and the LQG with the liquid
+    measured (its default weights and WEIGHTS) on 32 evaluation scenarios of the default randomisation, and the name of
+    the joints-only classical controller with the highest success."""
     seeds = evaluation.eval_seeds(32)
     runs = {
         "paper_pid": (IDPIDPolicy(), {}),
         "shaped_pid": (shaping.ShapedPID(), {}),
         "lqg": (lqg.LQGPolicy(), {}),
         "mpc": (mpc.LinearMPC(), {"frame_skip": 5}),
+        "lqg_full": (lqg.LQGPolicy("full"), {"observation": "full"}),
+        "lqg_full_loose": (lqg.LQGPolicy("full", weights=lqg.WEIGHTS), {"observation": "full"}),
     }
     m = {k: evaluation.run_episodes(p, seeds, {"randomize": "default", **kw}).metrics for k, (p, kw) in runs.items()}
     return m, max(("shaped_pid", "lqg", "mpc"), key=lambda k: m[k]["success"].mean())
@@ -192,6 +195,39 @@ def test_best_classical_controller_on_the_joints_succeeds_more_than_the_paper_pi
 def test_best_classical_controller_on_the_joints_sloshes_no_more_than_the_paper_pid(default_scenarios):
     m, best = default_scenarios
     assert m[best]["q_l_abs_max"].mean() <= m["paper_pid"]["q_l_abs_max"].mean()
+
+
+@pytest.mark.slow
+def test_lqg_with_the_liquid_measured_beats_the_paper_pid_on_all_four_measures_and_damps_the_first_peak(
+    default_scenarios,
+):
+    """Paired on the same scenarios: the liquid weighed as the tank (LIQUID_MEASURED_WEIGHTS) beats the paper's PID on
+    success, pouring time, max |q_l| and over-pour, and takes a tenth or more off the first peak of WEIGHTS' LQG."""
+    m, _ = default_scenarios
+    d = evaluation.paired_differences([m["lqg_full"]], m["paper_pid"])
+    assert all(v["better"] for v in d.values()), d
+    tight = evaluation.paired_differences([m["lqg_full"]], m["lqg_full_loose"])["q_l_abs_max"]
+    assert tight["better"] and tight["mean"] <= -0.1 * m["lqg_full_loose"]["q_l_abs_max"].mean()
+    assert m["lqg_full"]["success_final"].mean() >= m["lqg_full_loose"]["success_final"].mean()
+
+
+def test_lqg_weighs_the_liquid_as_the_tank_only_where_clean_sensors_measure_it():
+    def weights(observation, **kw):
+        return lqg.default_weights(PourConfig(observation=observation, **kw), observation)
+
+    assert weights("full") is lqg.LIQUID_MEASURED_WEIGHTS
+    assert lqg.LIQUID_MEASURED_WEIGHTS["q_l"] == lqg.WEIGHTS["q_t"] < lqg.WEIGHTS["q_l"]
+    assert weights("full", sensor_noise={"joint_angle": 0.005}) is lqg.LIQUID_MEASURED_WEIGHTS  # the liquid's clean
+    for kw in ({"sensor_noise": "robot"}, {"sensor_noise": {"liquid_rate": 0.01}}):
+        assert weights("full", **kw) is lqg.WEIGHTS
+    assert weights("measured") is lqg.WEIGHTS and weights("load_cell") is lqg.WEIGHTS
+    venv = PourVectorEnv(2, config=PourConfig(observation="full", randomize="default"))
+    venv.reset(seed=[0, 1])
+    for given, used in ((None, lqg.LIQUID_MEASURED_WEIGHTS), (lqg.WEIGHTS, lqg.WEIGHTS)):
+        pol = lqg.LQGPolicy("full", weights=given)
+        pol.begin(venv)
+        assert pol._weights is used
+    venv.close()
 
 
 @pytest.mark.slow

@@ -108,8 +108,8 @@ def test_every_registered_controller_resolves_and_the_opt_in_ones_stay_out_of_th
     assert cycle_only == {"cycle_pid", "cycle_pid_paper_gains", "ppo_cycle"} and set(compare.CYCLE_DEFAULT) < set(
         compare.REGISTRY
     )
-    assert {"shaped_pid_zv", "lqg_50ms", "lqg_weighing_20ms", "lqg_start_tilt", "nmpc"} == set(compare.REGISTRY) - set(
-        compare.DEFAULT
-    ) - cycle_only
+    assert {"shaped_pid_zv", "lqg_50ms", "lqg_full_50ms", "lqg_weighing_20ms", "lqg_start_tilt", "nmpc"} == set(
+        compare.REGISTRY
+    ) - set(compare.DEFAULT) - cycle_only
     for c in compare.resolve(sorted(compare.REGISTRY)):
         assert c.name in compare.REGISTRY and c.make_policy() is not None
