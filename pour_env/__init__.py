@@ -11,7 +11,7 @@ from gymnasium.envs.registration import register, registry
 
 from pour_env.params import PAPER, PourParams
 
-__version__ = "0.9.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
+__version__ = "0.10.0"  # the one version: pyproject.toml reads it ([tool.setuptools.dynamic]), as does pour --version
 ENV_ID = "Pour-v0"
 """Registered, as every id here, without a TimeLimit: the env truncates itself at its ``episode_time`` whatever
 the frame_skip, which a registered step count would contradict as soon as ``gym.make`` changes the timing

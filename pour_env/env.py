@@ -268,6 +268,9 @@ class PourEnv(gym.Env):
       load cell, baselines/weighing.py), the opt-in ones ``lqg_start_tilt``.
       Since 0.9: the env is unchanged; the default controllers add ``ppo_weighing_residual`` (PPO aiming the
       weighing LQG's first move, agents/residual.py), the opt-in ones ``lqg_weighing_20ms``.
+      Since 0.10: the env is unchanged; with the liquid measured by noise-free sensors the LQG weighs its tilt as
+      the tank's (``baselines.lqg.LIQUID_MEASURED_WEIGHTS``): ``lqg_full`` and an agent correcting it on
+      ``observation="full"`` change; the opt-in controllers add ``lqg_full_50ms``.
 
     ## References
     M. P. Tzamtzi, F. N. Koumboulis, M. G. Skarpetis, "On the Controller Design for

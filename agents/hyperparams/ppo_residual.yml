@@ -31,6 +31,34 @@ PourRandom-v0:
     w_slosh: 20.0
     settle_time: 2.0  # trained to hold the settled window twice as long as a success needs (1 s)
 
+# PPO correcting the LQG with the liquid measured (observation "full": level probes on the tank's walls, noise-free;
+# the LQG then weighs the liquid's tilt as the tank's, baselines/lqg.py LIQUID_MEASURED_WEIGHTS): PourRandomFull-v0,
+# w3 every 50 ms, the PourRandom-v0 entry's recipe for a sixteenth of its steps; the quick policy of README's
+# time-to-beat (Agents section).
+PourRandomFull-v0:
+  residual: lqg
+  n_envs: 32
+  n_timesteps: !!float 65536
+  policy: MlpPolicy
+  normalize: true
+  n_steps: 256
+  batch_size: 512
+  gamma: 0.99
+  gae_lambda: 0.95
+  n_epochs: 10
+  ent_coef: 0.0
+  learning_rate: lin_3e-4
+  clip_range: 0.2
+  max_grad_norm: 0.5
+  use_sde: true
+  sde_sample_freq: 8
+  policy_kwargs:
+    net_arch: {pi: [64, 64], vf: [64, 64]}
+    log_std_init: -5.0
+  env_kwargs:
+    w_slosh: 20.0
+    settle_time: 2.0
+
 # PPO aiming the first move of the LQG that weighs with a load cell (baselines/weighing.py, `lqg_weighing`), the
 # agent that holds up in every family (`ppo_weighing_residual`): PourHard-v0 (the tank width +-10 %, a robot's
 # sensors, the load cell observed) at 20 ms; the weighing LQG keeps 32 / 30 / 17 of the sensor-noise family's 32
