@@ -1,7 +1,7 @@
 """``pour evaluate --model RUN_DIR [RUN_DIR ...]``: trained runs scored with the comparison's metrics.
 
 Several runs (e.g. training seeds) are scored on the same scenarios; ``across_runs`` pools their
-episodes, with a 95 % bootstrap interval that resamples runs, then episodes (so it widens with the
+episodes, with a 95 % bootstrap interval that resamples runs and the scenarios they share (so it widens with the
 spread between seeds), next to the paper's ID+PID on those scenarios. Metrics: pour_env/evaluation.py.
 ``--json`` writes one run's metrics as they are, or, for several runs or with ``--paper``,
 ``{"runs": [...], "across_runs": {...}, "paper": {...}, "against_paper": {...}}`` (the keys that apply).

@@ -35,8 +35,8 @@ Metrics per episode (SI units; "successes only" metrics are NaN in the other epi
 | compute_ms | the controller's wall time per decision and env [ms]: its predict calls' total over (decisions x envs), the same for every episode of a batch |
 
 :func:`summarize` gives each metric's mean over the episodes where it is defined, their count and a 95 %
-interval: Wilson's for the 0/1 metrics of one run, else a bootstrap (:func:`bootstrap_ci`; over runs and
-episodes when there are several runs).
+interval: Wilson's for the 0/1 metrics of one run, else a bootstrap (:func:`bootstrap_ci`; over runs and the
+scenarios they share when there are several runs).
 """
 
 from __future__ import annotations
@@ -243,21 +243,35 @@ def wilson_ci(successes: int, n: int, confidence: float = CONFIDENCE) -> tuple[f
 
 
 def bootstrap_ci(runs, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = 0):
-    """Percentile bootstrap interval of the mean of ``runs`` (a list of per-run arrays of episode values, NaN
-    where undefined; or one array): each resample draws the runs with replacement, then each drawn run's
-    episodes with replacement. (nan, nan) when there is no value."""
+    """Percentile bootstrap interval of the mean of ``runs``: one array of episode values (NaN where undefined), or a
+    list of per-run arrays over the same scenarios (run j's episode i is scenario i, as ``pour evaluate`` scores
+    training seeds). One run: each resample draws its defined values with replacement. Several: each resample draws
+    the runs with replacement and one set of scenarios with replacement, the same for every drawn run (the runs'
+    errors share the scenario), and averages the defined values drawn; resampling each run's episodes on its own
+    would count n runs x m episodes as independent where there are m scenarios. (nan, nan) when there is no value."""
     runs = [np.asarray(r, dtype=np.float64) for r in (runs if isinstance(runs, list) else [runs])]
-    runs = [r[np.isfinite(r)] for r in runs]
-    runs = [r for r in runs if r.size]
-    if not runs:
-        return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    means = np.empty(n_resamples)
-    picks = rng.integers(0, len(runs), (n_resamples, len(runs))) if len(runs) > 1 else np.zeros((n_resamples, 1), int)
-    for b in range(n_resamples):
-        drawn = [runs[j] for j in picks[b]]
-        means[b] = np.mean(np.concatenate([r[rng.integers(0, r.size, r.size)] for r in drawn]))
     alpha = (1.0 - confidence) / 2
+    rng = np.random.default_rng(seed)
+    if len(runs) == 1:
+        values = runs[0][np.isfinite(runs[0])]
+        if not values.size:
+            return float("nan"), float("nan")
+        means = np.array([np.mean(values[rng.integers(0, values.size, values.size)]) for _ in range(n_resamples)])
+    else:
+        if len({r.size for r in runs}) > 1:
+            raise ValueError(f"runs over the same scenarios have as many episodes each, got {[r.size for r in runs]}")
+        table = np.array(runs)
+        defined = np.isfinite(table)
+        if not defined.any():
+            return float("nan"), float("nan")
+        values = np.where(defined, table, 0.0)
+        n_runs, n_scenarios = table.shape
+        means = np.empty(n_resamples)
+        for b in range(n_resamples):
+            cells = np.ix_(rng.integers(0, n_runs, n_runs), rng.integers(0, n_scenarios, n_scenarios))
+            count = defined[cells].sum()
+            means[b] = values[cells].sum() / count if count else np.nan
+        means = means[np.isfinite(means)]
     lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
     return float(lo), float(hi)
 
@@ -265,7 +279,8 @@ def bootstrap_ci(runs, confidence: float = CONFIDENCE, n_resamples: int = N_RESA
 def summarize(metrics: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
     """Each metric's mean over the episodes where it is defined (``n`` of them), its standard deviation and
     95 % interval (``ci_low``, ``ci_high``): Wilson's for a 0/1 metric of one run, else the bootstrap's. A list
-    of metric dicts (one per run, e.g. training seeds) pools the episodes and resamples runs, then episodes."""
+    of metric dicts (one per run over the same scenarios, e.g. training seeds) pools the episodes and resamples the
+    runs and the scenarios they share (:func:`bootstrap_ci`)."""
     runs = metrics if isinstance(metrics, list) else [metrics]
     out = {}
     for k in runs[0]:
@@ -285,21 +300,25 @@ def summarize(metrics: dict[str, np.ndarray] | list[dict[str, np.ndarray]]) -> d
 BEAT_MEASURES = {"success_final": 1, "pouring_time_s": -1, "q_l_abs_max": -1, "overpour_kg": -1}
 """The four measures on which one controller beats another (success at the end, pouring time, sloshing, over-pour),
 each with the sign of a better value: +1 higher, -1 lower."""
+MIN_PAIRS = 10
+"""The fewest pairs on which a difference can be called better: a percentile bootstrap of fewer undercovers (one pair
+gives an interval of zero width)."""
 
 
 def paired_differences(runs: list[dict[str, np.ndarray]], reference: dict[str, np.ndarray]) -> dict[str, dict]:
     """Per :data:`BEAT_MEASURES` measure, the mean of (run - reference) over the episodes of the same scenarios
     (each run's episode i against the reference's i) where both are defined (``n`` pairs; pouring time: where both
-    succeeded) and its 95 % bootstrap interval (over runs, then pairs); ``better``: the interval lies entirely on
-    the better side of 0. Pairing takes out what the scenario itself decides (the drawn initial slosh, most of
-    max |q_l|), so it resolves differences that two unpaired intervals cannot."""
+    succeeded) and its 95 % bootstrap interval (:func:`bootstrap_ci`: over runs and scenarios); ``better``: the
+    interval lies entirely on the better side of 0, over MIN_PAIRS pairs or more (no margin: any such difference).
+    Pairing takes out what the scenario itself decides (the drawn initial slosh, most of max |q_l|), so it resolves
+    differences that two unpaired intervals cannot."""
     out = {}
     for k, sign in BEAT_MEASURES.items():
         diffs = [np.asarray(r[k], dtype=np.float64) - np.asarray(reference[k], dtype=np.float64) for r in runs]
         pooled = np.concatenate(diffs)
         pooled = pooled[np.isfinite(pooled)]
         lo, hi = bootstrap_ci(diffs)
-        better = bool(pooled.size) and (lo > 0 if sign > 0 else hi < 0)
+        better = pooled.size >= MIN_PAIRS and (lo > 0 if sign > 0 else hi < 0)
         mean = float(np.mean(pooled)) if pooled.size else float("nan")
         out[k] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(pooled.size), "better": better}
     return out

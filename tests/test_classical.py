@@ -223,10 +223,16 @@ def test_lqg_weighs_the_liquid_as_the_tank_only_where_clean_sensors_measure_it()
     assert weights("measured") is lqg.WEIGHTS and weights("load_cell") is lqg.WEIGHTS
     venv = PourVectorEnv(2, config=PourConfig(observation="full", randomize="default"))
     venv.reset(seed=[0, 1])
+    obs = venv.core.obs.copy()
     for given, used in ((None, lqg.LIQUID_MEASURED_WEIGHTS), (lqg.WEIGHTS, lqg.WEIGHTS)):
         pol = lqg.LQGPolicy("full", weights=given)
         pol.begin(venv)
-        assert pol._weights is used
+        pol.start(obs)
+        pol.update(pol.measure(obs))
+        pol.restart([1], venv.scenarios[1:], obs[1:])
+        for sched, designs in pol.schedules:  # begin's designs and restart's
+            K, _ = lqg.design(sched.points[0], pol.period, pol.measured, pol._sensor_std, used)
+            np.testing.assert_array_equal(designs[0][0], K)
     venv.close()
 
 

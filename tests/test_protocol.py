@@ -330,13 +330,13 @@ def test_paired_differences_pair_episodes_and_judge_each_measure_by_its_better_s
     }
     run = {
         "success_final": np.ones(64),
-        "pouring_time_s": np.r_[np.full(8, 3.0), np.full(8, np.nan), np.full(48, 3.0)],
+        "pouring_time_s": np.r_[np.full(12, 3.0), np.full(4, np.nan), np.full(48, 3.0)],
         "q_l_abs_max": drawn - 0.0005,  # 0.0005 rad less in every scenario: unpaired intervals overlap
         "overpour_kg": np.full(64, 0.003),
     }
     d = evaluation.paired_differences([run], ref)
     assert d["success_final"]["mean"] == pytest.approx(0.75) and d["success_final"]["better"]
-    assert d["pouring_time_s"]["n"] == 8 and d["pouring_time_s"]["mean"] == pytest.approx(-6.0)  # both succeeded
+    assert d["pouring_time_s"]["n"] == 12 and d["pouring_time_s"]["mean"] == pytest.approx(-6.0)  # both succeeded
     assert d["pouring_time_s"]["better"]
     assert d["q_l_abs_max"]["ci_high"] == pytest.approx(-0.0005) and d["q_l_abs_max"]["better"]
     ci_run, ci_ref = evaluation.bootstrap_ci(run["q_l_abs_max"]), evaluation.bootstrap_ci(ref["q_l_abs_max"])
@@ -345,6 +345,21 @@ def test_paired_differences_pair_episodes_and_judge_each_measure_by_its_better_s
     worse = {**run, "q_l_abs_max": drawn + 0.0005}
     assert not evaluation.paired_differences([worse], ref)["q_l_abs_max"]["better"]
     assert not evaluation.paired_differences([ref], run)["success_final"]["better"]  # the sign: higher is better
+    assert not evaluation.paired_differences([ref], ref)["success_final"]["better"]  # a tie on a higher-is-better one
+    few = {**run, "pouring_time_s": np.r_[np.full(9, 3.0), np.full(55, np.nan)]}  # 9 pairs: no evidence
+    assert evaluation.paired_differences([few], ref)["pouring_time_s"]["n"] == 9
+    assert not evaluation.paired_differences([few], ref)["pouring_time_s"]["better"]
+
+
+def test_bootstrap_over_runs_resamples_the_scenarios_they_share():
+    """Five seeds that score alike on the same 64 scenarios carry the evidence of 64 scenarios, not 320: the interval
+    over runs is as wide as one run's (resampling each run's episodes on its own would narrow it by sqrt(5))."""
+    x = np.random.default_rng(1).uniform(0.0, 0.03, 64)
+    lo1, hi1 = evaluation.bootstrap_ci(x)
+    lo5, hi5 = evaluation.bootstrap_ci([x] * 5)
+    assert (hi5 - lo5) == pytest.approx(hi1 - lo1, rel=0.15)
+    with pytest.raises(ValueError, match="as many episodes"):
+        evaluation.bootstrap_ci([x, x[:10]])
 
 
 def test_summarize_counts_only_the_episodes_where_a_metric_is_defined():

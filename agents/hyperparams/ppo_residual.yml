@@ -33,8 +33,9 @@ PourRandom-v0:
 
 # PPO correcting the LQG with the liquid measured (observation "full": level probes on the tank's walls, noise-free;
 # the LQG then weighs the liquid's tilt as the tank's, baselines/lqg.py LIQUID_MEASURED_WEIGHTS): PourRandomFull-v0,
-# w3 every 50 ms, the PourRandom-v0 entry's recipe for a sixteenth of its steps; the quick policy of README's
-# time-to-beat (Agents section).
+# w3 every 50 ms, the PourRandom-v0 entry's recipe for 65,536 steps of its 1 M; the quick policy of README's
+# time-to-beat (Agents section). With noise on the liquid's sensors the LQG it corrects weighs the liquid loosely
+# (WEIGHTS), not as it trained.
 PourRandomFull-v0:
   residual: lqg
   n_envs: 32
