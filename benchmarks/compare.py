@@ -9,8 +9,9 @@ its folder's name), so a run is compared before it is shipped.
 
 Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
 compare.json, compare_metrics.png (bars per metric, scenario and controller),
-compare_trajectoriesectories.png (q_t, q_l, poured mass and w3 of every controller
-on the paper's scenario).
+compare_paper_trajectories.png (q_t, q_l, poured mass and w3 of every controller
+on the paper's scenario). With ``paper_pid`` among the controllers, compare.md and the JSON (``against_paper``)
+also pair every other controller's episodes with its own on the same scenarios (evaluation.paired_differences).
 
 ``--task cycle`` compares the controllers of the whole pour (:data:`CYCLE_DEFAULT`) on its own suite
 (``pour_env.scenarios.CYCLE_SUITE``), with its own table and figures (compare_cycle_trajectories.png).
@@ -241,6 +242,9 @@ HEADLINE = (
     "compute_ms",
 )
 """The metrics of the headline table (all of evaluation.METRICS are in the per-scenario tables and files)."""
+REFERENCE = "paper_pid"
+"""The controller every other is paired with when it is compared too (``against_paper``: evaluation.paired_differences
+on the families' episodes pooled)."""
 CYCLE_HEADLINE = (*HEADLINE[:-1], "poured_after_max_tilt_kg", "poured_during_return_kg", "compute_ms")
 """The whole pour's headline: the same and the mass the return added."""
 LABELS = {
@@ -299,7 +303,7 @@ def run(
         from benchmarks import cluster
 
         batches = cluster.map_remote(family, [(controllers, s, seeds) for s in suites], address)
-    trajectories = {}
+    trajectories, episodes = {}, {}
     for c in controllers:
         per = {}
         pooled = {k: [] for k in evaluation.METRICS}
@@ -314,15 +318,27 @@ def run(
             per[s.name] = {"episodes": len(batch.metrics["success"]), **evaluation.summarize(batch.metrics)}
             for k, v in batch.metrics.items():
                 pooled[k].append(v)
+        episodes[c.name] = {k: np.concatenate(v) for k, v in pooled.items()}
         results["controllers"][c.name] = {
             "description": c.description,
             "env_kwargs": c.env_kwargs,
             "privileged": c.privileged,
-            "overall": evaluation.summarize({k: np.concatenate(v) for k, v in pooled.items()}),
+            "overall": evaluation.summarize(episodes[c.name]),
             "by_scenario": per,
         }
+    if REFERENCE in episodes:  # every controller's episode i is the paper's episode i: the same family and seed
+        for name, r in results["controllers"].items():
+            if name != REFERENCE:
+                r["against_paper"] = evaluation.paired_differences([episodes[name]], episodes[REFERENCE])
     results["_trajectories"] = trajectories
     return results
+
+
+def _difference(d: dict) -> str:
+    """A paired difference's mean and 95 % interval, and a check mark where it is better."""
+    if not np.isfinite(d["mean"]):
+        return "-"
+    return f"{d['mean']:+.3g} [{d['ci_low']:.3g}, {d['ci_high']:.3g}]" + (" ✓" if d["better"] else "")
 
 
 def _cell(m: dict) -> str:
@@ -377,6 +393,26 @@ def markdown(results: dict) -> str:
         cells = [f"{r['by_scenario'][s]['success_final']['mean']:.2f}" for r in ctrls.values()]
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines.append("")
+    against = {n: r["against_paper"] for n, r in ctrls.items() if "against_paper" in r}
+    if against:
+        measures = list(evaluation.BEAT_MEASURES)
+        lines += [
+            "Against the paper's ID+PID, paired on the same scenarios (the families' episodes pooled; controller - "
+            f"paper, mean [95 % interval]; ✓: the interval on the better side of 0, over {evaluation.MIN_PAIRS} pairs "
+            "or more; pouring time over the episodes where both succeeded):",
+            "",
+            "| controller | privileged | "
+            + " | ".join(LABELS[k].replace("|", "\\|") for k in measures)
+            + " | better on all four |",
+            "|---" * (len(measures) + 3) + "|",
+        ]
+        for n, d in against.items():
+            every = "yes" if all(d[k]["better"] for k in measures) else "no"
+            cells = [
+                _difference(d[k]) + (f" (n={d[k]['n']})" if k in evaluation.SUCCESS_ONLY else "") for k in measures
+            ]
+            lines.append(f"| {n} | {_privileged(ctrls[n])} | " + " | ".join(cells) + f" | {every} |")
+        lines.append("")
     for s, desc in results["scenarios"].items():
         lines += [f"### {s}: {desc}", ""]
         lines += _table({n: (r, r["by_scenario"][s]) for n, r in ctrls.items()}, evaluation.METRICS)

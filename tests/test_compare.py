@@ -28,6 +28,18 @@ def test_compare_quick_end_to_end(tmp_path):
         assert isinstance(row["privileged"], list)
     assert data["controllers"]["ppo_w3"]["privileged"] == ["liquid state"]
     assert data["controllers"]["paper_pid"]["privileged"] == []
+    # every other controller paired with the paper on the same episodes: success at the end is defined in each,
+    # so its paired mean is the difference of the two means
+    paper = data["controllers"]["paper_pid"]
+    assert "against_paper" not in paper
+    for name, row in data["controllers"].items():
+        if name != "paper_pid":
+            d = row["against_paper"]["success_final"]
+            assert d["n"] == 5 and d["mean"] == pytest.approx(
+                row["overall"]["success_final"]["mean"] - paper["overall"]["success_final"]["mean"]
+            )
+            assert not row["against_paper"]["pouring_time_s"]["better"]  # at most 5 pairs: no evidence
+    assert "Against the paper's ID+PID, paired" in (tmp_path / "compare.md").read_text()
     with open(tmp_path / "compare.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(compare.DEFAULT) * 2
