@@ -11,7 +11,8 @@ Outputs (in ``--out``, each written atomically): compare.md, compare.csv,
 compare.json, compare_metrics.png (bars per metric, scenario and controller),
 compare_paper_trajectories.png (q_t, q_l, poured mass and w3 of every controller
 on the paper's scenario). With ``paper_pid`` among the controllers, compare.md and the JSON (``against_paper``)
-also pair every other controller's episodes with its own on the same scenarios (evaluation.paired_differences).
+also pair every other controller's episodes with its own on the same scenarios (evaluation.paired_differences; not
+for ``--task cycle``, where the paper's PID, which never returns, is never over).
 
 ``--task cycle`` compares the controllers of the whole pour (:data:`CYCLE_DEFAULT`) on its own suite
 (``pour_env.scenarios.CYCLE_SUITE``), with its own table and figures (compare_cycle_trajectories.png).
@@ -326,7 +327,8 @@ def run(
             "overall": evaluation.summarize(episodes[c.name]),
             "by_scenario": per,
         }
-    if REFERENCE in episodes:  # every controller's episode i is the paper's episode i: the same family and seed
+    cycle = any(s.env_kwargs.get("task") == "cycle" for s in suites)  # the paper's PID never returns: no pour over
+    if REFERENCE in episodes and not cycle:  # every controller's episode i is the paper's episode i: family and seed
         for name, r in results["controllers"].items():
             if name != REFERENCE:
                 r["against_paper"] = evaluation.paired_differences([episodes[name]], episodes[REFERENCE])
@@ -396,10 +398,11 @@ def markdown(results: dict) -> str:
     against = {n: r["against_paper"] for n, r in ctrls.items() if "against_paper" in r}
     if against:
         measures = list(evaluation.BEAT_MEASURES)
+        few = lambda d: d["scenarios"] < evaluation.MIN_PAIRS  # noqa: E731 (a count shown where it decides)
         lines += [
             "Against the paper's ID+PID, paired on the same scenarios (the families' episodes pooled; controller - "
-            f"paper, mean [95 % interval]; ✓: the interval on the better side of 0, over {evaluation.MIN_PAIRS} pairs "
-            "or more; pouring time over the episodes where both succeeded):",
+            f"paper, mean [95 % interval]; ✓: the interval on the better side of 0, with pairs on "
+            f"{evaluation.MIN_PAIRS} scenarios or more; pouring time over the episodes where both succeeded):",
             "",
             "| controller | privileged | "
             + " | ".join(LABELS[k].replace("|", "\\|") for k in measures)
@@ -409,7 +412,8 @@ def markdown(results: dict) -> str:
         for n, d in against.items():
             every = "yes" if all(d[k]["better"] for k in measures) else "no"
             cells = [
-                _difference(d[k]) + (f" (n={d[k]['n']})" if k in evaluation.SUCCESS_ONLY else "") for k in measures
+                _difference(d[k]) + (f" (n={d[k]['n']})" if k in evaluation.SUCCESS_ONLY or few(d[k]) else "")
+                for k in measures
             ]
             lines.append(f"| {n} | {_privileged(ctrls[n])} | " + " | ".join(cells) + f" | {every} |")
         lines.append("")

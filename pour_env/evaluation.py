@@ -301,26 +301,36 @@ BEAT_MEASURES = {"success_final": 1, "pouring_time_s": -1, "q_l_abs_max": -1, "o
 """The four measures on which one controller beats another (success at the end, pouring time, sloshing, over-pour),
 each with the sign of a better value: +1 higher, -1 lower."""
 MIN_PAIRS = 10
-"""The fewest pairs on which a difference can be called better: a percentile bootstrap of fewer undercovers (one pair
-gives an interval of zero width)."""
+"""The fewest scenarios with a pair on which a difference can be called better: a percentile bootstrap of fewer
+undercovers (one pair gives an interval of zero width)."""
 
 
 def paired_differences(runs: list[dict[str, np.ndarray]], reference: dict[str, np.ndarray]) -> dict[str, dict]:
     """Per :data:`BEAT_MEASURES` measure, the mean of (run - reference) over the episodes of the same scenarios
-    (each run's episode i against the reference's i) where both are defined (``n`` pairs; pouring time: where both
-    succeeded) and its 95 % bootstrap interval (:func:`bootstrap_ci`: over runs and scenarios); ``better``: the
-    interval lies entirely on the better side of 0, over MIN_PAIRS pairs or more (no margin: any such difference).
+    (each run's episode i against the reference's i) where both are defined (``n`` pairs, on ``scenarios`` of them;
+    pouring time: where both succeeded) and its 95 % bootstrap interval (:func:`bootstrap_ci`: over runs and
+    scenarios); ``better``: the interval lies entirely on the better side of 0, with pairs on MIN_PAIRS scenarios or
+    more (no margin: any such difference).
     Pairing takes out what the scenario itself decides (the drawn initial slosh, most of max |q_l|), so it resolves
     differences that two unpaired intervals cannot."""
     out = {}
     for k, sign in BEAT_MEASURES.items():
-        diffs = [np.asarray(r[k], dtype=np.float64) - np.asarray(reference[k], dtype=np.float64) for r in runs]
-        pooled = np.concatenate(diffs)
-        pooled = pooled[np.isfinite(pooled)]
-        lo, hi = bootstrap_ci(diffs)
-        better = pooled.size >= MIN_PAIRS and (lo > 0 if sign > 0 else hi < 0)
-        mean = float(np.mean(pooled)) if pooled.size else float("nan")
-        out[k] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(pooled.size), "better": better}
+        diffs = np.array(
+            [np.asarray(r[k], dtype=np.float64) - np.asarray(reference[k], dtype=np.float64) for r in runs]
+        )
+        paired = np.isfinite(diffs)
+        n_scenarios = int(paired.any(axis=0).sum())
+        lo, hi = bootstrap_ci(list(diffs))
+        better = n_scenarios >= MIN_PAIRS and (lo > 0 if sign > 0 else hi < 0)
+        mean = float(np.mean(diffs[paired])) if paired.any() else float("nan")
+        out[k] = {
+            "mean": mean,
+            "ci_low": lo,
+            "ci_high": hi,
+            "n": int(paired.sum()),
+            "scenarios": n_scenarios,
+            "better": better,
+        }
     return out
 
 

@@ -58,6 +58,25 @@ def test_changing_a_controllers_gains_changes_its_row():
     assert a["q_l_abs_max"]["mean"] != b["q_l_abs_max"]["mean"]
 
 
+def test_against_the_paper_pairs_each_episode_with_the_papers_own():
+    """The paper's PID under another name pairs with the paper episode for episode: every difference 0, its interval
+    [0, 0] (a shifted pairing would put one scenario's slosh against another's); the whole pour is not paired (the
+    paper's PID never returns)."""
+    twin = Controller("twin", lambda: IDPIDPolicy(gains=PAPER_GAINS))
+    res = compare.run([compare.REGISTRY["paper_pid"](), twin], [scenarios.SUITE["default"]], seeds=8, progress=False)
+    assert "against_paper" not in res["controllers"]["paper_pid"]
+    for k, d in res["controllers"]["twin"]["against_paper"].items():
+        assert d["mean"] == d["ci_low"] == d["ci_high"] == 0.0 and not d["better"], k
+    assert res["controllers"]["twin"]["against_paper"]["q_l_abs_max"]["n"] == 8
+    cycle = compare.run(
+        [compare.REGISTRY["paper_pid"](), compare.REGISTRY["cycle_pid"]()],
+        [scenarios.CYCLE_SUITE["cycle"]],
+        seeds=1,
+        progress=False,
+    )
+    assert all("against_paper" not in r for r in cycle["controllers"].values())
+
+
 def test_unknown_controller_is_a_user_error(capsys):
     assert main(["compare", "--quick", "--controllers", "nonesuch"]) == 2
     assert "unknown controller 'nonesuch'" in capsys.readouterr().err

@@ -346,9 +346,14 @@ def test_paired_differences_pair_episodes_and_judge_each_measure_by_its_better_s
     assert not evaluation.paired_differences([worse], ref)["q_l_abs_max"]["better"]
     assert not evaluation.paired_differences([ref], run)["success_final"]["better"]  # the sign: higher is better
     assert not evaluation.paired_differences([ref], ref)["success_final"]["better"]  # a tie on a higher-is-better one
-    few = {**run, "pouring_time_s": np.r_[np.full(9, 3.0), np.full(55, np.nan)]}  # 9 pairs: no evidence
-    assert evaluation.paired_differences([few], ref)["pouring_time_s"]["n"] == 9
-    assert not evaluation.paired_differences([few], ref)["pouring_time_s"]["better"]
+    for pairs, better in ((9, False), (evaluation.MIN_PAIRS, True)):  # too few pairs are no evidence
+        few = {**run, "pouring_time_s": np.r_[np.full(pairs, 3.0), np.full(64 - pairs, np.nan)]}
+        d = evaluation.paired_differences([few], ref)["pouring_time_s"]
+        assert d["n"] == d["scenarios"] == pairs and d["better"] is better
+    # five runs that pair on the same 2 scenarios: 10 pairs, and still no evidence (the scenarios count)
+    two = {**run, "pouring_time_s": np.r_[np.full(2, 3.0), np.full(62, np.nan)]}
+    d = evaluation.paired_differences([two] * 5, ref)["pouring_time_s"]
+    assert d["n"] == 10 and d["scenarios"] == 2 and not d["better"]
 
 
 def test_bootstrap_over_runs_resamples_the_scenarios_they_share():
