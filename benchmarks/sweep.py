@@ -3,8 +3,8 @@
 Each trial trains one configuration with one seed (:func:`agents.train.train`, in a run folder of its own
 under the trial's folder), then scores the trained agent on the evaluation scenarios
 (:func:`agents.evaluate.evaluate_run`). The table gives, per configuration, every headline metric's mean and
-95 % interval over its seeds' episodes (``evaluation.summarize`` over runs: resampling seeds and the scenarios they share)
-and names the best configuration. Ray is local by default (``ray.init`` with the machine's CPUs), a running
+95 % interval over its seeds' episodes (``evaluation.summarize`` over runs: resampling seeds and the scenarios they
+share) and names the best configuration. Ray is local by default (``ray.init`` with the machine's CPUs), a running
 cluster with ``--address``. A sweep's folder is Ray Tune's experiment: ``--resume`` continues a killed one
 (finished trials are kept, an unfinished trial continues its run from its last checkpoint).
 
@@ -386,7 +386,8 @@ def markdown(result: dict) -> str:
     lines += [
         "",
         f"Mean [95 % interval] over each configuration's seeds, {result['episodes']} evaluation episodes per seed "
-        f"(seeds {_eval_seed0()}...); the interval resamples seeds and the scenarios they share. Best by {result['metric']}.",
+        f"(seeds {_eval_seed0()}...); the interval resamples seeds and the scenarios they share. "
+        f"Best by {result['metric']}.",
         "",
         "| trial | seed | cold start [s] | wall time [s] | CPU use [cores] | numba threads |",
         "|---|---|---|---|---|---|",
