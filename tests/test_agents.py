@@ -240,10 +240,8 @@ def test_evaluate_summarises_several_runs_next_to_the_paper(tmp_path):
     diffs = res["against_paper"]["differences"]
     paired = [np.subtract(r["episodes_metrics"]["q_l_abs_max"], direct.metrics["q_l_abs_max"]) for r in res["runs"]]
     assert diffs["q_l_abs_max"]["mean"] == pytest.approx(np.mean(paired), rel=1e-9) and diffs["q_l_abs_max"]["n"] == 6
-    times = [
-        np.subtract(r["episodes_metrics"]["pouring_time_s"], direct.metrics["pouring_time_s"]) for r in res["runs"]
-    ]
-    times = np.concatenate(times)
+    times = [np.asarray(r["episodes_metrics"]["pouring_time_s"], dtype=float) for r in res["runs"]]  # JSON: NaN null
+    times = np.concatenate([t - direct.metrics["pouring_time_s"] for t in times])
     assert diffs["pouring_time_s"]["n"] == np.isfinite(times).sum()  # the pairs where both succeeded
     assert res["against_paper"]["beats"] == all(d["better"] for d in diffs.values())
 

@@ -165,17 +165,14 @@ def test_mpc_respects_its_constraints_on_the_nominal_scenario(observation):
 
 @pytest.fixture(scope="module")
 def default_scenarios():
-    """Per-episode metrics of the paper's PID, the joints-only classical controllers and the LQG with the liquid
-    measured (its default weights and WEIGHTS) on 32 evaluation scenarios of the default randomisation, and the name of
-    the joints-only classical controller with the highest success."""
+    """Per-episode metrics of the paper's PID and the joints-only classical controllers on 32 evaluation scenarios of
+    the default randomisation, and the name of the classical controller with the highest success."""
     seeds = evaluation.eval_seeds(32)
     runs = {
         "paper_pid": (IDPIDPolicy(), {}),
         "shaped_pid": (shaping.ShapedPID(), {}),
         "lqg": (lqg.LQGPolicy(), {}),
         "mpc": (mpc.LinearMPC(), {"frame_skip": 5}),
-        "lqg_full": (lqg.LQGPolicy("full"), {"observation": "full"}),
-        "lqg_full_loose": (lqg.LQGPolicy("full", weights=lqg.WEIGHTS), {"observation": "full"}),
     }
     m = {k: evaluation.run_episodes(p, seeds, {"randomize": "default", **kw}).metrics for k, (p, kw) in runs.items()}
     return m, max(("shaped_pid", "lqg", "mpc"), key=lambda k: m[k]["success"].mean())
@@ -198,12 +195,16 @@ def test_best_classical_controller_on_the_joints_sloshes_no_more_than_the_paper_
 
 
 @pytest.mark.slow
-def test_lqg_with_the_liquid_measured_beats_the_paper_pid_on_all_four_measures_and_damps_the_first_peak(
-    default_scenarios,
-):
-    """Paired on the same scenarios: the liquid weighed as the tank (LIQUID_MEASURED_WEIGHTS) beats the paper's PID on
-    success, pouring time, max |q_l| and over-pour, and takes a tenth or more off the first peak of WEIGHTS' LQG."""
-    m, _ = default_scenarios
+def test_lqg_with_the_liquid_measured_beats_the_paper_pid_on_all_four_measures_and_damps_the_first_peak():
+    """Paired on 64 evaluation scenarios (the paper's PID pours in about a quarter of them, and pouring time needs pairs
+    on 10 or more): the liquid weighed as the tank (LIQUID_MEASURED_WEIGHTS) beats the paper's PID on success, pouring
+    time, max |q_l| and over-pour, and takes a tenth or more off the first peak of WEIGHTS' LQG."""
+    seeds, full = evaluation.eval_seeds(64), {"randomize": "default", "observation": "full"}
+    m = {
+        "paper_pid": evaluation.run_episodes(IDPIDPolicy(), seeds, {"randomize": "default"}).metrics,
+        "lqg_full": evaluation.run_episodes(lqg.LQGPolicy("full"), seeds, full).metrics,
+        "lqg_full_loose": evaluation.run_episodes(lqg.LQGPolicy("full", weights=lqg.WEIGHTS), seeds, full).metrics,
+    }
     d = evaluation.paired_differences([m["lqg_full"]], m["paper_pid"])
     assert all(v["better"] for v in d.values()), d
     tight = evaluation.paired_differences([m["lqg_full"]], m["lqg_full_loose"])["q_l_abs_max"]
