@@ -114,7 +114,12 @@ def add_command(sub) -> None:
     )
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--best", action="store_true", help="use the EvalCallback's best model instead of the final one")
-    p.add_argument("--paper", action="store_true", help="also score the paper's ID+PID on the same scenarios")
+    p.add_argument(
+        "--paper",
+        action="store_true",
+        help="also score the paper's ID+PID on the same scenarios, and pair the runs' episodes with it (it succeeds in "
+        "about a quarter of the default scenarios, so pouring time is judged only from about 40 episodes up)",
+    )
     p.add_argument(
         "--settle-time",
         type=float,
