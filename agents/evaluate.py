@@ -7,7 +7,7 @@ spread between seeds), next to the paper's ID+PID on those scenarios. Metrics: p
 ``{"runs": [...], "across_runs": {...}, "paper": {...}, "against_paper": {...}}`` (the keys that apply).
 ``--paper`` also pairs the runs' episodes with the paper's on the same scenarios (``against_paper``:
 evaluation.paired_differences on success at the end, pouring time, max |q_l| and over-pour) and says whether the
-runs beat the paper on all four: each difference's 95 % interval on the better side of 0.
+runs beat the paper on all four: each difference's 95 % interval on the better side of 0 (not for whole-pour runs).
 
 A run trained on the whole pour (``task="cycle"``) is scored on the cycle's randomisation (``randomize="cycle"``,
 its 20 s limit), and ``--paper`` then scores the paper's ID+PID there too (which never turns back); runs of the
@@ -190,8 +190,9 @@ def main(args) -> int:
     if args.paper:
         out["paper"] = evaluate_paper(args.episodes, task=task, family=runs[0]["family"])
         _print(f"paper ID+PID ({args.episodes} episodes, same scenarios)", out["paper"])
-        out["against_paper"] = against_paper(runs, out["paper"])
-        _print_against(out["against_paper"])
+        if runs[0]["family"].get("task") != "cycle":  # the paper's PID never returns: its whole pour is never over
+            out["against_paper"] = against_paper(runs, out["paper"])
+            _print_against(out["against_paper"])
     if len(out) == 1:
         out = runs[0]  # one run: its metrics
     if args.json:
